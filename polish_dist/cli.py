@@ -170,7 +170,7 @@ def cmd_bench_speedup(args) -> int:
                        else [args.pipeline == "on"], modes=args.mode,
                        emulated_workers=args.emulated_workers, emulated_nodes=args.emulated_nodes,
                        emulate_scale=args.emulate_scale, model_workers=args.model_workers,
-                       out=Path(args.out))
+                       out=Path(args.out), address=args.address)
     result = run_speedup(spec)
     print(result["table"])
     if args.json:
@@ -322,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--emulate-scale", type=float, default=10.0,
                     help="emulated physics sleeps this many times the measured step time")
     sp.add_argument("--model-workers", type=int, nargs="+", default=[8, 32, 128])
+    sp.add_argument("--address", help="real mode on a running Ray cluster ('auto' on a ray up "
+                    "cluster); default: a local instance, or RAY_ADDRESS")
     sp.add_argument("--out", default="runs/bench_speedup")
     sp.add_argument("--json", help="write the rows as JSON here")
     sp.set_defaults(func=cmd_bench_speedup)

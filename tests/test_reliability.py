@@ -332,6 +332,10 @@ def test_address_of_a_missing_cluster_fails_within_seconds(tmp_path, capsys):
         took = _fails(capsys, ["run", "--address", "127.0.0.1:9", "--logdir",
                                str(tmp_path / "x")], "127.0.0.1:9")
         assert took < 15
+        # the speedup benchmark's real mode joins a cluster the same way
+        took = _fails(capsys, ["bench", "speedup", "--mode", "real", "--address", "127.0.0.1:9",
+                               "--out", str(tmp_path / "bench")], "127.0.0.1:9")
+        assert took < 15
     finally:
         ray.init(num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
                  configure_logging=False)

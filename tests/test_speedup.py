@@ -44,6 +44,15 @@ def test_calibration_measures_physics_time():
     assert 5e-6 < step < 5e-3
 
 
+def test_machine_parallel_efficiency_times_plain_processes():
+    from polish_dist.bench.speedup import machine_parallel_efficiency
+    from polish_dist.search.settings import SearchSettings
+
+    eff = machine_parallel_efficiency("Hopper-v5", {}, 2, steps=4,
+                                      settings=SearchSettings(num_actions=4, simulations=2))
+    assert 0.2 < eff < 2.0
+
+
 def test_release_schedule():
     assert release_schedule([0] * 4, [1, 1, 1, 1], 2) == 2
     assert release_schedule([0] * 4, [3, 1, 1, 1], 2) == 3
@@ -51,6 +60,24 @@ def test_release_schedule():
     # a segment can't start before its start state exists
     assert release_schedule([0, 0, 5], [1, 1, 1], 2) == 6
     assert release_schedule([0, 0.5, 1.0], [2, 2, 2], 32) == 3
+
+
+def test_model_schedules_pipelined_and_unpipelined_from_the_same_segment_times():
+    from polish_dist.bench.speedup import run_model
+
+    one = {"t": 4, "workers": 1, "pipeline": True, "segments": 4, "datagen_s": 4.05,
+           "iteration_s": 4.2, "segment_seconds": [1.0] * 4, "segment_release": [0, .1, .2, .3],
+           "ideal_s": 4.0, "rollout_s": 0.4, "train_s": 0.1, "broadcast_s": 0.01,
+           "ray_overhead_s": 0.05, "search_env_steps": 100}
+    spec = SpeedupSpec(t_values=[4], model_workers=[4], pipeline=[True, False])
+    rows = {(r["workers"], r["pipeline"]): r for r in run_model(spec, [one])}
+    # 0.05 s fixed cost (fitted on the one-worker run) + the last segment, released at 0.3 s
+    assert rows[4, True]["datagen_s"] == pytest.approx(1.35)
+    assert rows[4, True]["iteration_s"] == pytest.approx(1.46)
+    # unpipelined: every segment starts at once, but only after the 0.4 s rollout
+    assert rows[4, False]["datagen_s"] == pytest.approx(1.05)
+    assert rows[4, False]["iteration_s"] == pytest.approx(1.56)
+    assert rows[1, False]["iteration_s"] == pytest.approx(4.05 + 0.4 + 0.11)
 
 
 @pytest.mark.slow
@@ -68,6 +95,10 @@ def test_speedup_benchmark_runs_and_writes_its_table(ray_local, tmp_path):
     for r in real:
         assert r["datagen_s"] > 0 and r["iteration_s"] >= r["datagen_s"] * 0.5
         assert r["ideal_s"] <= r["datagen_s"] * 1.05
+    # contention shows in each segment's own time; the model gives every worker its own core
+    assert all(r["segment_slowdown"] == pytest.approx(1.0) for r in real if r["workers"] == 1)
+    assert all(0.5 < r["segment_slowdown"] < 5 for r in real)
+    assert all(r["segment_slowdown"] == pytest.approx(1.0) for r in model)
     # t = T on one worker is the global search itself
     g = next(r for r in real if r["t"] == 20 and r["workers"] == 1)
     assert g["speedup_datagen"] == pytest.approx(1.0)

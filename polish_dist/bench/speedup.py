@@ -33,8 +33,8 @@ from polish_dist.experiments.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
 
 FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "iteration_s",
-          "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "ray_overhead_s",
-          "ray_overhead_share", "search_env_steps", "cpu_cores", "machine_cpu_cores"]
+          "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "segment_slowdown",
+          "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores", "machine_cpu_cores"]
 
 
 @dataclass
@@ -56,6 +56,7 @@ class SpeedupSpec:
     model_workers: list[int] = field(default_factory=lambda: [8, 32, 128])
     out: Path = Path("runs/bench_speedup")
     env_kwargs: dict = field(default_factory=dict)
+    address: str | None = None  # real mode: a running Ray cluster ("auto" on a ray up cluster)
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
                emulate_step_s: float | None = None) -> Config:
@@ -144,6 +145,10 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
             "speedup_iteration": base["iteration_s"] / r["iteration_s"] if base else None,
             # parallel efficiency T1 / (W x T_W)
             "efficiency": sequential / (r["workers"] * r["datagen_s"]),
+            # how much longer each segment's own search took than on one worker: CPU
+            # contention between the workers, which no scheduling can win back
+            "segment_slowdown": (float(np.mean(r["segment_seconds"])
+                                       / np.mean(one["segment_seconds"])) if one else None),
             # Ray's overhead (dispatch, transfers, broadcast, the learner's data fetch) does not
             # scale with the emulated physics: its share is taken of the scaled-back iteration.
             "ray_overhead_s": r["ray_overhead_s"],
@@ -155,33 +160,98 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
     return rows
 
 
+# ---------------------------------------------------------------------- the machine itself
+def _timed_search(env_id: str, env_kwargs: dict, steps: int, settings, seed: int, barrier,
+                  results):
+    """One plain process (no Ray): set up, wait for the others, time one search of ``steps``."""
+    import torch
+
+    from polish_dist.envs.snapshot_env import SnapshotEnv
+    from polish_dist.policy import Policy
+    from polish_dist.segments import run_segment
+
+    torch.set_num_threads(1)
+    env = SnapshotEnv(env_id, env_kwargs=env_kwargs)
+    env.reset(seed=seed)
+    policy = Policy.create(env.observation_space, env.action_space, env_id, seed=seed).numpy()
+    barrier.wait()
+    began = time.perf_counter()
+    run_segment(env.snapshot(), policy, steps, settings, seed, env=env)
+    results.put(time.perf_counter() - began)
+
+
+def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
+                                steps: int = 64, settings=None) -> float:
+    """The ceiling no scheduler can beat: the same search run alone, then in ``processes``
+    plain processes at once (no Ray); alone / mean time when together. 1.0 means the cores are
+    really independent; a shared VM's vCPUs often are not."""
+    import multiprocessing as mp
+
+    from polish_dist.search.settings import SearchSettings
+
+    ctx = mp.get_context("spawn")  # no fork of a process that holds Ray's threads
+    settings = settings or SearchSettings()
+
+    def together(n: int) -> list[float]:
+        barrier, results = ctx.Barrier(n), ctx.Queue()
+        procs = [ctx.Process(target=_timed_search, args=(env_id, env_kwargs, steps, settings, 0,
+                                                         barrier, results)) for _ in range(n)]
+        for proc in procs:
+            proc.start()
+        times = [results.get(timeout=600) for _ in procs]
+        for proc in procs:
+            proc.join(timeout=60)
+        return times
+
+    alone = together(1)[0]
+    return alone / float(np.mean(together(processes)))
+
+
 # ---------------------------------------------------------------------- the three modes
-def run_real(spec: SpeedupSpec, display: Display) -> list[dict]:
-    """Measured runs on this machine's cores: W = 1 (for every t) and each of ``spec.workers``."""
+def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
+    """Measured runs on this machine's cores: W = 1 (for every t) and each of ``spec.workers``;
+    and, on a local instance, the machine's own parallel efficiency before and after them."""
     import ray
 
     from polish_dist.distributed.actors import RolloutWorker
     from polish_dist.distributed.cluster import connect
     from polish_dist.distributed.pool import start_mcts_workers
 
-    started = connect(None)
+    started = connect(spec.address)
     try:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
         pool = start_mcts_workers(cfg, max(spec.workers))
         rollout = [RolloutWorker.options(num_cpus=0).remote(cfg)]
+        local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
+        settings = cfg.search
+        steps = min(64, spec.episode_steps)
+
+        def machine(when: str) -> dict:
+            out = {}
+            for W in local:
+                out[W] = machine_parallel_efficiency(spec.env, spec.env_kwargs, W, steps, settings)
+                display.line(f"[machine] {W} plain processes, {when}: parallel efficiency "
+                             f"{out[W]:.2f} (no Ray)")
+            return out
+
+        before = machine("before the runs")
         runs = []
-        for pipeline in spec.pipeline:
+        # t outermost: the runs that are compared (W against W = 1, pipelined against not)
+        # follow one another, so their ratios are taken side by side rather than across
+        # minutes of a shared machine's drift
+        for t in spec.t_values:
             for W in sorted(set(spec.workers) | {1}):
-                for t in spec.t_values:
+                for pipeline in spec.pipeline:
                     r = measure(spec, t, pool[:W], rollout, pipeline)
                     runs.append(r)
                     display.line(f"[real] t={t} W={W} pipeline={pipeline}: datagen "
                                  f"{r['datagen_s']:.2f}s (ideal {r['ideal_s']:.2f}s), iteration "
                                  f"{r['iteration_s']:.2f}s, {r['segments']} segments")
+        after = machine("after the runs")
     finally:
         if started:
             ray.shutdown()
-    return runs
+    return runs, {f"W={W}": [round(before[W], 3), round(after[W], 3)] for W in local}
 
 
 def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float]:
@@ -276,13 +346,22 @@ def predict(base: dict, workers: int, overheads: tuple[float, float]) -> dict:
 
 def run_model(spec: SpeedupSpec, real_runs: list[dict]) -> list[dict]:
     """Predictions for ``spec.model_workers`` from the real one-worker runs (pipelined where
-    measured) and the overheads fitted on them."""
+    measured) and the overheads fitted on them, for each of ``spec.pipeline``: both schedules
+    use the same measured segment times, so they differ only in when each segment may start."""
     overheads = fit_overheads(real_runs)
     preds = []
     for t in spec.t_values:
         ones = [r for r in real_runs if r["t"] == t and r["workers"] == 1]
-        base = next((r for r in ones if r["pipeline"]), ones[0])
-        preds += [predict(base, W, overheads) for W in sorted(set(spec.model_workers) | {1})]
+        on = next((r for r in ones if r["pipeline"]), None)
+        off = next((r for r in ones if not r["pipeline"]), None)
+        for pipeline in spec.pipeline:
+            base = on or off
+            if not pipeline and on is not None:
+                # every start state exists once the whole rollout (measured unpipelined where
+                # it was, else the pipelined run's) is done
+                base = dict(on, pipeline=False, segment_release=[0.0] * on["segments"],
+                            rollout_s=(off or on)["rollout_s"])
+            preds += [predict(base, W, overheads) for W in sorted(set(spec.model_workers) | {1})]
     return _finish_rows("model", spec.env, preds)
 
 
@@ -310,7 +389,7 @@ def run_speedup(spec: SpeedupSpec, display: Display | None = None) -> dict:
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
     if "real" in spec.modes or "model" in spec.modes:  # the model is fed by the real runs
-        real = run_real(spec, display)
+        real, notes["machine_parallel_efficiency"] = run_real(spec, display)
         (out / "runs_real.json").write_text(json.dumps(real))  # raw, to re-derive the report
         if "real" in spec.modes:
             rows += _finish_rows("real", spec.env, real)
@@ -335,6 +414,7 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -344,8 +424,9 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                                                        indent=1))
     lines = [f"| mode | t | W | pipelined | segments | data-gen (s) | ideal (s) | "
              f"iteration (s) | speedup data-gen | speedup iteration | efficiency | "
-             f"Ray overhead share |",
-             "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             f"segment time vs W=1 | Ray overhead share |",
+             "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+             "| ---: |"]
 
     def fmt(v, spec_=".2f"):
         return "-" if v is None else format(v, spec_)
@@ -355,7 +436,7 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                      f" | {r['segments']} | {fmt(r['datagen_s'])} | {fmt(r['ideal_s'])} | "
                      f"{fmt(r['iteration_s'])} | {fmt(r['speedup_datagen'], '.1f')} | "
                      f"{fmt(r['speedup_iteration'], '.1f')} | {fmt(r['efficiency'])} | "
-                     f"{fmt(r['ray_overhead_share'], '.1%')} |")
+                     f"{fmt(r['segment_slowdown'])} | {fmt(r['ray_overhead_share'], '.1%')} |")
     if check:
         lines += ["", "Model against the emulated cluster (its segment times, real overheads; "
                   "emulated seconds):", "",
@@ -363,6 +444,11 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                   "| ---: | ---: | ---: | ---: | ---: |"]
         lines += [f"| {c['t']} | {c['workers']} | {c['measured_datagen_s']:.2f} | "
                   f"{c['predicted_datagen_s']:.2f} | {c['error']:+.1%} |" for c in check]
+    if notes.get("machine_parallel_efficiency"):
+        lines += ["", "The machine's own parallel efficiency (the same search in plain processes "
+                  "at once, no Ray; before / after the runs): " + ", ".join(
+                      f"{w}: {a:.2f} / {b:.2f}"
+                      for w, (a, b) in notes["machine_parallel_efficiency"].items())]
     table = "\n".join(lines) + "\n"
     (out / "speedup.md").write_text(table)
 
@@ -378,6 +464,10 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                     label=f"ideal, W={W}")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        # plain seconds at 1-2-5 steps: a panel may span less than a decade
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ts = sorted({r["t"] for r in sel})
         ax.set_xticks(ts)
         ax.set_xticklabels([str(v) for v in ts])
