@@ -51,6 +51,13 @@ def test_machine_parallel_efficiency_times_plain_processes():
     eff = machine_parallel_efficiency("Hopper-v5", {}, 2, steps=4,
                                       settings=SearchSettings(num_actions=4, simulations=2))
     assert 0.2 < eff < 2.0
+    # a process that dies is reported, not waited on
+    from polish_dist.errors import PolishError
+
+    began = time.perf_counter()
+    with pytest.raises(PolishError, match="machine check on NoSuchEnv-v0"):
+        machine_parallel_efficiency("NoSuchEnv-v0", {}, 2, steps=2)
+    assert time.perf_counter() - began < 60
 
 
 def test_release_schedule():

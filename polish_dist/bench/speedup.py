@@ -34,7 +34,8 @@ from polish_dist.metrics import Display, read_metrics
 
 FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "iteration_s",
           "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "segment_slowdown",
-          "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores", "machine_cpu_cores"]
+          "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores",
+          "machine_cpu_cores"]
 
 
 @dataclass
@@ -186,7 +187,9 @@ def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
     plain processes at once (no Ray); alone / mean time when together. 1.0 means the cores are
     really independent; a shared VM's vCPUs often are not."""
     import multiprocessing as mp
+    import queue
 
+    from polish_dist.errors import PolishError
     from polish_dist.search.settings import SearchSettings
 
     ctx = mp.get_context("spawn")  # no fork of a process that holds Ray's threads
@@ -198,9 +201,21 @@ def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
                                                          barrier, results)) for _ in range(n)]
         for proc in procs:
             proc.start()
-        times = [results.get(timeout=600) for _ in procs]
-        for proc in procs:
-            proc.join(timeout=60)
+        times, deadline = [], time.monotonic() + 600
+        try:
+            while len(times) < n:
+                try:
+                    times.append(results.get(timeout=1.0))
+                except queue.Empty:
+                    failed = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                    if failed or time.monotonic() > deadline:
+                        raise PolishError(f"machine check on {env_id}: a search process "
+                                          f"{'exited with ' + str(failed) if failed else 'hung'}")
+        finally:
+            for proc in procs:
+                proc.join(timeout=5)
+                if proc.is_alive():
+                    proc.kill()
         return times
 
     alone = together(1)[0]
