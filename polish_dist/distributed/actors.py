@@ -132,6 +132,7 @@ class LearnerActor:
         else:
             policy = initial_policy(config, env)
         self.learner = Learner(config, policy)
+        self._prefetched: dict[str, object] = {}  # data ref id -> segment, until training
 
     def pid(self) -> int:
         return os.getpid()
@@ -143,10 +144,30 @@ class LearnerActor:
     def publish(self) -> PolicyWeights:
         return self.learner.publish()
 
+    def prefetch(self, data_refs: list) -> None:
+        """Called as segments finish, so their data travels to the learner while the search
+        goes on rather than all at once after it. A ref that can't be fetched is left to
+        ``train``, which fetches it again and reports the error there."""
+        timeout = self.config.run.call_timeout_s
+        try:
+            self._prefetched.update(zip((r.hex() for r in data_refs),
+                                        ray.get(data_refs, timeout=timeout)))
+        except ray.exceptions.RayError:
+            for ref in data_refs:  # keep what can be had
+                try:
+                    self._prefetched[ref.hex()] = ray.get(ref, timeout=timeout)
+                except ray.exceptions.RayError:
+                    pass
+
     def train(self, data_refs: list, iteration: int) -> dict:
         began = time.perf_counter()
-        # Straight from the MCTS workers' object stores.
-        segments = ray.get(data_refs, timeout=self.config.run.call_timeout_s)
+        # What wasn't prefetched (a restarted learner has nothing) comes straight from the
+        # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
+        missing = [r for r in data_refs if r.hex() not in self._prefetched]
+        fetched_now = dict(zip((r.hex() for r in missing),
+                               ray.get(missing, timeout=self.config.run.call_timeout_s)))
+        segments = [self._prefetched.get(r.hex(), fetched_now.get(r.hex())) for r in data_refs]
+        self._prefetched.clear()
         fetched = time.perf_counter()
         stats = self.learner.train(segments, iteration)
         stats["fetch_s"] = fetched - began

@@ -307,6 +307,7 @@ class Driver:
             rollout_done_at = time.perf_counter()
         self._emit("on_rollouts_submitted", it)
         search_began = time.perf_counter()
+        to_prefetch, flushed_at = [], search_began
         while streams or sched.pending:
             wait_on = list(streams) + sched.refs()
             if not wait_on:  # everything queued is backing off while a worker restarts
@@ -347,7 +348,14 @@ class Driver:
                         if len(trajectories) == n:
                             rollout_done_at = time.perf_counter()
                 else:
-                    sched.handle_ready([ref])
+                    to_prefetch += [o.data_ref for o in sched.handle_ready([ref])]
+            # the finished segments' data moves to the learner now, behind the search, in
+            # batches (at t = 1 there are thousands of segments: one call each would cost more
+            # than it hides)
+            if to_prefetch and (len(to_prefetch) >= 32 or not sched.pending
+                                or time.perf_counter() - flushed_at > 0.05):
+                self.learner.prefetch.remote(to_prefetch)
+                to_prefetch, flushed_at = [], time.perf_counter()
             sched.tick()
             self._emit("on_search_progress", it, len(sched.done), len(sched.expected))
             self.display.status(f"iter {it}/{c.algo.iterations}  rollouts {len(trajectories)}/{n}"
@@ -456,9 +464,12 @@ class Driver:
         ideal = release_schedule(releases, [s["seconds"] for s in summaries], len(self.workers))
         # Ray's share: what the rollout + search phase took beyond the best schedule of the
         # measured compute (dispatch, transfers, waiting on results and stragglers), plus the
-        # learner's fetch of the data and the broadcast of the new weights.
+        # hand-off of the data to the learner and the broadcast of the new weights.
         phase_s = tm["search_done"] - tm["began"]
-        ray_overhead = max(0.0, phase_s - ideal) + stats.get("fetch_s", 0.0) + broadcast_s
+        # (the training call's wall-clock beyond the learner's compute: the round trip, the
+        # fetch of data not yet prefetched, and any wait for the prefetches still queued)
+        handoff_s = max(0.0, train_s - stats.get("compute_s", train_s))
+        ray_overhead = max(0.0, phase_s - ideal) + handoff_s + broadcast_s
         env_steps_search = int(sum(s["env_steps"] for s in summaries))
         env_steps_rollout = int(sum(tr["length"] for tr in trajectories.values()))
         prev = self.history[-1] if self.history else {}
