@@ -160,18 +160,19 @@ class LearnerActor:
                     pass
 
     def train(self, data_refs: list, iteration: int) -> dict:
-        began = time.perf_counter()
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
-        missing = [r for r in data_refs if r.hex() not in self._prefetched]
-        fetched_now = dict(zip((r.hex() for r in missing),
-                               ray.get(missing, timeout=self.config.run.call_timeout_s)))
-        segments = [self._prefetched.get(r.hex(), fetched_now.get(r.hex())) for r in data_refs]
-        self._prefetched.clear()
-        fetched = time.perf_counter()
+        try:
+            missing = [r for r in data_refs if r.hex() not in self._prefetched]
+            self._prefetched.update(zip((r.hex() for r in missing),
+                                        ray.get(missing, timeout=self.config.run.call_timeout_s)))
+            segments = [self._prefetched[r.hex()] for r in data_refs]
+        finally:
+            self._prefetched.clear()
+        began = time.perf_counter()
         stats = self.learner.train(segments, iteration)
-        stats["fetch_s"] = fetched - began
-        stats["compute_s"] = time.perf_counter() - fetched
+        # the driver counts the rest of the call's wall-clock as the hand-off
+        stats["compute_s"] = time.perf_counter() - began
         return stats
 
     def state_files(self) -> dict:
