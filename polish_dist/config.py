@@ -51,6 +51,10 @@ class EvalConfig:
     episodes: int = 5
     every: int = 1  # evaluate every this many iterations (and after the last)
     deterministic: bool = True  # evaluate the mean action, as SB3's evaluate_policy does
+    # Episode e starts from reset(seed + e) in every evaluation of every run, seed and method,
+    # so evaluations differ only by the policy (a deterministic evaluation is brittle: changing
+    # the start states alone moves it by hundreds on Hopper).
+    seed: int = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,11 @@ def _check_type(key: str, value, hint):
     elif hint is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str):  # YAML 1.1 reads 1e-4 and 1.0e9 (no dot or sign) as text
+            try:
+                return float(value)
+            except ValueError:
+                pass
     elif hint is str:
         if isinstance(value, str):
             return value
@@ -245,6 +254,7 @@ def validate(c: Config) -> None:
          "algo.aggregate_window", c.algo.aggregate_window, "must be >= 1 or null")
     need(c.eval.episodes >= 0, "eval.episodes", c.eval.episodes, "must be >= 0")
     need(c.eval.every >= 1, "eval.every", c.eval.every, "must be >= 1")
+    need(c.eval.seed >= 0, "eval.seed", c.eval.seed, "must be >= 0")
     need(c.run.workers >= 1, "run.workers", c.run.workers, "must be >= 1")
     need(c.run.rollout_workers >= 1, "run.rollout_workers", c.run.rollout_workers, "must be >= 1")
     need(c.run.seed >= 0, "run.seed", c.run.seed, "must be >= 0")

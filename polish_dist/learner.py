@@ -14,7 +14,7 @@ import torch
 from polish_dist.config import Config
 from polish_dist.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import CheckpointError
-from polish_dist.learning.dataset import Dataset
+from polish_dist.learning.dataset import Dataset, RolloutData
 from polish_dist.learning.trainer import Trainer
 from polish_dist.policy import Policy, PolicyWeights, vecnormalize_path
 from polish_dist.seeds import derive_seed
@@ -47,10 +47,14 @@ class Learner:
     def publish(self) -> PolicyWeights:
         return self.policy.publish(self.version)
 
-    def train(self, segments, iteration: int) -> dict:
-        """Train on the iteration's segments (already ordered by key); returns the loss stats."""
+    def train(self, segments, iteration: int, trajectories=None) -> dict:
+        """Train on the iteration's segments (already ordered by key) and, where the settings use
+        them, its rollouts (ordered by trajectory index); returns the loss stats."""
         c = self.config
-        new = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda)
+        space = self.policy.action_space
+        new = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
+                                    c.train.target_spec(), space.low.astype(np.float64),
+                                    space.high.astype(np.float64))
         if c.algo.aggregate:
             self.datasets.append((iteration, new))
             if c.algo.aggregate_window is not None:
@@ -60,8 +64,15 @@ class Learner:
                 data = data.concat(d)
         else:
             data = new
-        stats = self.trainer.train(data)
-        stats.update(dataset_size=len(data), new_rows=len(new))
+        current = np.arange(len(data)) >= len(data) - len(new)  # the rows this policy searched
+        rollouts = None
+        if trajectories and (c.train.ppo_coef > 0 or c.train.value_data != "search"):
+            rollouts = RolloutData.from_trajectories(trajectories, self.policy.reward_scale,
+                                                     c.search.discount, c.train.gae_lambda)
+        lr = self.trainer.set_progress(iteration, c.algo.iterations)
+        stats = self.trainer.train(data, rollouts, current)
+        stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
+                     rollout_rows=len(rollouts) if rollouts is not None else 0)
         self.version = iteration
         return stats
 

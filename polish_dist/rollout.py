@@ -14,13 +14,20 @@ from polish_dist.numpy_policy import NumpyPolicy
 
 @dataclass
 class Trajectory:
-    """One episode of the policy: its return and the start states every t steps."""
+    """One episode of the policy: its return, the start states every t steps, and what the
+    learner can train on beside the search data (the value function where the policy goes,
+    PPO in the hybrid)."""
 
     starts: list[Snapshot]  # s_0, s_t, ..., s_kt (k = ceil(T/t) - 1, T the actual length)
-    rewards: np.ndarray
+    rewards: np.ndarray  # raw env rewards
     terminated: bool
     seconds: float = 0.0
     start_times: list[float] = field(default_factory=list)  # when each start was reached
+    obs: np.ndarray | None = None  # (T, obs_dim) raw observations
+    actions: np.ndarray | None = None  # (T, act_dim) the sampled actions (before clipping)
+    log_probs: np.ndarray | None = None  # (T,) their log-density under the policy
+    values: np.ndarray | None = None  # (T,) the network's V, in value units
+    last_value: float = 0.0  # V of the state after the last step (0 when terminated)
 
     @property
     def length(self) -> int:
@@ -43,6 +50,7 @@ def iter_rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
     rng = np.random.default_rng(seed)
     obs = env.reset(seed=seed)
     starts, rewards, times = [], [], []
+    observations, actions, log_probs, values = [], [], [], []
     terminated = False
     for i in range(env.max_episode_steps):
         if i % t == 0:
@@ -52,13 +60,20 @@ def iter_rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
             yield len(starts) - 1, snap
         mean = policy.mean(obs)
         action = mean if deterministic else policy.sample(mean, 1, rng)[0]
+        observations.append(obs)
+        actions.append(action)
+        log_probs.append(float(policy.log_prob(action, mean)))
+        values.append(float(policy.value(obs)))
         r = env.step(action)
         rewards.append(r.reward)
         obs = r.obs
         if r.terminated or r.truncated:
             terminated = r.terminated
             break
-    return Trajectory(starts, np.asarray(rewards), terminated, time.perf_counter() - began, times)
+    last_value = 0.0 if terminated else float(policy.value(obs))
+    return Trajectory(starts, np.asarray(rewards), terminated, time.perf_counter() - began, times,
+                      np.asarray(observations), np.asarray(actions), np.asarray(log_probs),
+                      np.asarray(values), last_value)
 
 
 def rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,

@@ -40,6 +40,9 @@ class SegmentResult:
     obs: np.ndarray  # (n, obs_dim) root observation at each step
     actions: np.ndarray  # (n, K, act_dim) the searched actions at each root
     visits: np.ndarray  # (n, K) simulations through each action (the expansion visit not counted)
+    q: np.ndarray  # (n, K) the search's mean return through each action, in value units
+    policy_mean: np.ndarray  # (n, act_dim) the policy's mean action at each root, at search time
+    policy_std: np.ndarray  # (act_dim,) the policy's std at search time
     target_mean: np.ndarray  # (n, act_dim) Gaussian fitted with weights (N+1)/sum(N+1)
     target_std: np.ndarray  # (n, act_dim)
     root_value: np.ndarray  # (n,) the search's value of each root (visit-weighted Q)
@@ -128,8 +131,8 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
     rng = np.random.default_rng(seed)
     tree = MCTS(env, policy, settings, rng)
     tree.set_root(start)
-    rows = {k: [] for k in ("obs", "actions", "visits", "mean", "std", "root_value", "value",
-                            "taken", "rewards")}
+    rows = {k: [] for k in ("obs", "actions", "visits", "q", "policy_mean", "mean", "std",
+                            "root_value", "value", "taken", "rewards")}
     kls = []
     terminated = False
     last_value = 0.0
@@ -141,13 +144,16 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
         rows["obs"].append(root.obs)
         rows["actions"].append(root.actions)
         rows["visits"].append(root.n - 1.0)
+        rows["q"].append(root.q.copy())
+        policy_mean = policy.mean(root.obs)
+        rows["policy_mean"].append(policy_mean)
         rows["mean"].append(mean_t)
         rows["std"].append(std_t)
         rows["root_value"].append(root.w.sum() / root.n.sum())
         rows["value"].append(root.value)
         rows["taken"].append(root.actions[k])
         rows["rewards"].append(root.children.rewards[k])
-        kls.append(float(gaussian_kl(policy.mean(root.obs), policy.std, mean_t, std_t)))
+        kls.append(float(gaussian_kl(policy_mean, policy.std, mean_t, std_t)))
         child = tree.advance(k)
         if child.terminated:
             terminated, last_value = True, 0.0
@@ -166,6 +172,9 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
         obs=np.asarray(rows["obs"]),
         actions=np.asarray(rows["actions"]),
         visits=np.asarray(rows["visits"]),
+        q=np.asarray(rows["q"]),
+        policy_mean=np.asarray(rows["policy_mean"]),
+        policy_std=policy.std.copy(),
         target_mean=np.asarray(rows["mean"]),
         target_std=np.asarray(rows["std"]),
         root_value=np.asarray(rows["root_value"]),

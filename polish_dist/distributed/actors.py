@@ -14,6 +14,7 @@ worker process); only the learner does.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -91,6 +92,14 @@ class MCTSWorker(_EnvWorker):
         return summary, result
 
 
+def rollout_summary(traj) -> dict:
+    """What the driver keeps of a rollout: its numbers, and the trajectory without its start
+    states (the learner's value and PPO rows)."""
+    return {"return": traj.episode_return, "length": traj.length,
+            "terminated": traj.terminated, "seconds": traj.seconds,
+            "start_times": traj.start_times, "data": dataclasses.replace(traj, starts=[])}
+
+
 @ray.remote
 class RolloutWorker(_EnvWorker):
     def rollout_stream(self, weights: PolicyWeights, t: int, seed: int):
@@ -102,16 +111,14 @@ class RolloutWorker(_EnvWorker):
                 index, snap = next(gen)
             except StopIteration as stop:
                 traj = stop.value
-                yield ("done", {"return": traj.episode_return, "length": traj.length,
-                                "terminated": traj.terminated, "seconds": traj.seconds,
-                                "start_times": traj.start_times})
+                yield ("done", rollout_summary(traj))
                 return
             yield ("start", index, snap)
 
     def rollout(self, weights: PolicyWeights, t: int, seed: int):
-        """The whole rollout at once (the non-pipelined driver)."""
+        """The whole rollout at once (the non-pipelined driver): (start states, summary)."""
         traj = rollout(self.env, self.policies.get(weights), t, seed)
-        return traj
+        return traj.starts, rollout_summary(traj)
 
     def evaluate(self, weights: PolicyWeights, episodes: int, seed: int, deterministic: bool):
         return evaluate(self.env, self.policies.get(weights), episodes, seed, deterministic)
@@ -159,7 +166,7 @@ class LearnerActor:
                 except ray.exceptions.RayError:
                     pass
 
-    def train(self, data_refs: list, iteration: int) -> dict:
+    def train(self, data_refs: list, iteration: int, trajectories=None) -> dict:
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
         try:
@@ -170,7 +177,7 @@ class LearnerActor:
         finally:
             self._prefetched.clear()
         began = time.perf_counter()
-        stats = self.learner.train(segments, iteration)
+        stats = self.learner.train(segments, iteration, trajectories)
         # the driver counts the rest of the call's wall-clock as the hand-off
         stats["compute_s"] = time.perf_counter() - began
         return stats

@@ -33,7 +33,9 @@ def connect(address: str | None, num_cpus: int | None = None,
         return False
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address is None:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), namespace=namespace,
+        # address="local": always a new instance of our own, whatever a stale
+        # /tmp/ray/ray_current_cluster from an earlier `ray start` says.
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), namespace=namespace,
                  include_dashboard=False, log_to_driver=True, configure_logging=False)
         return True
     target = address.removeprefix("ray://")

@@ -299,10 +299,9 @@ class Driver:
         else:
             refs = [self.rollout_workers[j % len(self.rollout_workers)].rollout.remote(
                 self.weights_ref, t, rollout_seeds[j]) for j in range(n)]
-            for j, traj in enumerate(self._get(refs)):
-                trajectories[j] = {"return": traj.episode_return, "length": traj.length,
-                                   "seconds": traj.seconds}
-                for index, snap in enumerate(traj.starts):
+            for j, (starts, summary) in enumerate(self._get(refs)):
+                trajectories[j] = summary
+                for index, snap in enumerate(starts):
                     add_start(j, index, snap)
             rollout_done_at = time.perf_counter()
         self._emit("on_rollouts_submitted", it)
@@ -370,7 +369,10 @@ class Driver:
                             force=True)
         train_began = time.perf_counter()
         self._emit("on_train_start", it)
-        stats = self._train([o.data_ref for o in outcomes], it)
+        rollout_data = None
+        if c.train.ppo_coef > 0 or c.train.value_data != "search":
+            rollout_data = [trajectories[j]["data"] for j in sorted(trajectories)]
+        stats = self._train([o.data_ref for o in outcomes], it, rollout_data)
         train_done = time.perf_counter()
         self.weights_ref = self.learner.publish.remote()
         ray.wait([self.weights_ref], timeout=c.run.call_timeout_s)
@@ -389,11 +391,11 @@ class Driver:
             "search_done": search_done, "train_began": train_began, "train_done": train_done,
             "broadcast_done": broadcast_done, "eval_done": eval_done})
 
-    def _train(self, data_refs: list, it: int) -> dict:
+    def _train(self, data_refs: list, it: int, rollout_data=None) -> dict:
         import ray
 
         try:
-            return self._get(self.learner.train.remote(data_refs, it),
+            return self._get(self.learner.train.remote(data_refs, it, rollout_data),
                              where=f"training in iteration {it}")
         except ray.exceptions.RayActorError:
             # The learner died: it restarts (max_restarts); restore it from the last checkpoint
@@ -406,7 +408,7 @@ class Driver:
                 files, _ = checkpoint_state(ckpt)
                 self._get(self.learner.restore.remote(files))
             # (with no checkpoint yet, the restarted actor is the initial state already)
-            return self._get(self.learner.train.remote(data_refs, it),
+            return self._get(self.learner.train.remote(data_refs, it, rollout_data),
                              where=f"training in iteration {it}")
 
     def _until_alive(self, actor) -> None:
@@ -431,7 +433,7 @@ class Driver:
         episodes = c.eval.episodes
         if episodes == 0:
             return float("nan"), float("nan")
-        seed = derive_seed(c.run.seed, "eval", it)
+        seed = c.eval.seed
         chunks = np.array_split(np.arange(episodes), len(self.rollout_workers))
         refs = [w.evaluate.remote(self.weights_ref, len(chunk), seed + int(chunk[0]),
                                   c.eval.deterministic)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 from polish_dist.envs.fast_step import fast_model_for
 from polish_dist.errors import EnvError, NumericalError
@@ -88,7 +89,7 @@ class SnapshotEnv:
         self.env_kwargs = dict(env_kwargs or {})
         self._gym = make_gym_env(env_id, self.env_kwargs)
         self.unwrapped = self._gym.unwrapped
-        if not isinstance(self.unwrapped, gym.envs.mujoco.MujocoEnv):
+        if not isinstance(self.unwrapped, MujocoEnv):
             raise EnvError(
                 f"environment {env_id!r} is not a MuJoCo env: POLISH's search needs an exact "
                 "snapshot/restore of the simulator state, which polish-dist provides for MuJoCo"

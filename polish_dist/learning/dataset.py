@@ -1,4 +1,6 @@
-"""The learner's dataset: search segments flattened into training rows, with GAE value targets."""
+"""The learner's data: search segments flattened into training rows (the target each root's
+search evidence gives, GAE value targets along the search trajectory), and the policy's own
+rollouts as rows for the value function and PPO."""
 
 from __future__ import annotations
 
@@ -6,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-FIELDS = ("obs", "target_mean", "target_std", "old_value", "value_target")
+FIELDS = ("obs", "target_mean", "target_std", "old_value", "value_target", "search_mean",
+          "search_std")
 
 
 def gae_targets(rewards, values, last_value, discount: float, lam: float) -> np.ndarray:
@@ -30,24 +33,39 @@ class Dataset:
     target_std: np.ndarray
     old_value: np.ndarray  # network value at search time (for the value clip)
     value_target: np.ndarray
+    # The searching policy's mean and std at each row: the trainer applies a target to the
+    # policy being trained as a displacement (target_mean - search_mean, target_std /
+    # search_std), so a target equal to the policy gives exactly zero gradient (no
+    # float64/float32 round-off for Adam to amplify into a drift).
+    search_mean: np.ndarray
+    search_std: np.ndarray
 
     def __len__(self) -> int:
         return len(self.obs)
 
     @classmethod
-    def empty(cls, obs_dim: int, act_dim: int) -> "Dataset":
-        return cls(np.zeros((0, obs_dim)), np.zeros((0, act_dim)), np.zeros((0, act_dim)),
-                   np.zeros(0), np.zeros(0))
+    def from_segments(cls, segments, discount: float, gae_lambda: float, target=None,
+                      low=None, high=None) -> "Dataset":
+        """Rows in the order of ``segments`` (the caller orders them by key, not by arrival).
 
-    @classmethod
-    def from_segments(cls, segments, discount: float, gae_lambda: float) -> "Dataset":
-        """Rows in the order of ``segments`` (the caller orders them by key, not by arrival)."""
+        ``target``: a ``TargetSpec`` computing each root's target from the search's evidence
+        (``low``/``high``: the action bounds); None keeps the paper's fitted target as
+        ``run_segment`` computed it."""
+        from polish_dist.learning.targets import search_target
+
         parts = {f: [] for f in FIELDS}
         for seg in segments:
             scaled = seg.rewards * seg.reward_scale
             parts["obs"].append(seg.obs)
-            parts["target_mean"].append(seg.target_mean)
-            parts["target_std"].append(seg.target_std)
+            if target is None:
+                mean, std = seg.target_mean, seg.target_std
+            else:
+                mean, std, _ = search_target(target, seg.actions, seg.visits, seg.q,
+                                             seg.policy_mean, seg.policy_std, low, high)
+            parts["target_mean"].append(mean)
+            parts["target_std"].append(std)
+            parts["search_mean"].append(seg.policy_mean)
+            parts["search_std"].append(np.broadcast_to(seg.policy_std, seg.policy_mean.shape))
             parts["old_value"].append(seg.value)
             parts["value_target"].append(
                 gae_targets(scaled, seg.value, seg.last_value, discount, gae_lambda))
@@ -63,4 +81,45 @@ class Dataset:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Dataset":
+        d = dict(d)
+        d.setdefault("search_mean", d["target_mean"])  # checkpoints written before the fields
+        d.setdefault("search_std", d["target_std"])
         return cls(**{f: np.asarray(d[f]) for f in FIELDS})
+
+
+ROLLOUT_FIELDS = ("obs", "actions", "old_log_prob", "advantage", "old_value", "value_target")
+
+
+@dataclass
+class RolloutData:
+    """The policy's own rollouts (sampled actions) as rows: GAE advantages and value targets."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    old_log_prob: np.ndarray
+    advantage: np.ndarray
+    old_value: np.ndarray
+    value_target: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @classmethod
+    def from_trajectories(cls, trajectories, reward_scale: float, discount: float,
+                          gae_lambda: float) -> "RolloutData":
+        parts = {f: [] for f in ROLLOUT_FIELDS}
+        for tr in trajectories:
+            target = gae_targets(tr.rewards * reward_scale, tr.values, tr.last_value, discount,
+                                 gae_lambda)
+            parts["obs"].append(tr.obs)
+            parts["actions"].append(tr.actions)
+            parts["old_log_prob"].append(tr.log_probs)
+            parts["advantage"].append(target - tr.values)
+            parts["old_value"].append(tr.values)
+            parts["value_target"].append(target)
+        if not trajectories:
+            raise ValueError("no trajectories to build rollout data from")
+        return cls(**{f: np.concatenate(v) for f, v in parts.items()})
+
+    def to_dict(self) -> dict:
+        return {f: getattr(self, f) for f in ROLLOUT_FIELDS}

@@ -18,6 +18,27 @@ class TrainSettings:
     value_coef: float = 0.5
     value_clip: float | None = 0.2  # PPO2-style clip of the value update; None: no clip
     gae_lambda: float = 0.95
+    # The target the policy imitates at each searched root (learning/targets.py): weights over
+    # the K searched actions from their visit counts (the paper's) or their Q values, and the
+    # Gaussian's form: the weighted fit of the actions (the paper's) or the policy shifted by
+    # what the weights prefer.
+    target: str = "q"
+    target_form: str = "shift"
+    target_temperature: float = 1.0  # q weights: softmax(A / (temperature * std of root Q))
+    target_clip: bool = True  # compare the searched actions as the env receives them (clipped)
+    target_std: str = "fit"  # the target's std: from the weights, or the policy's own
+    min_target_std: float = 1e-3
+    # Trust region: kl_coef * KL(pi_old || pi), pi_old the policy before this iteration's
+    # training, on the searched states. 0 turns it off.
+    kl_coef: float = 0.0
+    lr_schedule: str = "constant"  # or "linear": decays to 0 over algo.iterations
+    # What the value network learns from: GAE returns along the search's trajectories
+    # ("search"), along the policy's own rollouts ("rollouts", where the policy goes), or both.
+    value_data: str = "search"
+    # The authors' hybrid: PPO's clipped surrogate on the policy's own rollouts beside the
+    # search target, with this weight (0: POLISH alone).
+    ppo_coef: float = 0.0
+    ppo_clip: float = 0.2
     # What to do with a non-finite loss or gradient: "stop" the run, or "skip" the minibatch.
     on_nonfinite: str = "stop"
 
@@ -35,6 +56,24 @@ class TrainSettings:
         need(self.value_clip is None or self.value_clip > 0, "value_clip", "must be > 0 or null")
         need(0 <= self.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
         need(self.on_nonfinite in ("stop", "skip"), "on_nonfinite", "must be 'stop' or 'skip'")
+        need(self.target in ("visits", "q"), "target", "must be 'visits' or 'q'")
+        need(self.target_form in ("fit", "shift"), "target_form", "must be 'fit' or 'shift'")
+        need(self.target_temperature > 0, "target_temperature", "must be > 0")
+        need(self.target_std in ("fit", "policy"), "target_std", "must be 'fit' or 'policy'")
+        need(self.min_target_std > 0, "min_target_std", "must be > 0")
+        need(self.kl_coef >= 0, "kl_coef", "must be >= 0")
+        need(self.lr_schedule in ("constant", "linear"), "lr_schedule",
+             "must be 'constant' or 'linear'")
+        need(self.value_data in ("search", "rollouts", "both"), "value_data",
+             "must be 'search', 'rollouts' or 'both'")
+        need(self.ppo_coef >= 0, "ppo_coef", "must be >= 0")
+        need(self.ppo_clip > 0, "ppo_clip", "must be > 0")
+
+    def target_spec(self):
+        from polish_dist.learning.targets import TargetSpec
+
+        return TargetSpec(self.target, self.target_form, self.target_temperature,
+                          self.target_clip, self.target_std, self.min_target_std)
 
     def to_dict(self) -> dict:
         return asdict(self)

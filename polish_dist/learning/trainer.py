@@ -1,14 +1,16 @@
-"""The training step: minibatch Adam on KL(pi || pi_MCTS) + H(pi) plus the clipped value loss."""
+"""The training step: minibatch Adam on KL(pi || target) + entropy_coef * H(pi) (+ a trust
+region KL(pi_old || pi), + PPO on the policy's own rollouts) plus the clipped value loss."""
 
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import torch
 
 from polish_dist.errors import NumericalError
-from polish_dist.learning.dataset import Dataset
+from polish_dist.learning.dataset import Dataset, RolloutData
 from polish_dist.learning.losses import clipped_value_loss, gaussian_entropy, gaussian_kl
 from polish_dist.learning.settings import TrainSettings
 from polish_dist.policy import Policy
@@ -24,6 +26,15 @@ class Trainer:
                                           eps=settings.adam_eps)
         self.rng = np.random.default_rng(seed)
 
+    def set_progress(self, iteration: int, iterations: int) -> float:
+        """The learning rate for ``iteration`` of ``iterations`` (1-based) under the schedule."""
+        lr = self.s.learning_rate
+        if self.s.lr_schedule == "linear":
+            lr *= max(0.0, 1.0 - (iteration - 1) / max(iterations, 1))
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
+
     def _forward(self, obs: torch.Tensor):
         p = self.policy.torch
         features = p.extract_features(obs)
@@ -35,60 +46,132 @@ class Trainer:
             latent_vf = p.mlp_extractor.forward_critic(vf_f)
         return p.action_net(latent_pi), p.log_std, p.value_net(latent_vf).squeeze(-1)
 
-    def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def losses(self, batch: dict[str, torch.Tensor],
+               rollout: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        s = self.s
         mean, log_std, value = self._forward(batch["obs"])
         kl = gaussian_kl(mean, log_std, batch["target_mean"], batch["target_std"]).mean()
         entropy = gaussian_entropy(log_std).mean()
-        value_loss = clipped_value_loss(value, batch["old_value"], batch["value_target"],
-                                        self.s.value_clip)
-        policy_loss = kl + self.s.entropy_coef * entropy
-        return {"loss": policy_loss + self.s.value_coef * value_loss, "policy_loss": policy_loss,
-                "kl": kl, "entropy": entropy, "value_loss": value_loss}
+        policy_loss = kl + s.entropy_coef * entropy
+        out = {"kl": kl, "entropy": entropy}
+        if s.kl_coef > 0 and "old_mean" in batch:
+            # KL(pi_old || pi): the trust region around the policy the search used.
+            trust = gaussian_kl(batch["old_mean"], batch["old_log_std"], mean,
+                                torch.exp(log_std).expand_as(mean)).mean()
+            policy_loss = policy_loss + s.kl_coef * trust
+            out["kl_old"] = trust
+        values, old, targets = [], [], []
+        if s.value_data in ("search", "both") or rollout is None:
+            values.append(value), old.append(batch["old_value"])
+            targets.append(batch["value_target"])
+        loss = policy_loss
+        if rollout is not None:
+            r_mean, r_log_std, r_value = self._forward(rollout["obs"])
+            if s.value_data in ("rollouts", "both"):
+                values.append(r_value), old.append(rollout["old_value"])
+                targets.append(rollout["value_target"])
+            if s.ppo_coef > 0:
+                z = (rollout["actions"] - r_mean) / torch.exp(r_log_std)
+                logp = (-0.5 * z**2 - r_log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+                ratio = torch.exp(logp - rollout["old_log_prob"])
+                adv = rollout["advantage"]
+                if len(adv) > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                surrogate = torch.min(ratio * adv,
+                                      torch.clamp(ratio, 1 - s.ppo_clip, 1 + s.ppo_clip) * adv)
+                ppo_loss = -surrogate.mean()
+                loss = loss + s.ppo_coef * ppo_loss
+                out["ppo_loss"] = ppo_loss
+        value_loss = clipped_value_loss(torch.cat(values), torch.cat(old), torch.cat(targets),
+                                        s.value_clip)
+        loss = loss + s.value_coef * value_loss
+        out.update(loss=loss, policy_loss=policy_loss, value_loss=value_loss)
+        return out
 
     def tensors(self, data: Dataset) -> dict[str, torch.Tensor]:
-        obs = data.obs
-        if self.policy.obs_norm is not None:
-            obs = self.policy.obs_norm(obs)
-        arrays = {"obs": obs, "target_mean": data.target_mean, "target_std": data.target_std,
-                  "old_value": data.old_value, "value_target": data.value_target}
+        arrays = {"obs": self._normalised(data.obs), "target_mean": data.target_mean,
+                  "target_std": data.target_std, "old_value": data.old_value,
+                  "value_target": data.value_target, "search_mean": data.search_mean,
+                  "search_std": data.search_std}
+        return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
+
+    def _normalised(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.obs_norm(obs) if self.policy.obs_norm is not None else obs
+
+    def rollout_tensors(self, data: RolloutData) -> dict[str, torch.Tensor]:
+        arrays = data.to_dict()
+        arrays["obs"] = self._normalised(data.obs)
         return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
 
     def evaluate(self, data: Dataset) -> dict[str, float]:
         with torch.no_grad():
             return {k: float(v) for k, v in self.losses(self.tensors(data)).items()}
 
-    def train(self, data: Dataset) -> dict[str, float]:
-        """``epochs`` passes of shuffled minibatches; returns mean losses and the update count."""
+    def train(self, data: Dataset, rollouts: RolloutData | None = None,
+              current: np.ndarray | None = None) -> dict[str, float]:
+        """``epochs`` passes of shuffled minibatches; returns mean losses and the update count.
+
+        ``rollouts``: the policy's own rollouts, for the value function and PPO (as the settings
+        say); split into as many minibatches per epoch as the search data. ``current``: which
+        rows the policy being trained searched (default: all); their targets are applied as
+        displacements from its own mean, older rows' (aggregation) as they are."""
         if len(data) == 0:
             raise ValueError("empty dataset")
+        s = self.s
         tensors = self.tensors(data)
-        if self.s.on_nonfinite == "stop":  # (skip mode skips the minibatches they poison)
-            for name, t in tensors.items():
+        use_rollouts = rollouts is not None and len(rollouts) > 0 and (
+            s.ppo_coef > 0 or s.value_data != "search")
+        r_tensors = self.rollout_tensors(rollouts) if use_rollouts else None
+        if s.on_nonfinite == "stop":  # (skip mode skips the minibatches they poison)
+            for name, t in {**tensors, **(r_tensors or {})}.items():
                 if not torch.isfinite(t).all():
                     raise NumericalError(f"non-finite values in the dataset's {name!r}")
+        with torch.no_grad():  # the pre-iteration policy, for the trust region and the stats
+            old_mean, old_log_std, _ = self._forward(tensors["obs"])
+            tensors["old_mean"] = old_mean
+            tensors["old_log_std"] = old_log_std.detach().clone().expand_as(old_mean)
+            mask = np.ones(len(data), dtype=bool) if current is None else \
+                np.asarray(current, dtype=bool)
+            shift = np.where(mask[:, None], data.target_mean - data.search_mean, 0.0)
+            ratio = np.where(mask[:, None], data.target_std / data.search_std, 1.0)
+            mask = torch.as_tensor(mask)[:, None]
+            tensors["target_mean"] = torch.where(
+                mask, old_mean + torch.as_tensor(shift, dtype=torch.float32),
+                tensors["target_mean"])
+            tensors["target_std"] = torch.where(
+                mask, torch.exp(old_log_std) * torch.as_tensor(ratio, dtype=torch.float32),
+                tensors["target_std"])
+            del tensors["search_mean"], tensors["search_std"]
         n = len(data)
         sums: dict[str, float] = {}
         updates = skipped = 0
         params = list(self.policy.torch.parameters())
-        for _ in range(self.s.epochs):
+        batches = math.ceil(n / s.batch_size)
+        for _ in range(s.epochs):
             order = self.rng.permutation(n)
-            for start in range(0, n, self.s.batch_size):
-                idx = torch.as_tensor(order[start : start + self.s.batch_size])
+            r_chunks = (np.array_split(self.rng.permutation(len(rollouts)), batches)
+                        if use_rollouts else [None] * batches)
+            for b, start in enumerate(range(0, n, s.batch_size)):
+                idx = torch.as_tensor(order[start : start + s.batch_size])
                 batch = {k: v[idx] for k, v in tensors.items()}
-                out = self.losses(batch)
+                r_batch = None
+                if r_chunks[b] is not None and len(r_chunks[b]):
+                    r_idx = torch.as_tensor(r_chunks[b])
+                    r_batch = {k: v[r_idx] for k, v in r_tensors.items()}
+                out = self.losses(batch, r_batch)
                 where = None
                 if not torch.isfinite(out["loss"]):
                     where = "loss"
                 else:
                     self.optimizer.zero_grad(set_to_none=True)
                     out["loss"].backward()
-                    grad_norm = torch.nn.utils.clip_grad_norm_(params, self.s.max_grad_norm)
+                    grad_norm = torch.nn.utils.clip_grad_norm_(params, s.max_grad_norm)
                     if not torch.isfinite(grad_norm):
                         where = "gradients"
                     else:
                         where = self._step_or_roll_back(params)
                 if where is not None:
-                    if self.s.on_nonfinite == "stop":
+                    if s.on_nonfinite == "stop":
                         raise NumericalError(f"non-finite {where} in training (update {updates}, "
                                              "weights left at their last finite values)")
                     skipped += 1
@@ -99,7 +182,24 @@ class Trainer:
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
         stats = {k: v / max(updates, 1) for k, v in sums.items()}
         stats.update(updates=updates, skipped_batches=skipped)
+        stats.update(self._movement(tensors))
         return stats
+
+    def _movement(self, tensors) -> dict[str, float]:
+        """How far this training moved the policy, and how far the targets asked it to move
+        (mean |shift| in units of the old std), on the iteration's searched states."""
+        with torch.no_grad():
+            mean, log_std, _ = self._forward(tensors["obs"])
+            old_mean, old_log_std = tensors["old_mean"], tensors["old_log_std"]
+            old_std = torch.exp(old_log_std)
+            kl_old = gaussian_kl(old_mean, old_log_std, mean, torch.exp(log_std).expand_as(mean))
+            return {
+                "kl_old_final": float(kl_old.mean()),
+                "mean_shift_std": float(((mean - old_mean).abs() / old_std).mean()),
+                "target_shift_std": float(((tensors["target_mean"] - old_mean).abs()
+                                           / old_std).mean()),
+                "policy_std": float(torch.exp(log_std).mean()),
+            }
 
     def _step_or_roll_back(self, params) -> str | None:
         """One optimizer step; if it leaves a non-finite weight, undo it (weights and Adam's

@@ -7,8 +7,11 @@ each child's first visit, n(s,a) = 1 with return r + discount * V(s'), so the pa
 
     UCT(s,a) = Q(s,a) + c * prior(a|s) * sqrt(log n(s) / n(s,a))
 
-is defined from the start (n(s) = sum of n(s,a)). Q is normalised to [0, 1] by the smallest and
-largest Q seen in the tree (MuZero), since MuJoCo rewards are not in [0, 1]. A simulation walks
+is defined from the start (n(s) = sum of n(s,a)). Q is normalised to [0, 1] since MuJoCo rewards
+are not in [0, 1]: by the node's own children's Q (``q_normalization: node``, the default), by
+the Q values seen in the current step's search ("step"), or by every Q the tree has seen ("tree",
+MuZero's; in a long segment those bounds only widen and squeeze every node's Q term, so prior
+and noise steer the search; measured in docs/results.md). A simulation walks
 down by UCT to a child that hasn't been expanded, expands it, and backs its value up the path
 with the discount; terminated children are worth 0 and are never expanded; children at the time
 limit are worth their network value. The root's prior is mixed with Dirichlet noise. The expert
@@ -74,6 +77,7 @@ class MCTS:
         self.rng = rng
         self.q_min = math.inf
         self.q_max = -math.inf
+        self._per_node = settings.q_normalization == "node"
         self.env_steps = 0  # every env step the search takes (all K children of each expansion)
         self.root: Node | None = None
 
@@ -134,9 +138,14 @@ class MCTS:
         # UCT = (Q - q_min) / span + c * prior * sqrt(log n(s)) / sqrt(n(s,a)), with node.u
         # holding c * prior / sqrt(n(s,a)) so the hot loop does few array operations.
         score = node.u * math.sqrt(math.log(node.n_total))
-        span = self.q_max - self.q_min
+        q = node.q
+        if self._per_node:
+            lo, hi = q.min(), q.max()
+        else:
+            lo, hi = self.q_min, self.q_max
+        span = hi - lo
         if span > 0:
-            score += (node.q - self.q_min) * (1.0 / span)
+            score += (q - lo) * (1.0 / span)
         return int(score.argmax())
 
     def simulate(self) -> None:
@@ -174,6 +183,10 @@ class MCTS:
     # ------------------------------------------------------------------ acting
     def search(self) -> None:
         """Expand the root if needed, noise its prior, run the step's simulations."""
+        if self.s.q_normalization == "step":  # bounds from this step's search only
+            self.q_min, self.q_max = math.inf, -math.inf
+            if self.root.expanded:
+                self._update_bounds(self.root.q)
         if not self.root.expanded:
             self.expand(self.root)
         self.add_root_noise()
@@ -182,6 +195,11 @@ class MCTS:
 
     def best_action_index(self) -> int:
         root = self.root
+        if self.s.acting == "q":
+            # The best mean return among the children searched at least half as often as the
+            # most visited one (a single-visit Q is one value-network guess).
+            eligible = root.n >= 0.5 * root.n.max()
+            return int(np.where(eligible, root.q, -np.inf).argmax())
         # Most visits; ties broken by the higher mean return.
         order = np.lexsort((root.q, root.n))
         return int(order[-1])

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass
 from polish_dist.errors import ConfigError
 
 BACKUPS = ("max", "mean")
+Q_NORMALIZATIONS = ("tree", "step", "node")
+ACTING = ("visits", "q")
 
 
 @dataclass(frozen=True)
@@ -20,6 +22,14 @@ class SearchSettings:
     # A node's value when it is expanded: the best ("max", the authors' max_q) or the
     # prior-weighted mean ("mean") of its children's r + discount * V(child).
     backup: str = "max"
+    # Which Q values map a node's Q onto [0, 1] in the UCT rule: every Q the tree has seen
+    # ("tree", MuZero's and our first version's: the bounds only ever widen, so late in a long
+    # segment the Q term of every node is squeezed and prior and noise steer), the Q values
+    # seen during the current step's search ("step"), or the node's own children ("node").
+    q_normalization: str = "node"
+    # The action the expert takes: the most visited ("visits", the paper's; ties broken by Q)
+    # or the highest mean return among the most visited half ("q").
+    acting: str = "visits"
     # Every node's K actions include the policy's own (mean) action, so the search can always
     # fall back on what the policy would have done.
     include_policy_action: bool = True
@@ -46,6 +56,9 @@ class SearchSettings:
         need(0 <= self.dirichlet_weight <= 1, "dirichlet_weight", "must be in [0, 1]")
         need(0 < self.discount <= 1, "discount", "must be in (0, 1]")
         need(self.backup in BACKUPS, "backup", f"must be one of {BACKUPS}")
+        need(self.q_normalization in Q_NORMALIZATIONS, "q_normalization",
+             f"must be one of {Q_NORMALIZATIONS}")
+        need(self.acting in ACTING, "acting", f"must be one of {ACTING}")
         need(self.min_target_std > 0, "min_target_std", "must be > 0")
 
     def to_dict(self) -> dict:
