@@ -17,7 +17,8 @@ def test_torch_kl_and_entropy_match_closed_forms():
     rng = np.random.default_rng(0)
     mp, mq = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
     log_sp, sq = rng.normal(size=3) * 0.3, rng.uniform(0.2, 2, size=(5, 3))
-    ours = gaussian_kl(torch.tensor(mp), torch.tensor(log_sp), torch.tensor(mq), torch.tensor(sq))
+    ours = gaussian_kl(torch.tensor(mp), torch.tensor(log_sp), torch.tensor(mq),
+                       torch.log(torch.tensor(sq)))
     np.testing.assert_allclose(ours.numpy(), numpy_kl(mp, np.exp(log_sp), mq, sq), rtol=1e-10)
     p = torch.distributions.Normal(torch.tensor(mp), torch.exp(torch.tensor(log_sp)))
     q = torch.distributions.Normal(torch.tensor(mq), torch.tensor(sq))

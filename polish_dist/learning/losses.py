@@ -14,11 +14,15 @@ import torch
 _HALF_LOG_2PI_E = 0.5 * math.log(2 * math.pi * math.e)
 
 
-def gaussian_kl(mean_p, log_std_p, mean_q, std_q) -> torch.Tensor:
-    """KL(N(mean_p, e^(2 log_std_p)) || N(mean_q, std_q^2)), summed over the action dims."""
-    var_p = torch.exp(2 * log_std_p)
-    var_q = std_q**2
-    kl = torch.log(std_q) - log_std_p + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5
+def gaussian_kl(mean_p, log_std_p, mean_q, log_std_q) -> torch.Tensor:
+    """KL(N(mean_p, e^(2 log_std_p)) || N(mean_q, e^(2 log_std_q))), summed over the action dims.
+
+    Both stds as logs, so that two equal Gaussians give exactly zero gradient (with
+    ``log(exp(x))`` the round-off is a gradient that Adam would turn into a drift)."""
+    # Written with exp(2 (log_std_p - log_std_q)) rather than var_p / var_q: autograd then gives
+    # exactly -1 + exp(0) = 0 for equal stds.
+    kl = (log_std_q - log_std_p + 0.5 * torch.exp(2 * (log_std_p - log_std_q))
+          + 0.5 * ((mean_p - mean_q) * torch.exp(-log_std_q)) ** 2 - 0.5)
     return kl.sum(-1)
 
 

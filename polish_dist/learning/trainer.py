@@ -50,14 +50,14 @@ class Trainer:
                rollout: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         s = self.s
         mean, log_std, value = self._forward(batch["obs"])
-        kl = gaussian_kl(mean, log_std, batch["target_mean"], batch["target_std"]).mean()
+        kl = gaussian_kl(mean, log_std, batch["target_mean"], batch["target_log_std"]).mean()
         entropy = gaussian_entropy(log_std).mean()
         policy_loss = kl + s.entropy_coef * entropy
         out = {"kl": kl, "entropy": entropy}
         if s.kl_coef > 0 and "old_mean" in batch:
             # KL(pi_old || pi): the trust region around the policy the search used.
             trust = gaussian_kl(batch["old_mean"], batch["old_log_std"], mean,
-                                torch.exp(log_std).expand_as(mean)).mean()
+                                log_std.expand_as(mean)).mean()
             policy_loss = policy_loss + s.kl_coef * trust
             out["kl_old"] = trust
         values, old, targets = [], [], []
@@ -88,12 +88,28 @@ class Trainer:
         out.update(loss=loss, policy_loss=policy_loss, value_loss=value_loss)
         return out
 
-    def tensors(self, data: Dataset) -> dict[str, torch.Tensor]:
-        arrays = {"obs": self._normalised(data.obs), "target_mean": data.target_mean,
-                  "target_std": data.target_std, "old_value": data.old_value,
-                  "value_target": data.value_target, "search_mean": data.search_mean,
-                  "search_std": data.search_std}
-        return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
+    def tensors(self, data: Dataset, current: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        """The rows as tensors, with the pre-iteration policy's outputs (``old_mean``,
+        ``old_log_std``: the trust region's centre) and the targets as the policy will be
+        trained toward them: for the rows it searched itself (``current``, default all) the
+        search's displacement applied to its own mean and log-std, for older rows (aggregation)
+        the targets as they are."""
+        as_tensor = lambda v: torch.as_tensor(np.asarray(v), dtype=torch.float32)  # noqa: E731
+        out = {"obs": as_tensor(self._normalised(data.obs)),
+               "old_value": as_tensor(data.old_value), "value_target": as_tensor(data.value_target)}
+        mask = np.ones(len(data), dtype=bool) if current is None else np.asarray(current, bool)
+        with torch.no_grad():
+            old_mean, old_log_std, _ = self._forward(out["obs"])
+            old_log_std = old_log_std.detach().clone().expand_as(old_mean)
+        rows = torch.as_tensor(mask)[:, None]
+        shift = np.where(mask[:, None], data.target_mean - data.search_mean, 0.0)
+        log_ratio = np.where(mask[:, None], np.log(data.target_std / data.search_std), 0.0)
+        out["target_mean"] = torch.where(rows, old_mean + as_tensor(shift),
+                                         as_tensor(data.target_mean))
+        out["target_log_std"] = torch.where(rows, old_log_std + as_tensor(log_ratio),
+                                            as_tensor(np.log(data.target_std)))
+        out["old_mean"], out["old_log_std"] = old_mean, old_log_std
+        return out
 
     def _normalised(self, obs: np.ndarray) -> np.ndarray:
         return self.policy.obs_norm(obs) if self.policy.obs_norm is not None else obs
@@ -104,8 +120,11 @@ class Trainer:
         return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
 
     def evaluate(self, data: Dataset) -> dict[str, float]:
+        """The losses against the targets as the search computed them (absolute, so that a
+        policy trained toward them shows its distance shrinking)."""
         with torch.no_grad():
-            return {k: float(v) for k, v in self.losses(self.tensors(data)).items()}
+            tensors = self.tensors(data, current=np.zeros(len(data), dtype=bool))
+            return {k: float(v) for k, v in self.losses(tensors).items()}
 
     def train(self, data: Dataset, rollouts: RolloutData | None = None,
               current: np.ndarray | None = None) -> dict[str, float]:
@@ -113,35 +132,22 @@ class Trainer:
 
         ``rollouts``: the policy's own rollouts, for the value function and PPO (as the settings
         say); split into as many minibatches per epoch as the search data. ``current``: which
-        rows the policy being trained searched (default: all); their targets are applied as
-        displacements from its own mean, older rows' (aggregation) as they are."""
+        rows the policy being trained searched (see ``tensors``)."""
         if len(data) == 0:
             raise ValueError("empty dataset")
         s = self.s
-        tensors = self.tensors(data)
+        if s.on_nonfinite == "stop":  # (skip mode skips the minibatches they poison)
+            for name in ("obs", "target_mean", "target_std", "old_value", "value_target"):
+                if not np.isfinite(getattr(data, name)).all():
+                    raise NumericalError(f"non-finite values in the dataset's {name!r}")
+        tensors = self.tensors(data, current)
         use_rollouts = rollouts is not None and len(rollouts) > 0 and (
             s.ppo_coef > 0 or s.value_data != "search")
         r_tensors = self.rollout_tensors(rollouts) if use_rollouts else None
-        if s.on_nonfinite == "stop":  # (skip mode skips the minibatches they poison)
-            for name, t in {**tensors, **(r_tensors or {})}.items():
+        if s.on_nonfinite == "stop" and r_tensors is not None:
+            for name, t in r_tensors.items():
                 if not torch.isfinite(t).all():
-                    raise NumericalError(f"non-finite values in the dataset's {name!r}")
-        with torch.no_grad():  # the pre-iteration policy, for the trust region and the stats
-            old_mean, old_log_std, _ = self._forward(tensors["obs"])
-            tensors["old_mean"] = old_mean
-            tensors["old_log_std"] = old_log_std.detach().clone().expand_as(old_mean)
-            mask = np.ones(len(data), dtype=bool) if current is None else \
-                np.asarray(current, dtype=bool)
-            shift = np.where(mask[:, None], data.target_mean - data.search_mean, 0.0)
-            ratio = np.where(mask[:, None], data.target_std / data.search_std, 1.0)
-            mask = torch.as_tensor(mask)[:, None]
-            tensors["target_mean"] = torch.where(
-                mask, old_mean + torch.as_tensor(shift, dtype=torch.float32),
-                tensors["target_mean"])
-            tensors["target_std"] = torch.where(
-                mask, torch.exp(old_log_std) * torch.as_tensor(ratio, dtype=torch.float32),
-                tensors["target_std"])
-            del tensors["search_mean"], tensors["search_std"]
+                    raise NumericalError(f"non-finite values in the rollouts' {name!r}")
         n = len(data)
         sums: dict[str, float] = {}
         updates = skipped = 0
@@ -192,7 +198,7 @@ class Trainer:
             mean, log_std, _ = self._forward(tensors["obs"])
             old_mean, old_log_std = tensors["old_mean"], tensors["old_log_std"]
             old_std = torch.exp(old_log_std)
-            kl_old = gaussian_kl(old_mean, old_log_std, mean, torch.exp(log_std).expand_as(mean))
+            kl_old = gaussian_kl(old_mean, old_log_std, mean, log_std.expand_as(mean))
             return {
                 "kl_old_final": float(kl_old.mean()),
                 "mean_shift_std": float(((mean - old_mean).abs() / old_std).mean()),

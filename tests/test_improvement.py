@@ -1,0 +1,135 @@
+"""The learning step moves the policy only where the search has evidence, and only as far as it
+says: controls for the targets and the trust region."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from polish_dist.config import from_dict
+from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.learner import Learner
+from polish_dist.learning.dataset import Dataset
+from polish_dist.learning.settings import TrainSettings
+from polish_dist.learning.targets import TargetSpec, q_weights, search_target
+from polish_dist.learning.trainer import Trainer
+from polish_dist.policy import Policy
+from polish_dist.rollout import evaluate, rollout
+from polish_dist.search.settings import SearchSettings
+from polish_dist.segments import run_segment
+
+
+def _config(**train):
+    return from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 60},
+                      "algo": {"segment_length": 8, "rollouts": 2},
+                      "train": {"epochs": 4, "batch_size": 32, "entropy_coef": 0.0, **train},
+                      "eval": {"episodes": 2}})
+
+
+@pytest.fixture(scope="module")
+def searched(weak_hopper_policy):
+    """One iteration's search data from a briefly trained policy."""
+    env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
+    policy = Policy.load_sb3(weak_hopper_policy)
+    fast = policy.numpy()
+    settings = SearchSettings(num_actions=8, simulations=4)
+    trajectories = [rollout(env, fast, 8, seed) for seed in (1, 2)]
+    segments = [run_segment(s, fast, 8, settings, seed=i, env=env)
+                for i, s in enumerate(s for tr in trajectories for s in tr.starts)]
+    return env, segments, trajectories
+
+
+def _actor(policy: Policy) -> dict:
+    return {k: v.detach().clone() for k, v in policy.torch.state_dict().items()
+            if not k.startswith(("mlp_extractor.value_net", "value_net"))}
+
+
+def test_uniform_weights_leave_the_policy_exactly_unchanged(searched, weak_hopper_policy):
+    # Evidence that prefers nothing (every Q equal): the target is the policy itself, so the
+    # actor's weights, and therefore its evaluation, must not move at all.
+    env, segments, trajectories = searched
+    flat = [_with(seg, q=np.zeros_like(seg.q)) for seg in segments]
+    policy = Policy.load_sb3(weak_hopper_policy)
+    before = _actor(policy)
+    ev_before = evaluate(env, policy.numpy(), 2, seed=5)
+    learner = Learner(_config(target="q", target_form="shift"), policy)
+    stats = learner.train(flat, 1, trajectories)
+    assert stats["updates"] > 0
+    after = _actor(policy)
+    for k in before:
+        assert torch.equal(before[k], after[k]), k
+    assert evaluate(env, policy.numpy(), 2, seed=5) == ev_before
+
+
+def test_shift_target_is_the_policy_when_weights_are_uniform(searched):
+    _, segments, _ = searched
+    seg = segments[0]
+    low, high = np.full(3, -1.0), np.full(3, 1.0)
+    mean, std, w = search_target(TargetSpec("q", "shift"), seg.actions, seg.visits,
+                                 np.zeros_like(seg.q), seg.policy_mean, seg.policy_std, low, high)
+    np.testing.assert_allclose(w, 1.0 / seg.q.shape[1])
+    np.testing.assert_allclose(mean, seg.policy_mean, atol=1e-12)
+    np.testing.assert_allclose(std, np.broadcast_to(seg.policy_std, std.shape), rtol=1e-12)
+
+
+def test_q_weights_prefer_higher_q_and_temperature_sharpens():
+    q = np.array([[0.0, 1.0, 2.0, 3.0]])
+    w1, w_half = q_weights(q, 1.0), q_weights(q, 0.5)
+    assert np.all(np.diff(w1[0]) > 0)
+    assert w_half[0, -1] > w1[0, -1]
+    np.testing.assert_allclose(q_weights(np.ones((1, 4)), 1.0), 0.25)
+
+
+def test_saturated_dimension_carries_no_signal():
+    # Dimension 1 is beyond the bound for every sample: the env sees one value, so the clipped
+    # shift target leaves the policy's mean there exactly where it was.
+    rng = np.random.default_rng(0)
+    mean = np.array([[0.0, 3.0]])
+    actions = mean[:, None, :] + 0.3 * rng.standard_normal((1, 16, 2))
+    q = rng.standard_normal((1, 16))
+    low, high = np.full(2, -1.0), np.full(2, 1.0)
+    t_mean, t_std, _ = search_target(TargetSpec("q", "shift", clip=True), actions,
+                                     np.zeros((1, 16)), q, mean, np.array([0.3, 0.3]), low, high)
+    assert t_mean[0, 1] == 3.0 and t_std[0, 1] == pytest.approx(0.3)
+    assert t_mean[0, 0] != 0.0
+    unclipped, _, _ = search_target(TargetSpec("q", "shift", clip=False), actions,
+                                    np.zeros((1, 16)), q, mean, np.array([0.3, 0.3]), low, high)
+    assert unclipped[0, 1] != 3.0  # without clipping, the weights' noise moves it
+
+
+def _with(seg, **changes):
+    import dataclasses
+
+    return dataclasses.replace(seg, **changes)
+
+
+def _shifted_dataset(policy: Policy, obs: np.ndarray, delta: np.ndarray) -> Dataset:
+    fast = policy.numpy()
+    mean = fast.mean(obs)
+    std = np.broadcast_to(fast.std, mean.shape).copy()
+    value = fast.value(obs)
+    return Dataset(obs=obs, target_mean=mean + delta, target_std=std, old_value=value,
+                   value_target=value, search_mean=mean, search_std=std)
+
+
+@pytest.mark.parametrize("kl_coef, lo, hi", [(0.0, 0.6, 1.05), (1.0, 0.3, 0.6)])
+def test_known_better_target_moves_the_policy_toward_it_and_no_further(
+        searched, weak_hopper_policy, kl_coef, lo, hi):
+    # Every target asks for +0.3 std in the first action dimension. Without a trust region the
+    # policy moves (nearly) all the way and not past it; with KL(pi_old || pi) at weight 1 the
+    # optimum is halfway. The other dimensions stay put.
+    _, segments, _ = searched
+    obs = np.concatenate([s.obs for s in segments])
+    policy = Policy.load_sb3(weak_hopper_policy)
+    std = policy.numpy().std
+    delta = np.zeros(std.shape)
+    delta[0] = 0.3 * std[0]
+    data = _shifted_dataset(policy, obs, delta)
+    before = policy.numpy().mean(obs)
+    trainer = Trainer(policy, TrainSettings(epochs=150, batch_size=64, entropy_coef=0.0,
+                                            kl_coef=kl_coef, learning_rate=1e-3), seed=0)
+    trainer.train(data)
+    moved = (policy.numpy().mean(obs) - before).mean(axis=0) / delta[0]
+    assert lo < moved[0] < hi
+    assert np.all(np.abs(moved[1:]) < 0.1)
