@@ -75,9 +75,54 @@ def load_policy(path: str | os.PathLike) -> Policy:
     return Policy.load_sb3(ckpt / "policy.zip")
 
 
+def describe_policy_source(path: str | os.PathLike) -> str:
+    """Which file a policy path resolves to: the .zip itself, or the checkpoint directory."""
+    path = Path(path)
+    if path.suffix == ".zip" or path.is_file():
+        return f"policy {path}"
+    return f"checkpoint {resolve_checkpoint(path)}"
+
+
+def _run_config(path: Path) -> dict | None:
+    """The config of the run a checkpoint belongs to (None for a bare .zip)."""
+    import json
+
+    if path.suffix == ".zip" or path.is_file():
+        return None
+    try:
+        files = read_checkpoint(resolve_checkpoint(path))
+        return json.loads(files["state.json"])["config"]
+    except (CheckpointError, KeyError, ValueError):
+        return None
+
+
+def evaluation_horizon(path: str | os.PathLike, max_episode_steps: int | None = None,
+                       env_id: str | None = None) -> int:
+    """The T an evaluation of ``path`` uses: the one given, else the run's own (a checkpoint),
+    else the env's registered limit."""
+    if max_episode_steps is not None:
+        if max_episode_steps < 1:
+            raise PolishError(f"--max-episode-steps = {max_episode_steps}: must be >= 1")
+        return int(max_episode_steps)
+    config = _run_config(Path(path))
+    if config is not None and (env_id is None or env_id == config["env"]["id"]):
+        return int(config["env"]["max_episode_steps"])
+    import gymnasium as gym
+
+    policy_env = env_id or load_policy(path).env_id
+    try:
+        spec = gym.spec(policy_env) if policy_env else None
+    except gym.error.Error:
+        spec = None
+    return int(spec.max_episode_steps) if spec and spec.max_episode_steps else 1000
+
+
 def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = None,
              seed: int = 0, deterministic: bool = True, max_episode_steps: int | None = None):
-    """(mean, std, returns) of a policy's episode returns; its mean action by default."""
+    """(mean, std, returns) of a policy's episode returns; its mean action by default.
+
+    The horizon is ``max_episode_steps``, else the run's own T (for a run or checkpoint), else
+    the env's limit (``evaluation_horizon``)."""
     from polish_dist.envs.snapshot_env import SnapshotEnv
     from polish_dist.rollout import evaluate as run_episodes
 
@@ -87,7 +132,8 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
     env_id = env_id or policy.env_id
     if env_id is None:
         raise PolishError(f"{path} doesn't say which env it was trained on; pass --env")
-    env = SnapshotEnv(env_id, max_episode_steps=max_episode_steps)
+    env = SnapshotEnv(env_id, max_episode_steps=evaluation_horizon(path, max_episode_steps,
+                                                                   env_id))
     policy.check_fits(env.obs_dim, env.act_dim, env_id)
     returns = run_episodes(env, policy.numpy(), episodes, seed, deterministic)
     return float(np.mean(returns)), float(np.std(returns)), returns

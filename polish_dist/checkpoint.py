@@ -110,3 +110,40 @@ def latest_checkpoint(root: str | os.PathLike) -> Path | None:
             return candidate
     complete = [p for p in list_checkpoints(root) if (p / MANIFEST).is_file()]
     return complete[-1] if complete else None
+
+
+BEST = "BEST"
+
+
+def prune_checkpoints(root: str | os.PathLike, keep: int | None,
+                      best_iteration: int | None = None) -> list[Path]:
+    """Remove all but the newest ``keep`` checkpoints and the best one (``best_iteration``, which
+    ``BEST`` then names); ``keep`` None keeps everything. Returns what was removed."""
+    root = Path(root)
+    if best_iteration is not None and (root / checkpoint_name(best_iteration) / MANIFEST).is_file():
+        atomic_write(root / BEST, checkpoint_name(best_iteration).encode())
+    if keep is None:
+        return []
+    complete = [p for p in list_checkpoints(root) if (p / MANIFEST).is_file()]
+    latest = latest_checkpoint(root)
+    spare = {p.name for p in complete[-keep:]} if keep > 0 else set()
+    if best_iteration is not None:
+        spare.add(checkpoint_name(best_iteration))
+    if latest is not None:
+        spare.add(latest.name)  # never the one a --resume would read
+    removed = []
+    for p in complete:
+        if p.name not in spare:
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
+def best_checkpoint(root: str | os.PathLike) -> Path | None:
+    root = Path(root)
+    pointer = root / BEST
+    if pointer.is_file():
+        candidate = root / pointer.read_text().strip()
+        if (candidate / MANIFEST).is_file():
+            return candidate
+    return None

@@ -18,7 +18,7 @@ def _threads_one() -> None:
 
 # ---------------------------------------------------------------------- run / eval
 RUN_FLAGS = {  # CLI flag -> config key
-    "workers": "run.workers", "iterations": "algo.iterations",
+    "env": "env.id", "workers": "run.workers", "iterations": "algo.iterations",
     "segment_length": "algo.segment_length", "seed": "run.seed", "logdir": "run.logdir",
     "init": "policy.init", "address": "run.address",
 }
@@ -46,24 +46,52 @@ def cmd_run(args) -> int:
         saved = Path(config.run.logdir) / "config.yaml"
         if saved.is_file():
             config = load_config(saved, run_overrides(args))
-    result = train(config, resume=args.resume, overwrite=args.overwrite)
+    if args.config is None and not args.resume:
+        print("polish-dist: no --config given: running the built-in defaults (the paper's "
+              f"Hopper-v5 settings, {config.algo.iterations} iterations); configs/smoke.yaml "
+              "is a one-minute run")
+    try:
+        result = train(config, resume=args.resume, overwrite=args.overwrite)
+    except KeyboardInterrupt:
+        _say_how_to_resume(Path(config.run.logdir))
+        raise
     final = result.final
     if final:
         print(f"final: iteration {final['iteration']}, eval return "
               f"{final.get('eval/return_mean', float('nan')):.2f} ± "
-              f"{final.get('eval/return_std', float('nan')):.2f}, wall-clock "
+              f"{final.get('eval/return_std', float('nan')):.2f} over {config.eval.episodes} "
+              f"episodes of T = {config.env.max_episode_steps} steps, wall-clock "
               f"{final.get('time/wall_clock_s', 0):.1f}s")
     if result.checkpoint:
         print(f"checkpoint: {result.checkpoint}")
     return 0
 
 
+def _say_how_to_resume(logdir: Path) -> None:
+    from polish_dist.checkpoint import latest_checkpoint
+
+    ckpt = latest_checkpoint(logdir / "checkpoints")
+    if ckpt is None:
+        print(f"polish-dist: interrupted before the first checkpoint; nothing in {logdir} to "
+              "resume", file=sys.stderr)
+    else:
+        print(f"polish-dist: interrupted; the latest checkpoint is {ckpt}. Continue with:\n"
+              f"  polish-dist run --logdir {logdir} --resume", file=sys.stderr)
+
+
 def cmd_eval(args) -> int:
     from polish_dist.api import evaluate
 
+    from polish_dist.api import describe_policy_source, evaluation_horizon
+
+    source = describe_policy_source(args.checkpoint)
+    horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
     mean, std, _ = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
-                            seed=args.seed, deterministic=not args.stochastic)
-    print(f"return {mean:.2f} ± {std:.2f} over {args.episodes} episodes")
+                            seed=args.seed, deterministic=not args.stochastic,
+                            max_episode_steps=horizon)
+    how = "sampled actions" if args.stochastic else "mean action"
+    print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
+          f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
     return 0
 
 
@@ -257,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Train with POLISH. Any config value can be set with "
                          "--set section.key=value (e.g. --set search.simulations=16).")
     run.add_argument("--config", help="a YAML config (default: the built-in defaults)")
+    run.add_argument("--env", help="gymnasium MuJoCo env id (env.id), e.g. Walker2d-v5")
     run.add_argument("--workers", type=int, help="MCTS worker actors (run.workers)")
     run.add_argument("--iterations", type=int, help="algo.iterations")
     run.add_argument("--segment-length", type=int, help="t (algo.segment_length)")
@@ -280,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--stochastic", action="store_true",
                     help="sample actions instead of taking the mean")
+    ev.add_argument("--max-episode-steps", type=int,
+                    help="episode horizon T (default: the run's own T for a run or checkpoint, "
+                    "else the env's)")
     ev.set_defaults(func=cmd_eval)
 
     pre = sub.add_parser("pretrain", help="pretrain the initial policy with SB3 PPO")

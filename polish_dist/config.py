@@ -71,6 +71,8 @@ class RunConfig:
     call_timeout_s: float = 900.0  # the longest any other remote call may take
     max_retries: int = 3  # re-runs of a failed or timed-out segment before the run stops
     emulate_step_s: float | None = None  # benchmark only: replace physics by a calibrated wait
+    # Checkpoints kept: the newest keep_checkpoints and the best evaluated one (null: all).
+    keep_checkpoints: int | None = 3
 
 
 @dataclass(frozen=True)
@@ -266,6 +268,8 @@ def validate(c: Config) -> None:
     need(c.run.segment_timeout_s > 0, "run.segment_timeout_s", c.run.segment_timeout_s, "must be > 0")
     need(c.run.call_timeout_s > 0, "run.call_timeout_s", c.run.call_timeout_s, "must be > 0")
     need(c.run.max_retries >= 0, "run.max_retries", c.run.max_retries, "must be >= 0")
+    need(c.run.keep_checkpoints is None or c.run.keep_checkpoints >= 1, "run.keep_checkpoints",
+         c.run.keep_checkpoints, "must be >= 1 or null (keep all)")
     need(c.run.emulate_step_s is None or c.run.emulate_step_s > 0, "run.emulate_step_s",
          c.run.emulate_step_s, "must be > 0 or null")
     need(all(isinstance(n, int) and n >= 1 for n in c.policy.net_arch), "policy.net_arch",

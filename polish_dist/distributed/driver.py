@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from polish_dist.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
+from polish_dist.checkpoint import (latest_checkpoint, prune_checkpoints, read_checkpoint,
+                                    write_checkpoint)
 from polish_dist.config import Config, dump_config, from_dict
 from polish_dist.errors import CheckpointError, PolishError
 from polish_dist.metrics import Display, MetricsLog
@@ -75,8 +76,9 @@ def prepare_logdir(config: Config, resume: bool, overwrite: bool) -> tuple[Path,
             raise CheckpointError(f"--resume: {logdir} has no complete checkpoint")
         return logdir, ckpt
     if has_run and not overwrite:
-        raise PolishError(f"log directory {logdir} already holds a run; use --resume to "
-                          "continue it, --overwrite to replace it, or another --logdir")
+        raise PolishError(f"log directory {logdir} already holds a run; continue it "
+                          "(--resume, or train(..., resume=True)), replace it (--overwrite, "
+                          "or overwrite=True), or choose another (--logdir, or run.logdir)")
     return logdir, None
 
 
@@ -226,7 +228,9 @@ class Driver:
         self.began = time.perf_counter()
         self.eval_total = 0.0
         try:
+            self._banner()
             self._start()
+            self._banner_cluster()
             self._emit("on_start")
             self.ready_at = time.perf_counter()
             self.weights_ref = self.learner.publish.remote()
@@ -238,10 +242,45 @@ class Driver:
                 self.history.append(row)
                 checkpoint = self._checkpoint(it)
                 self._emit("on_iteration_end", it, row)
-                self.display.line(_summary_line(row, c.algo.iterations))
+                self.display.line(_summary_line(row, c.algo.iterations,
+                                                c.env.max_episode_steps))
             return RunResult(self.logdir, self.history, checkpoint, finished=True)
         finally:
             self.metrics.close()
+
+    def _banner(self) -> None:
+        """What this run is, before anything slow starts."""
+        c = self.config
+        init = c.policy.init or "a fresh network (no --init)"
+        if self.resume_from is not None:
+            state = (f"resuming from iteration {self.start_iteration} "
+                     f"(checkpoint {self.resume_from})")
+        else:
+            state = "a new run"
+        self.display.line(
+            f"POLISH on {c.env.id}: T = {c.env.max_episode_steps} steps, t = "
+            f"{c.algo.segment_length}, {c.algo.rollouts} rollout(s) per iteration, "
+            f"{c.algo.iterations} iterations; {state}")
+        self.display.line(
+            f"  search: K = {c.search.num_actions} actions, {c.search.simulations} simulations "
+            f"per step; target: {c.train.target} weights ({c.train.target_form})"
+            f"{', trust region ' + format(c.train.kl_coef, 'g') if c.train.kl_coef else ''}")
+        self.display.line(f"  initial policy: {init}")
+        self.display.line(f"  log directory: {self.logdir}  (tensorboard --logdir "
+                          f"{self.logdir})")
+
+    def _banner_cluster(self) -> None:
+        import ray
+
+        c = self.config.run
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        where = f"the Ray cluster at {c.address}" if c.address else "a local Ray instance"
+        share = ""
+        if cpus and c.workers > cpus:
+            share = (f"; {c.workers} MCTS workers time-share {cpus} CPUs, so expect about "
+                     f"{cpus}x, not {c.workers}x, one worker's speed")
+        self.display.line(f"  Ray: {c.workers} MCTS workers, {c.rollout_workers} rollout "
+                          f"worker(s) and the learner on {where} with {cpus} CPUs{share}")
 
     def elapsed(self) -> float:
         return self.elapsed_before + (time.perf_counter() - self.began)
@@ -263,7 +302,8 @@ class Driver:
         self.metrics.log(0, row)
         self.history.append(row)
         self.display.line(f"iter 0/{self.config.algo.iterations}  initial policy  eval "
-                          f"{ev[0]:.1f} ± {ev[1]:.1f}")
+                          f"{ev[0]:.1f} ± {ev[1]:.1f} (T={self.config.env.max_episode_steps}, "
+                          f"{self.config.eval.episodes} episodes)")
 
     # ------------------------------------------------------------------ one iteration
     def iteration(self, it: int) -> dict:
@@ -357,9 +397,9 @@ class Driver:
                 to_prefetch, flushed_at = [], time.perf_counter()
             sched.tick()
             self._emit("on_search_progress", it, len(sched.done), len(sched.expected))
-            self.display.status(f"iter {it}/{c.algo.iterations}  rollouts {len(trajectories)}/{n}"
-                                f"  segments {len(sched.done)}/{len(sched.expected)}"
-                                f"  {time.perf_counter() - began:.0f}s")
+            self.display.status(_progress_line(it, c.algo.iterations, len(trajectories), n,
+                                               len(sched.done), len(sched.expected),
+                                               time.perf_counter() - search_began))
         search_done = time.perf_counter()
         keys = sorted(sched.done)
         outcomes = [sched.done[k] for k in keys]
@@ -550,6 +590,8 @@ class Driver:
                  "env_id": self.config.env.id, "obs_dim": self.obs_dim, "act_dim": self.act_dim}
         files["state.json"] = json.dumps(state, default=_json_default).encode()
         path = write_checkpoint(self.logdir / CHECKPOINTS, it, files)
+        prune_checkpoints(self.logdir / CHECKPOINTS, self.config.run.keep_checkpoints,
+                          _best_iteration(self.history))
         self.metrics.writer.add_scalar("time/checkpoint_s", time.perf_counter() - began, it)
         return path
 
@@ -567,6 +609,14 @@ def release_schedule(releases, durations, workers: int) -> float:
     return float(end)
 
 
+def _best_iteration(history: list[dict]) -> int | None:
+    """The iteration (>= 1: one with a checkpoint) with the highest evaluation return."""
+    scored = [(r["eval/return_mean"], r["iteration"]) for r in history
+              if r.get("iteration", 0) >= 1 and r.get("eval/return_mean") is not None
+              and math.isfinite(r["eval/return_mean"])]
+    return max(scored)[1] if scored else None
+
+
 def _json_default(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
@@ -576,7 +626,7 @@ def _json_default(o):
 # What a resumed run may change: how long it runs and where/how wide, not what it computes.
 RESUMABLE_KEYS = ("algo.iterations", "run.logdir", "run.address", "run.num_cpus", "run.workers",
                   "run.rollout_workers", "run.max_in_flight", "run.segment_timeout_s",
-                  "run.call_timeout_s", "run.max_retries")
+                  "run.call_timeout_s", "run.max_retries", "run.keep_checkpoints")
 
 
 def _resume_config(saved: Config, given: Config) -> Config:
@@ -594,10 +644,25 @@ def _resume_config(saved: Config, given: Config) -> Config:
     return saved.replace(**{k: g[k.split(".")[0]][k.split(".")[1]] for k in RESUMABLE_KEYS})
 
 
-def _summary_line(row: dict, total: int) -> str:
+def _progress_line(it: int, iterations: int, rollouts_done: int, rollouts: int, done: int,
+                   known: int, elapsed: float) -> str:
+    """The search phase, live: segments searched of those known so far (more appear while
+    rollouts run), and an ETA from the rate so far once every segment is known."""
+    if rollouts_done < rollouts:
+        total = f"{known}+ (rollouts {rollouts_done}/{rollouts} running)"
+        eta = ""
+    else:
+        total = str(known)
+        eta = ""
+        if 0 < done < known and elapsed > 0:
+            eta = f"  ETA {(known - done) * elapsed / done:.0f}s"
+    return f"iter {it}/{iterations}  searching: {done}/{total} segments  {elapsed:.0f}s{eta}"
+
+
+def _summary_line(row: dict, total: int, horizon: int) -> str:
     ev = row.get("eval/return_mean")
-    ev_txt = f"eval {ev:.1f} ± {row['eval/return_std']:.1f}" if ev is not None and \
-        not math.isnan(ev) else "eval -"
+    ev_txt = f"eval {ev:.1f} ± {row['eval/return_std']:.1f} (T={horizon})" if ev is not None \
+        and not math.isnan(ev) else "eval -"
     return (f"iter {row['iteration']}/{total}  {ev_txt}  rollout {row['rollout/return_mean']:.1f}"
             f"  search-policy {row['search/improvement_mean']:+.2f}"
             f"  KL {row['search/kl_mean']:.3f}  segments {row['search/segments']}"
