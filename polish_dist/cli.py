@@ -135,7 +135,8 @@ def cmd_figure2(args) -> int:
         e: _default_config(e) for e in args.env}
     spec = Figure2Spec(envs=args.env, inits=_init_map(args.env, args.init), out=Path(args.out),
                        seeds=args.seeds, configs=configs, overrides=list(args.set or []),
-                       methods=args.methods, ppo_envs=args.ppo_envs, reuse_only=args.reuse_only)
+                       methods=args.methods, ppo_envs=args.ppo_envs, reuse_only=args.reuse_only,
+                       baseline_seeds=args.baseline_seeds)
     result = run_figure2(spec)
     print(result["table"])
     print(f"wrote {result['png']} and {result['csv']}")
@@ -302,11 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="replace a run already in --logdir")
     run.set_defaults(func=cmd_run)
 
-    ev = sub.add_parser("eval", help="evaluate a checkpoint")
+    ev = sub.add_parser("eval", help="evaluate a checkpoint",
+        description="Evaluate a policy's mean action (or sampled actions). About 1.5 s per 1000-step Hopper episode on this machine's cores.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ev.add_argument("checkpoint", help="a run directory, a checkpoint directory or an SB3 .zip")
-    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--episodes", type=int, default=10, help="episodes to average")
     ev.add_argument("--env", help="env id (default: the one the policy was trained on)")
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=int, default=0,
+                    help="episode e starts from reset(seed + e)")
     ev.add_argument("--stochastic", action="store_true",
                     help="sample actions instead of taking the mean")
     ev.add_argument("--max-episode-steps", type=int,
@@ -314,58 +318,76 @@ def build_parser() -> argparse.ArgumentParser:
                     "else the env's)")
     ev.set_defaults(func=cmd_eval)
 
-    pre = sub.add_parser("pretrain", help="pretrain the initial policy with SB3 PPO")
-    pre.add_argument("--env", required=True)
+    pre = sub.add_parser("pretrain", help="pretrain the initial policy with SB3 PPO",
+        description='SB3 PPO from scratch, as the paper makes its initial policies. On 2 cores: about 25 min for 1000 iterations (2M steps) on Hopper-v5 or Walker2d-v5, twice that on Ant-v5.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    pre.add_argument("--env", required=True, help="gymnasium MuJoCo env id")
     pre.add_argument("--out", required=True, help="directory for ppo.zip, its VecNormalize "
                      "statistics and TensorBoard logs")
     pre.add_argument("--iterations", type=int, default=1000,
                      help="PPO iterations (the paper: 1000)")
     pre.add_argument("--n-steps", type=int, default=2048, help="env steps per PPO iteration")
-    pre.add_argument("--seed", type=int, default=0)
-    pre.add_argument("--max-episode-steps", type=int)
+    pre.add_argument("--seed", type=int, default=0, help="PPO's seed")
+    pre.add_argument("--max-episode-steps", type=int,
+                     help="episode horizon (default: the env's own limit)")
     pre.add_argument("--no-normalize", action="store_true", help="no VecNormalize")
     pre.set_defaults(func=cmd_pretrain)
 
-    ppo = sub.add_parser("ppo", help="the PPO baseline: continue PPO from an initial policy")
+    ppo = sub.add_parser("ppo", help="the PPO baseline: continue PPO from an initial policy",
+        description="PPO continued from an initial policy for a wall-clock and/or env-step budget; evaluations on the same episodes as POLISH's runs. Runs as long as its budget (plus about 1.5 s per evaluation).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ppo.add_argument("--init", required=True, help="an SB3 PPO .zip")
-    ppo.add_argument("--env", required=True)
-    ppo.add_argument("--logdir", required=True)
+    ppo.add_argument("--env", required=True, help="gymnasium MuJoCo env id")
+    ppo.add_argument("--logdir", required=True, help="metrics.jsonl, TensorBoard, final .zip")
     ppo.add_argument("--seconds", type=float, help="training wall-clock budget")
     ppo.add_argument("--timesteps", type=int, help="env-step budget")
     ppo.add_argument("--envs", type=int, default=1, help="parallel envs (subprocesses)")
     ppo.add_argument("--eval-every", type=int, default=1, help="evaluate every N updates")
-    ppo.add_argument("--eval-episodes", type=int, default=5)
-    ppo.add_argument("--seed", type=int, default=0)
+    ppo.add_argument("--eval-episodes", type=int, default=10,
+                     help="episodes per evaluation (the same start states as POLISH's)")
+    ppo.add_argument("--seed", type=int, default=0, help="PPO's seed")
     ppo.set_defaults(func=cmd_ppo)
 
     exp = sub.add_parser("figure", help="reproduce the paper's figures (runs and plots)")
     exp_sub = exp.add_subparsers(dest="figure", required=True)
-    f2 = exp_sub.add_parser("2", help="return vs wall-clock / iterations: POLISH, BC, DAgger, PPO")
-    f2.add_argument("--env", nargs="+", required=True)
+    f2 = exp_sub.add_parser("2", help="return vs wall-clock / iterations: POLISH, BC, DAgger, PPO",
+        description='Figure 2: POLISH (t=32), behavioural cloning (t=T), DAgger (t=1, aggregated) and PPO from the same initial policy. On 2 cores, about 45 s per Hopper-v5 iteration with 2 rollouts: 30 iterations x 11 runs is about 4 h per env. Finished runs are read, not rerun.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    f2.add_argument("--env", nargs="+", required=True, help="env id(s), one row of panels each")
     f2.add_argument("--init", nargs="+", required=True, help="initial policy .zip per env")
     f2.add_argument("--config", nargs="+", help="base config per env (default: configs/<env>.yaml)")
-    f2.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    f2.add_argument("--methods", nargs="+", default=["polish", "bc", "dagger", "ppo"],
-                    choices=["polish", "bc", "dagger", "ppo"])
+    f2.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+                    help="run seeds for POLISH (the baselines use the first --baseline-seeds)")
+    f2.add_argument("--baseline-seeds", type=int, default=3,
+                    help="how many of --seeds BC, DAgger and PPO run")
+    f2.add_argument("--methods", nargs="+", default=["polish", "bc", "dagger", "ppo", "ppo_steps"],
+                    help="methods to run or read (ppo: PPO for POLISH's wall-clock; ppo_steps: "
+                    "for POLISH's policy-rollout env steps)",
+                    choices=["polish", "bc", "dagger", "ppo", "ppo_steps"])
     f2.add_argument("--ppo-envs", type=int, default=2,
                     help="PPO's parallel envs (use the cores POLISH's workers use)")
     f2.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                     help="config override for every POLISH/BC/DAgger run (repeatable)")
-    f2.add_argument("--out", required=True)
+    f2.add_argument("--out", required=True, help="directory for the runs, PNG, CSV and table")
     f2.add_argument("--reuse-only", action="store_true",
                     help="only read finished runs under --out; run nothing")
     f2.set_defaults(func=cmd_figure2)
-    f3 = exp_sub.add_parser("3", help="search improvement and KL against t, from one policy")
-    f3.add_argument("--env", required=True)
+    f3 = exp_sub.add_parser("3", help="search improvement and KL against t, from one policy",
+        description="Figure 3a/3b: the search's return over the policy's (mean action and sampled) and the KL, against t. On 2 cores, about 1 min per t and seed with 2 Hopper-v5 rollouts.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    f3.add_argument("--env", required=True, help="gymnasium MuJoCo env id")
     f3.add_argument("--init", required=True, help="the policy (.zip)")
     f3.add_argument("--config", help="base config (default: configs/<env>.yaml)")
-    f3.add_argument("--t", type=int, nargs="+", default=[1, 4, 32, 256, 1000])
+    f3.add_argument("--t", type=int, nargs="+", default=[1, 4, 32, 256, 1000],
+                    help="segment lengths")
     f3.add_argument("--trajectories", type=int, default=2, help="policy rollouts per seed")
-    f3.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    f3.add_argument("--workers", type=int, default=2)
-    f3.add_argument("--address")
-    f3.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
-    f3.add_argument("--out", required=True)
+    f3.add_argument("--seeds", type=int, nargs="+", default=[0, 1],
+                    help="seeds of the rollouts and searches")
+    f3.add_argument("--workers", type=int, default=2, help="MCTS worker actors")
+    f3.add_argument("--address", help="Ray cluster address (default: a local instance)")
+    f3.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                    help="config override (repeatable)")
+    f3.add_argument("--out", required=True, help="directory for the PNG, CSV and table")
     f3.set_defaults(func=cmd_figure3)
 
     ab = sub.add_parser(
@@ -398,22 +420,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks that print their figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
-    bs = bench_sub.add_parser("search", help="search throughput vs the physics-only ceiling")
+    bs = bench_sub.add_parser("search", help="search throughput vs the physics-only ceiling",
+        description='Search throughput against the physics-only ceiling. About 30 s per env with the defaults.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     bs.add_argument("--env", nargs="+", default=["Hopper-v5"], help="gymnasium env id(s)")
     bs.add_argument("--policy", help="an SB3 PPO .zip (default: a fresh network)")
-    bs.add_argument("--segment-length", type=int, default=32)
+    bs.add_argument("--segment-length", type=int, default=32, help="t: search steps per segment")
     bs.add_argument("--segments", type=int, default=2, help="segments per round")
     bs.add_argument("--rounds", type=int, default=3, help="rounds (the median is reported)")
     bs.add_argument("--num-actions", type=int, default=32, help="K")
-    bs.add_argument("--simulations", type=int, default=8)
-    bs.add_argument("--seed", type=int, default=0)
+    bs.add_argument("--simulations", type=int, default=8, help="simulations per step")
+    bs.add_argument("--seed", type=int, default=0, help="seed of the start states and search")
     bs.add_argument("--generic", action="store_true",
                     help="use gymnasium's step per child instead of the batched fast path")
     bs.add_argument("--json", help="write the figures as JSON here")
     bs.set_defaults(func=cmd_bench_search)
 
-    sp = bench_sub.add_parser("speedup", help="parallel segment search vs one global search")
-    sp.add_argument("--env", default="Hopper-v5")
+    sp = bench_sub.add_parser("speedup", help="parallel segment search vs one global search",
+        description='Figure 3c: parallel segment search against one global search. Real mode on 2 cores: about 10 min for Hopper-v5 with the defaults; emulated 32-worker cluster: about 15 min; model: seconds.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sp.add_argument("--env", default="Hopper-v5", help="gymnasium MuJoCo env id")
     sp.add_argument("--policy", help="an SB3 PPO .zip (default: a fresh network)")
     sp.add_argument("--t", type=int, nargs="+", default=[1, 4, 32, 256, 1000])
     sp.add_argument("--workers", type=int, nargs="+", default=[1, 2],
@@ -422,24 +448,34 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--env-kwargs", help="YAML mapping passed to gymnasium.make, e.g. "
                     "'{terminate_when_unhealthy: false}' for full-length trajectories")
     sp.add_argument("--trajectories", type=int, default=1, help="trajectories per iteration")
-    sp.add_argument("--num-actions", type=int, default=32)
-    sp.add_argument("--simulations", type=int, default=8)
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--pipeline", choices=["on", "off", "both"], default="both")
+    sp.add_argument("--num-actions", type=int, default=32, help="K")
+    sp.add_argument("--simulations", type=int, default=8, help="simulations per step")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the rollouts and searches")
+    sp.add_argument("--pipeline", choices=["on", "off", "both"], default="both",
+                    help="start each segment as its start state is reached (on), after the "
+                    "rollouts (off), or measure both")
     sp.add_argument("--mode", nargs="+", choices=["real", "emulated", "model"],
+                    help="real compute here; an emulated 32-worker cluster (physics replaced by "
+                    "a calibrated wait); the model fitted on one-worker runs",
                     default=["real", "model"])
-    sp.add_argument("--emulated-workers", type=int, nargs="+", default=[2, 8, 32])
-    sp.add_argument("--emulated-nodes", type=int, default=4)
+    sp.add_argument("--emulated-workers", type=int, nargs="+", default=[2, 8, 32],
+                    help="worker counts of the emulated cluster")
+    sp.add_argument("--emulated-nodes", type=int, default=4,
+                    help="ray.cluster_utils.Cluster nodes the emulated workers spread over")
     sp.add_argument("--emulate-scale", type=float, default=10.0,
                     help="emulated physics sleeps this many times the measured step time")
-    sp.add_argument("--model-workers", type=int, nargs="+", default=[8, 32, 128])
+    sp.add_argument("--model-workers", type=int, nargs="+", default=[8, 32, 128],
+                    help="worker counts the model predicts")
     sp.add_argument("--address", help="real mode on a running Ray cluster ('auto' on a ray up "
                     "cluster); default: a local instance, or RAY_ADDRESS")
-    sp.add_argument("--out", default="runs/bench_speedup")
+    sp.add_argument("--out", default="runs/bench_speedup",
+                    help="directory for the table, CSV, JSON and PNG")
     sp.add_argument("--json", help="write the rows as JSON here")
     sp.set_defaults(func=cmd_bench_speedup)
 
-    bf = bench_sub.add_parser("faults", help="inject each fault into a small run; recovery "
+    bf = bench_sub.add_parser("faults", description="Each fault injected into a small run "
+                              "beside the undisturbed run: about 6 min on 2 cores.",
+                              help="inject each fault into a small run; recovery "
                               "figures beside the undisturbed run")
     bf.add_argument("--out", help="write the markdown table here")
     bf.set_defaults(func=cmd_bench_faults)

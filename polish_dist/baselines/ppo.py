@@ -128,8 +128,9 @@ def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_step
 
 def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike,
                  seconds: float | None = None, timesteps: int | None = None, n_envs: int = 1,
-                 eval_every: int = 1, eval_episodes: int = 5, seed: int = 0,
-                 max_episode_steps: int | None = None, display: Display | None = None) -> Path:
+                 eval_every: int = 1, eval_episodes: int = 10, seed: int = 0,
+                 max_episode_steps: int | None = None, display: Display | None = None,
+                 eval_seed: int = 1_000_000) -> Path:
     """PPO from the same initial policy, for a wall-clock budget (training time, evaluations
     excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``."""
     import torch
@@ -165,7 +166,7 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
             norm = ObsNormalizer(venv.obs_rms.mean.copy(), venv.obs_rms.var.copy(),
                                  venv.clip_obs, venv.epsilon)
         policy = Policy(m.policy, env_id, norm)
-        returns = evaluate(eval_env, policy.numpy(), eval_episodes, seed=10_000 + seed)
+        returns = evaluate(eval_env, policy.numpy(), eval_episodes, seed=eval_seed)
         return float(np.mean(returns)), float(np.std(returns))
 
     metrics = MetricsLog(logdir)

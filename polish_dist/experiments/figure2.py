@@ -26,8 +26,9 @@ SEARCH_METHODS = {
     "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True},
 }
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
-          "ppo": "PPO"}
-COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray"}
+          "ppo": "PPO (same wall-clock)", "ppo_steps": "PPO (same policy-rollout env steps)"}
+COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
+          "ppo_steps": "tab:olive"}
 AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
         ("env_steps/total", "environment steps (search included)")]
 
@@ -43,6 +44,7 @@ class Figure2Spec:
     methods: list[str] = field(default_factory=lambda: ["polish", "bc", "dagger", "ppo"])
     ppo_envs: int = 2
     reuse_only: bool = False
+    baseline_seeds: int | None = None  # BC, DAgger and PPO run the first this many seeds
 
 
 def _finished(logdir: Path, iterations: int) -> bool:
@@ -71,10 +73,11 @@ def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
     return logdir
 
 
-def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float, display: Display) -> Path:
+def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, display: Display,
+            timesteps: int | None = None, method: str = "ppo") -> Path:
     from polish_dist.baselines.ppo import continue_ppo
 
-    logdir = spec.out / env_id / "ppo" / f"seed_{seed}"
+    logdir = spec.out / env_id / method / f"seed_{seed}"
     done = logdir / "run.json"
     if done.is_file() and json.loads(done.read_text()).get("finished"):
         return logdir
@@ -85,31 +88,41 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float, display:
 
         shutil.rmtree(logdir)  # PPO runs are short and not resumable: start it over
     base = load_config(spec.configs[env_id], spec.overrides)
-    display.line(f"[figure 2] {env_id} PPO seed {seed}: {budget_s:.0f}s of training")
-    continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, n_envs=spec.ppo_envs,
-                 eval_episodes=base.eval.episodes, seed=seed,
-                 max_episode_steps=base.env.max_episode_steps, display=display)
+    budget = f"{budget_s:.0f}s of training" if budget_s else f"{timesteps:,} env steps"
+    display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: {budget}")
+    continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
+                 n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
+                 max_episode_steps=base.env.max_episode_steps, display=display,
+                 eval_seed=base.eval.seed)
     return logdir
 
 
 def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
     display = display or Display()
     rows = []
+    n_base = spec.baseline_seeds if spec.baseline_seeds is not None else len(spec.seeds)
     for env_id in spec.envs:
-        for seed in spec.seeds:
-            budget = None
-            for method in [m for m in spec.methods if m != "ppo"]:
+        for i, seed in enumerate(spec.seeds):
+            budget = steps = None
+            for method in [m for m in spec.methods if not m.startswith("ppo")]:
+                if method != "polish" and i >= n_base:
+                    continue
                 logdir = run_search_method(spec, env_id, method, seed, display)
                 metrics = read_metrics(logdir)
                 rows += [_row(env_id, method, seed, r) for r in metrics]
                 if method == "polish":
                     budget = metrics[-1]["time/wall_clock_s"]
-            if "ppo" in spec.methods:
+                    steps = int(sum(r.get("env_steps/rollout", 0) for r in metrics))
+            if i >= n_base:
+                continue
+            for method in [m for m in spec.methods if m.startswith("ppo")]:
                 if budget is None:
-                    raise PolishError("PPO's wall-clock budget comes from the POLISH run: "
-                                      "include the 'polish' method")
-                logdir = run_ppo(spec, env_id, seed, budget, display)
-                rows += [_row(env_id, "ppo", seed, r) for r in read_metrics(logdir)]
+                    raise PolishError("PPO's budgets come from the POLISH run: include the "
+                                      "'polish' method")
+                logdir = (run_ppo(spec, env_id, seed, budget, display) if method == "ppo" else
+                          run_ppo(spec, env_id, seed, None, display, timesteps=steps,
+                                  method=method))
+                rows += [_row(env_id, method, seed, r) for r in read_metrics(logdir)]
     return write_figure2(rows, spec.out)
 
 
@@ -178,7 +191,7 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
                        and c["axis"] == key]
                 if not pts:
                     continue
-                if method == "ppo" and key == "iteration":
+                if method.startswith("ppo") and key == "iteration":
                     continue  # PPO's updates are not POLISH iterations
                 x = np.array([p["x"] for p in pts])
                 m = np.array([p["mean"] for p in pts])

@@ -3,8 +3,10 @@ search's action distribution and the policy, against the segment length t, from 
 
 For each seed, the policy is rolled out; every state of those trajectories is a candidate start
 and, for each t, the segments start at s_0, s_t, ... (Algorithm 1) and run on the MCTS worker
-pool. Each segment's improvement is the search's return minus the policy's own return (sampled
-actions, as it is rolled out) over the same t steps from the same start.
+pool. Each segment's improvement is the search's return minus the policy's own return over the
+same t steps from the same start: against its mean action first (what a deterministic
+evaluation sees, so what the policy can gain by imitating the search), and against its sampled
+actions as it is rolled out (the paper's J(pi) for the stochastic policy).
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ def run_figure3(config: Config, init: str, out: Path, t_values=T_VALUES, traject
                                  "policy_return": s["policy_return"],
                                  "policy_mean_action_return": s["policy_mean_return"],
                                  "improvement": s["search_return"] - s["policy_return"],
+                                 "improvement_over_mean_action":
+                                     s["search_return"] - s["policy_mean_return"],
                                  "kl": s["kl"], "seconds": s["seconds"]})
                 display.line(f"[figure 3] seed {seed} t={t}: {len(outcomes)} segments in "
                              f"{wall:.1f}s, improvement "
@@ -83,10 +87,17 @@ def summarize(rows: list[dict]) -> list[dict]:
         for t in sorted({r["t"] for r in rows if r["env"] == env_id}):
             sel = [r for r in rows if r["env"] == env_id and r["t"] == t]
             imp = np.array([r["improvement"] for r in sel])
+            imp_m = np.array([r["improvement_over_mean_action"] for r in sel])
+            mean_ret = np.array([r["policy_mean_action_return"] for r in sel])
             kl = np.array([r["kl"] for r in sel])
             per_seed = [np.mean([r["improvement"] for r in sel if r["seed"] == s])
                         for s in sorted({r["seed"] for r in sel})]
             out.append({"env": env_id, "t": t, "segments": len(sel),
+                        "mean_action_improvement_mean": float(imp_m.mean()),
+                        "mean_action_improvement_std": float(imp_m.std()),
+                        "mean_action_improvement_pct": float(
+                            100 * imp_m.sum() / max(abs(mean_ret).sum(), 1e-9)),
+                        "ahead_of_mean_action": float(np.mean(imp_m > 0)),
                         "improvement_mean": float(imp.mean()), "improvement_std": float(imp.std()),
                         "improvement_per_step": float(imp.sum() / sum(r["steps"] for r in sel)),
                         "improvement_seed_std": float(np.std(per_seed)),
@@ -112,15 +123,18 @@ def write_figure3(rows: list[dict], out: Path) -> dict:
     for i, env_id in enumerate(envs):
         sel = [s for s in summary if s["env"] == env_id]
         t = np.array([s["t"] for s in sel])
-        for ax, key, label, title in (
-                (axes[i][0], "improvement", "search return - policy return",
-                 f"(a) {env_id}: search improvement over the policy"),
-                (axes[i][1], "kl", "KL(policy || search target)",
-                 f"(b) {env_id}: KL between policy and search")):
-            m = np.array([s[f"{key}_mean"] for s in sel])
-            sd = np.array([s[f"{key}_std"] for s in sel])
-            ax.plot(t, m, "o-", color="tab:red", label="mean over segments")
-            ax.fill_between(t, m - sd, m + sd, color="tab:red", alpha=0.2, label="±1 std")
+        for ax, keys, label, title in (
+                (axes[i][0], [("mean_action_improvement", "over the mean action", "tab:red"),
+                              ("improvement", "over sampled actions", "tab:gray")],
+                 "search return - policy return", f"(a) {env_id}: search improvement"),
+                (axes[i][1], [("kl", "mean over segments", "tab:red")],
+                 "KL(policy || search target)", f"(b) {env_id}: KL between policy and search")):
+            for key, name, color in keys:
+                m = np.array([s[f"{key}_mean"] for s in sel])
+                sd = np.array([s[f"{key}_std"] for s in sel])
+                ax.plot(t, m, "o-", color=color, label=f"{name} (±1 std over segments)")
+                ax.fill_between(t, m - sd, m + sd, color=color, alpha=0.15)
+            key = keys[0][0]
             ax.set_xscale("log")
             ax.set_xticks(t)
             ax.set_xticklabels([str(v) for v in t])
@@ -134,12 +148,17 @@ def write_figure3(rows: list[dict], out: Path) -> dict:
     fig.tight_layout()
     fig.savefig(out / "figure3.png", dpi=120)
     plt.close(fig)
-    lines = ["| env | t | segments | improvement (mean ± std over segments) | per step | "
-             "KL (mean ± std) | search return | policy return |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = ["| env | t | segments | over the mean action (mean ± std) | % of its return | "
+             "ahead of it | over sampled actions (mean ± std) | KL (mean ± std) | "
+             "search return | sampled policy return |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for s in summary:
-        lines.append(f"| {s['env']} | {s['t']} | {s['segments']} | {s['improvement_mean']:+.2f} "
-                     f"± {s['improvement_std']:.2f} | {s['improvement_per_step']:+.3f} | "
+        lines.append(f"| {s['env']} | {s['t']} | {s['segments']} | "
+                     f"{s['mean_action_improvement_mean']:+.2f} ± "
+                     f"{s['mean_action_improvement_std']:.2f} | "
+                     f"{s['mean_action_improvement_pct']:+.2f}% | "
+                     f"{100 * s['ahead_of_mean_action']:.0f}% | {s['improvement_mean']:+.2f} "
+                     f"± {s['improvement_std']:.2f} | "
                      f"{s['kl_mean']:.3f} ± {s['kl_std']:.3f} | {s['search_return_mean']:.1f} | "
                      f"{s['policy_return_mean']:.1f} |")
     table = "\n".join(lines) + "\n"
