@@ -1,0 +1,98 @@
+"""Watching a policy: one rendered episode of its mean action, written as MP4 or GIF, headless.
+
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is imported. Without a display we
+ask for OSMesa (software rendering: Debian's ``libosmesa6``; measured here at ~110 ms a frame,
+about the same at 240 and 480 pixels), so the default renders every 4th step: a 1000-step
+Hopper episode is 250 frames, under half a minute, played back at real time (31 fps).
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.errors import PolishError
+
+FORMATS = (".mp4", ".gif")
+
+
+def choose_backend() -> str:
+    """Set ``MUJOCO_GL`` for headless rendering unless the user has; call before mujoco is
+    imported. Returns the backend; a one-line error when no renderer is installed."""
+    backend = os.environ.setdefault("MUJOCO_GL",
+                                    "glfw" if os.environ.get("DISPLAY") else "osmesa")
+    if backend == "osmesa" and ctypes.util.find_library("OSMesa") is None:
+        raise PolishError("no headless renderer: OSMesa is not installed (Debian/Ubuntu: "
+                          "apt-get install libosmesa6), or set MUJOCO_GL=egl on a machine with "
+                          "a GPU")
+    return backend
+
+
+def record_episode(policy, env_id: str, out: str | os.PathLike, max_episode_steps: int,
+                   seed: int = 0, stride: int = 4, size: int = 480,
+                   deterministic: bool = True) -> dict:
+    """Render one episode of ``policy`` (a ``Policy``) from ``reset(seed)``; every ``stride``-th
+    step becomes a frame. Returns the episode's return, length, frame count and timing."""
+    out = Path(out)
+    if out.suffix.lower() not in FORMATS:
+        raise PolishError(f"--video {out}: the file must end in {' or '.join(FORMATS)}")
+    if stride < 1:
+        raise PolishError(f"--video-stride = {stride}: must be >= 1")
+    if size < 16:
+        raise PolishError(f"--video-size = {size}: must be >= 16 pixels")
+    import gymnasium as gym
+
+    try:
+        env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
+                       max_episode_steps=max_episode_steps)
+    except gym.error.Error as exc:
+        raise PolishError(f"can't make {env_id!r} for rendering: {exc}") from None
+    fast = policy.numpy()
+    rng = np.random.default_rng(seed)
+    began = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    try:
+        frames = [env.render()]
+    except Exception as exc:  # the GL backend failed to start
+        env.close()
+        raise PolishError(f"rendering failed ({os.environ.get('MUJOCO_GL')}): "
+                          f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from None
+    total, steps = 0.0, 0
+    while True:
+        mean = fast.mean(obs)
+        action = mean if deterministic else fast.sample(mean, 1, rng)[0]
+        obs, reward, terminated, truncated, _ = env.step(np.clip(action, env.action_space.low,
+                                                                 env.action_space.high))
+        total += float(reward)
+        steps += 1
+        if steps % stride == 0 or terminated or truncated:
+            frames.append(env.render())
+        if terminated or truncated:
+            break
+    dt = env.unwrapped.dt
+    env.close()
+    fps = max(1, round(1.0 / (dt * stride)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write(frames, out, fps)
+    return {"return": total, "steps": steps, "frames": len(frames), "fps": fps,
+            "seconds": time.perf_counter() - began, "path": str(out)}
+
+
+def _write(frames: list[np.ndarray], out: Path, fps: int) -> None:
+    if out.suffix.lower() == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(out, save_all=True, append_images=images[1:],
+                       duration=int(1000 / fps), loop=0)
+        return
+    import imageio.v2 as imageio
+
+    with imageio.get_writer(out, fps=fps, codec="libx264", quality=7,
+                            macro_block_size=8) as writer:
+        for f in frames:
+            writer.append_data(f)

@@ -1,0 +1,100 @@
+"""Seeing the policy and handing it to other tools: rl-zoo3's loader on an export, and a
+rendered episode."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.export import export_zoo
+from polish_dist.policy import ObsNormalizer, Policy
+
+
+@pytest.fixture
+def normalised_policy(weak_hopper_policy):
+    policy = Policy.load_sb3(weak_hopper_policy)
+    policy.env_id = "Hopper-v5"
+    rng = np.random.default_rng(0)
+    policy.obs_norm = ObsNormalizer(rng.normal(size=11), rng.uniform(0.5, 2.0, size=11))
+    return policy
+
+
+def test_rl_zoo3_loads_an_export_and_acts_as_the_policy(normalised_policy, tmp_path):
+    rl_zoo3 = pytest.importorskip("rl_zoo3")
+    from rl_zoo3 import ALGOS, create_test_env, get_saved_hyperparams
+    from rl_zoo3.utils import get_model_path
+
+    exp_dir = export_zoo(normalised_policy, tmp_path / "zoo", source="test")
+    assert exp_dir.name == "Hopper-v5_1"
+    # rl-zoo3's own loading path, as rl_zoo3.enjoy runs it
+    _, model_path, log_path = get_model_path(1, str(tmp_path / "zoo"), "ppo", "Hopper-v5")
+    hyperparams, stats_path = get_saved_hyperparams(os.path.join(log_path, "Hopper-v5"),
+                                                    test_mode=True)
+    assert hyperparams["normalize"] and stats_path is not None
+    env = create_test_env("Hopper-v5", n_envs=1, stats_path=stats_path, seed=3,
+                          should_render=False, hyperparams=hyperparams, env_kwargs={})
+    model = ALGOS["ppo"].load(model_path, device="cpu")
+    raw = SnapshotEnv("Hopper-v5")
+    raw_obs = raw.reset(seed=3)
+    obs = env.reset()
+    np.testing.assert_allclose(env.get_original_obs()[0], raw_obs, atol=1e-6)
+    action, _ = model.predict(obs, deterministic=True)
+    ours = np.clip(normalised_policy.numpy().mean(raw_obs), -1, 1)
+    np.testing.assert_allclose(action[0], ours, atol=1e-5)
+    # a second export of the same env gets the next experiment number
+    assert export_zoo(normalised_policy, tmp_path / "zoo").name == "Hopper-v5_2"
+
+
+def test_export_cli_names_the_enjoy_command(weak_hopper_policy, tmp_path, capsys):
+    from polish_dist.cli import main
+
+    assert main(["export", str(weak_hopper_policy), "--zoo", str(tmp_path / "z"), "--env",
+                 "Hopper-v5"]) == 0
+    out = capsys.readouterr().out
+    assert "rl_zoo3.enjoy --algo ppo --env Hopper-v5" in out
+    assert (tmp_path / "z" / "ppo" / "Hopper-v5_1" / "Hopper-v5.zip").is_file()
+
+
+def _osmesa() -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library("OSMesa") is not None
+
+
+@pytest.mark.skipif(not _osmesa(), reason="OSMesa (libosmesa6) is not installed")
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_eval_renders_a_video_headless(weak_hopper_policy, tmp_path, suffix):
+    # In a fresh process: MuJoCo picks its GL backend when it is imported.
+    out = tmp_path / f"episode{suffix}"
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    proc = subprocess.run(
+        [sys.executable, "-m", "polish_dist.cli", "eval", str(weak_hopper_policy), "--env",
+         "Hopper-v5", "--episodes", "1", "--max-episode-steps", "40", "--video", str(out),
+         "--video-size", "64", "--video-stride", "2"],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "video:" in proc.stdout and out.is_file()
+    import imageio.v2 as imageio
+
+    if suffix == ".gif":
+        frames = imageio.mimread(out)
+    else:  # (the reader's length is unknown: list() would try to allocate inf)
+        frames = [f for f in imageio.get_reader(str(out), "ffmpeg")]
+    steps = int(proc.stdout.split(" in ")[1].split(" steps")[0].split()[-1])
+    assert len(frames) == 1 + (steps + 1) // 2  # the reset frame, every 2nd step, the last
+    assert frames[0].shape[:2] == (64, 64)
+    assert np.asarray(frames[-1]).std() > 0  # a picture, not a blank
+
+
+def test_video_refuses_an_unknown_format(weak_hopper_policy, tmp_path, capsys):
+    from polish_dist.cli import main
+
+    rc = main(["eval", str(weak_hopper_policy), "--env", "Hopper-v5", "--episodes", "1",
+               "--max-episode-steps", "5", "--video", str(tmp_path / "x.avi")])
+    assert rc == 2
+    assert "x.avi" in capsys.readouterr().err
