@@ -274,7 +274,13 @@ def cmd_bench_speedup(args) -> int:
 
     from polish_dist.errors import ConfigError
 
-    env_kwargs = yaml.safe_load(args.env_kwargs) if args.env_kwargs else {}
+    if args.env_kwargs is None:
+        env_kwargs = _full_length_kwargs(args.env)
+        if env_kwargs:
+            print(f"bench speedup: {args.env} with {env_kwargs} (full-length trajectories, so "
+                  "every t has its start states; pass --env-kwargs '{}' for the env as it is)")
+    else:
+        env_kwargs = yaml.safe_load(args.env_kwargs) or {}
     if not isinstance(env_kwargs, dict):
         raise ConfigError(f"--env-kwargs {args.env_kwargs!r}: expected a mapping, e.g. "
                           "'{terminate_when_unhealthy: false}'")
@@ -299,6 +305,17 @@ def cmd_bench_speedup(args) -> int:
         print(f"wrote {args.json}")
     print(f"wrote {result['png']} and {Path(args.out) / 'speedup.md'}")
     return 0
+
+
+def _full_length_kwargs(env_id: str) -> dict:
+    """``{terminate_when_unhealthy: False}`` for envs that take it (Hopper, Walker2d, Ant)."""
+    from polish_dist.envs.snapshot_env import make_gym_env
+
+    try:
+        make_gym_env(env_id, {"terminate_when_unhealthy": False}).close()
+        return {"terminate_when_unhealthy": False}
+    except PolishError:
+        return {}
 
 
 def cmd_bench_faults(args) -> int:
@@ -499,8 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, nargs="+", default=[1, 2],
                     help="worker counts measured on real compute")
     sp.add_argument("--episode-steps", type=int, default=1000, help="T")
-    sp.add_argument("--env-kwargs", help="YAML mapping passed to gymnasium.make, e.g. "
-                    "'{terminate_when_unhealthy: false}' for full-length trajectories")
+    sp.add_argument("--env-kwargs", help="YAML mapping passed to gymnasium.make (default: "
+                    "'{terminate_when_unhealthy: false}' where the env takes it, so trajectories "
+                    "run their full length; '{}' for the env as it is)")
     sp.add_argument("--trajectories", type=int, default=1, help="trajectories per iteration")
     sp.add_argument("--num-actions", type=int, default=32, help="K")
     sp.add_argument("--simulations", type=int, default=8, help="simulations per step")

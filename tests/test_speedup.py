@@ -141,3 +141,26 @@ def test_emulated_cluster_benchmark_runs_in_its_own_ray(tmp_path):
     notes = json.loads((out / "speedup_notes.json").read_text())
     assert notes["emulate_scale"] == 20 and notes["calibrated_step_us"] > 0
     assert notes["model_check"]
+
+
+def test_speedup_refuses_trajectories_too_short_for_its_workers(capsys):
+    # A fresh Hopper policy falls within ~20 steps: at t = 32 that is one start state, which
+    # two workers can't share. The benchmark says so instead of reporting a "speedup" of 1.
+    from polish_dist.cli import main
+
+    rc = main(["bench", "speedup", "--env", "Hopper-v5", "--t", "32", "--workers", "1", "2",
+               "--mode", "real", "--env-kwargs", "{}", "--out", "unused"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "t = 32 gives 1 start state(s) for up to 2 workers" in err
+
+
+def test_speedup_defaults_to_full_length_trajectories():
+    from polish_dist.bench.speedup import SpeedupSpec, check_start_states
+    from polish_dist.cli import _full_length_kwargs
+
+    kwargs = _full_length_kwargs("Hopper-v5")
+    assert kwargs == {"terminate_when_unhealthy": False}
+    counts = check_start_states(SpeedupSpec(t_values=[32, 1000], workers=[1, 2],
+                                            env_kwargs=kwargs))
+    assert counts == {32: 32, 1000: 1}

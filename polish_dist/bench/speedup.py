@@ -395,8 +395,40 @@ def model_check(runs: list[dict], overheads: tuple[float, float]) -> list[dict]:
 
 
 # ---------------------------------------------------------------------- the report
+def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
+    """The start states each t gets from the trajectory every run will search (the same seed);
+    a one-line refusal if some t has fewer than the most workers measured, because then the
+    speedup says how short the trajectory is, not how well the search scales."""
+    from polish_dist.errors import ConfigError
+    from polish_dist.learner import initial_policy
+    from polish_dist.reference import make_env
+    from polish_dist.rollout import rollout
+    from polish_dist.seeds import derive_seed
+    from polish_dist.segments import start_indices
+
+    cfg = spec.config(1, 1, True, "unused")
+    env = make_env(cfg)
+    policy = initial_policy(cfg, env).numpy()
+    lengths = [rollout(env, policy, 1, derive_seed(spec.seed, "rollout", 1, j)).length
+               for j in range(spec.rollouts)]
+    counts = {t: sum(len(start_indices(n, t)) for n in lengths) for t in spec.t_values}
+    workers = max([*spec.workers, *(spec.emulated_workers if "emulated" in spec.modes else [])])
+    short = [t for t, k in counts.items() if t < spec.episode_steps and k < workers]
+    if short:
+        t = short[-1]
+        raise ConfigError(
+            f"bench speedup: the policy's trajectory ends after {max(lengths)} of "
+            f"{spec.episode_steps} steps, so t = {t} gives {counts[t]} start state(s) for up to "
+            f"{workers} workers; pass a trained --policy, or --env-kwargs "
+            "'{terminate_when_unhealthy: false}' for full-length trajectories")
+    return counts
+
+
 def run_speedup(spec: SpeedupSpec, display: Display | None = None) -> dict:
     display = display or Display()
+    counts = check_start_states(spec)
+    display.line(f"[speedup] {spec.env}: start states per t: "
+                 + ", ".join(f"t={t}: {k}" for t, k in counts.items()))
     rows: list[dict] = []
     check: list[dict] = []
     notes = {}
