@@ -140,3 +140,30 @@ def test_ray_job_submit_runs_polish_dist_on_the_cluster(ray_head, tmp_path):
     assert out.returncode == 0, logs[-3000:]
     assert "iter 2/2" in logs and "final: iteration 2, eval return" in logs
     assert (tmp_path / "run" / "checkpoints" / "LATEST").is_file()
+
+
+def test_a_local_run_ignores_a_stale_cluster_pointer(tmp_path):
+    # `ray start` leaves /tmp/ray/ray_current_cluster behind; once that cluster is gone, a
+    # plain ray.init(num_cpus=...) tries to join it and fails. Without --address a run must
+    # start its own instance whatever the file says.
+    pointer = Path("/tmp/ray/ray_current_cluster")
+    saved = pointer.read_bytes() if pointer.is_file() else None
+    pointer.parent.mkdir(parents=True, exist_ok=True)
+    pointer.write_text("127.0.0.1:1\n")  # nothing listens there
+    try:
+        env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        proc = subprocess.run(
+            [sys.executable, "-c",
+             "from polish_dist.distributed.cluster import connect\n"
+             "import ray\n"
+             "assert connect(None, 1)\n"
+             "print('cpus', ray.cluster_resources()['CPU'])\n"
+             "ray.shutdown()\n"],
+            capture_output=True, text=True, timeout=180, env=env, cwd=tmp_path)
+    finally:
+        if saved is None:
+            pointer.unlink(missing_ok=True)
+        else:
+            pointer.write_bytes(saved)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "cpus 1.0" in proc.stdout

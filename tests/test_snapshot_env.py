@@ -74,3 +74,22 @@ def test_restore_refuses_a_snapshot_of_another_env():
     hopper.reset(seed=0)
     with pytest.raises(EnvError, match="Hopper-v5"):
         SnapshotEnv("Walker2d-v5").restore(hopper.snapshot())
+
+
+def test_a_non_mujoco_env_is_refused_in_one_line_from_a_fresh_process():
+    # In a fresh interpreter nothing has imported gymnasium's MuJoCo submodule yet, which is
+    # where the refusal used to crash with an AttributeError instead.
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "polish_dist.cli", "run", "--config", "configs/smoke.yaml",
+         "--set", "env.id=Pendulum-v1", "--logdir", "unused-never-written"],
+        capture_output=True, text=True, timeout=120,
+        cwd=__import__("pathlib").Path(__file__).resolve().parents[1])
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "polish-dist: error: environment 'Pendulum-v1' is not a MuJoCo env: POLISH's search "
+        "needs an exact snapshot/restore of the simulator state, which polish-dist provides "
+        "for MuJoCo")
+    assert "Traceback" not in proc.stderr
