@@ -19,7 +19,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from polish_dist.errors import PolishError
 from polish_dist.metrics import Display, MetricsLog
-from polish_dist.policy import Policy, vecnormalize_path
+from polish_dist.policy import METADATA_KEY, Policy, vecnormalize_path
 
 
 def _make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs=None, max_episode_steps=None):
@@ -114,6 +114,8 @@ def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_step
     began = time.perf_counter()
     model.learn(total, callback=ProgressCallback(total, display), tb_log_name="pretrain")
     path = out / "ppo.zip"
+    # Record the env id where polish-dist looks for it (its VecNormalize file sits beside).
+    setattr(model, METADATA_KEY, {"env_id": env_id, "reward_scale": 1.0, "obs_norm": None})
     model.save(path)
     if normalize:
         venv.save(str(vecnormalize_path(path)))
