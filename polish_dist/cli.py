@@ -228,7 +228,8 @@ def cmd_ablation(args) -> int:
                                         args.trajectories, out, args.processes)
         print(ablation.format_table(rows, ["variant", "t", "segments", "over_mean_action_pct",
                                            "over_mean_action_pct_seed_std",
-                                           "ahead_of_mean_action", "over_sampled_pct", "kl"]))
+                                           "ahead_of_mean_action", "segment_advantage",
+                                           "segments_better", "over_sampled_pct", "kl"]))
     elif args.kind == "step":
         rows = ablation.step_ablation(base, variants, args.seeds, out, args.processes)
         print(ablation.format_table(rows, ["variant", "initial", "change", "change_std", "worst",

@@ -54,7 +54,8 @@ class Learner:
         space = self.policy.action_space
         new = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
                                     c.train.target_spec(), space.low.astype(np.float64),
-                                    space.high.astype(np.float64))
+                                    space.high.astype(np.float64),
+                                    only_better=c.train.segment_filter == "better")
         if c.algo.aggregate:
             self.datasets.append((iteration, new))
             if c.algo.aggregate_window is not None:
@@ -72,6 +73,7 @@ class Learner:
         lr = self.trainer.set_progress(iteration, c.algo.iterations)
         stats = self.trainer.train(data, rollouts, current)
         stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
+                     segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
                      rollout_rows=len(rollouts) if rollouts is not None else 0)
         self.version = iteration
         return stats

@@ -75,16 +75,21 @@ class NumpyPolicy:
         x = self._input(obs)
         return _mlp(self.pi_layers, x), _mlp(self.vf_layers, x)[..., 0]
 
-    def log_prob(self, actions: np.ndarray, mean: np.ndarray) -> np.ndarray:
-        """log pi(a|s) of each row of ``actions`` under N(mean, std^2), summed over dims."""
-        z = (actions - mean) / self.std
-        return -0.5 * np.sum(z * z, axis=-1) - np.sum(self.log_std) - 0.5 * self.act_dim * _LOG_2PI
+    def log_prob(self, actions: np.ndarray, mean: np.ndarray,
+                 std: np.ndarray | None = None) -> np.ndarray:
+        """log N(a; mean, std^2) of each row of ``actions``, summed over dims (``std``: the
+        policy's unless given)."""
+        log_std = self.log_std if std is None else np.log(std)
+        z = (actions - mean) / (self.std if std is None else std)
+        return -0.5 * np.sum(z * z, axis=-1) - np.sum(log_std) - 0.5 * self.act_dim * _LOG_2PI
 
     def sample(self, mean: np.ndarray, n: int, rng: np.random.Generator,
-               antithetic: bool = False) -> np.ndarray:
-        """``n`` draws from N(mean, std^2); antithetic: in pairs mean + e, mean - e."""
+               antithetic: bool = False, std: np.ndarray | None = None) -> np.ndarray:
+        """``n`` draws from N(mean, std^2) (``std``: the policy's unless given); antithetic:
+        in pairs mean + e, mean - e."""
+        std = self.std if std is None else std
         if not antithetic:
-            return mean + self.std * rng.standard_normal((n, self.act_dim))
+            return mean + std * rng.standard_normal((n, self.act_dim))
         half = rng.standard_normal(((n + 1) // 2, self.act_dim))
         eps = np.concatenate([half, -half])[:n]
-        return mean + self.std * eps
+        return mean + std * eps

@@ -55,6 +55,8 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
         "search/improvement_over_mean_action_pct": float(
             100 * (search - mean_action).sum() / max(abs(mean_action).sum(), 1e-9)),
         "search/kl_mean": float(np.mean([s.kl for s in segments])),
+        "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
+        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
     }
     row.update({f"train/{k}": v for k, v in stats.items()})
     return row

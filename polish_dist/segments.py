@@ -48,6 +48,7 @@ class SegmentResult:
     root_value: np.ndarray  # (n,) the search's value of each root (visit-weighted Q)
     value: np.ndarray  # (n,) the network's V at each root, at search time
     taken: np.ndarray  # (n, act_dim) the action the expert took (most visited)
+    taken_index: np.ndarray  # (n,) its index among the K
     rewards: np.ndarray  # (n,) raw env rewards
     last_value: float  # network V of the state after the last step (0 when terminated)
     terminated: bool  # the episode ended inside the segment
@@ -56,6 +57,9 @@ class SegmentResult:
     # out (sampled actions, Algorithm 1 line 3), and its deterministic mean action.
     policy_return: float
     policy_mean_return: float
+    # (search's discounted return + discounted value of its end) - the same for the policy's
+    # mean action, in value units: > 0 where the search found a better way through the segment
+    segment_advantage: float
     kl: float  # mean over steps of KL(policy || search target) at the roots
     env_steps: int  # every env step the search took
     seconds: float  # wall-clock of the whole call: the search and the policy's two rollouts
@@ -99,22 +103,54 @@ def env_for(snapshot: Snapshot, env_kwargs: dict | None = None,
     return _ENVS[key]
 
 
-def policy_return(env: SnapshotEnv, start: Snapshot, policy: NumpyPolicy, t: int,
-                  rng: np.random.Generator | None = None) -> float:
-    """Raw return of the policy for up to t steps from ``start``: sampled actions when given an
-    ``rng``, else its mean action."""
+@dataclass
+class PolicySegment:
+    """The policy's own t steps from a segment's start: its raw return and, for comparing with
+    the search on equal terms, its discounted return in value units plus the value of where
+    it ended."""
+
+    raw_return: float
+    discounted: float  # sum of discount^i * reward_i * reward_scale
+    steps: int
+    last_value: float  # V of the state after the last step (0 when it terminated)
+
+
+def policy_segment(env: SnapshotEnv, start: Snapshot, policy: NumpyPolicy, t: int,
+                   discount: float = 0.99, rng: np.random.Generator | None = None
+                   ) -> PolicySegment:
+    """The policy for up to t steps from ``start``: sampled actions when given an ``rng``, else
+    its mean action."""
     env.restore(start)
-    total, obs = 0.0, start.obs
-    for _ in range(t):
+    total, disc, obs, steps, last_value = 0.0, 0.0, start.obs, 0, 0.0
+    for i in range(t):
         action = policy.mean(obs)
         if rng is not None:
             action = policy.sample(action, 1, rng)[0]
         r = env.step(action)
         total += r.reward
+        disc += discount**i * r.reward * policy.reward_scale
         obs = r.obs
-        if r.terminated or r.truncated:
+        steps += 1
+        if r.terminated:
             break
-    return total
+        if r.truncated or i == t - 1:
+            last_value = float(policy.value(obs))
+            break
+    return PolicySegment(total, disc, steps, last_value)
+
+
+def policy_return(env: SnapshotEnv, start: Snapshot, policy: NumpyPolicy, t: int,
+                  rng: np.random.Generator | None = None) -> float:
+    """Raw return of the policy for up to t steps from ``start`` (see ``policy_segment``)."""
+    return policy_segment(env, start, policy, t, rng=rng).raw_return
+
+
+def discounted_value(rewards: np.ndarray, last_value: float, discount: float,
+                     reward_scale: float) -> float:
+    """sum_i discount^i r_i * reward_scale + discount^n * last_value (value units)."""
+    n = len(rewards)
+    weights = discount ** np.arange(n)
+    return float(weights @ rewards * reward_scale + discount**n * last_value)
 
 
 def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed: int,
@@ -132,7 +168,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
     tree = MCTS(env, policy, settings, rng)
     tree.set_root(start)
     rows = {k: [] for k in ("obs", "actions", "visits", "q", "policy_mean", "mean", "std",
-                            "root_value", "value", "taken", "rewards")}
+                            "root_value", "value", "taken", "taken_index", "rewards")}
     kls = []
     terminated = False
     last_value = 0.0
@@ -152,6 +188,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
         rows["root_value"].append(root.w.sum() / root.n.sum())
         rows["value"].append(root.value)
         rows["taken"].append(root.actions[k])
+        rows["taken_index"].append(k)
         rows["rewards"].append(root.children.rewards[k])
         kls.append(float(gaussian_kl(policy_mean, policy.std, mean_t, std_t)))
         child = tree.advance(k)
@@ -165,7 +202,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
     search_cpu_seconds = time.process_time() - began_cpu
     # A separate random stream, so the comparison doesn't change the search.
     p_return = policy_return(env, start, policy, t, np.random.default_rng([seed, 1]))
-    p_mean_return = policy_return(env, start, policy, t)
+    p_mean = policy_segment(env, start, policy, t, settings.discount)
     seconds = time.perf_counter() - began
     rewards = np.asarray(rows["rewards"], dtype=np.float64)
     return SegmentResult(
@@ -180,12 +217,18 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
         root_value=np.asarray(rows["root_value"]),
         value=np.asarray(rows["value"]),
         taken=np.asarray(rows["taken"]),
+        taken_index=np.asarray(rows["taken_index"], dtype=np.int64),
         rewards=rewards,
         last_value=float(last_value),
         terminated=terminated,
         search_return=float(rewards.sum()),
         policy_return=float(p_return),
-        policy_mean_return=float(p_mean_return),
+        policy_mean_return=float(p_mean.raw_return),
+        # the search's trajectory against the policy's mean action from the same start, in
+        # value units with the value of where each ended: the segment's evidence
+        segment_advantage=discounted_value(rewards, last_value, settings.discount,
+                                           policy.reward_scale)
+        - (p_mean.discounted + settings.discount**p_mean.steps * p_mean.last_value),
         kl=float(np.mean(kls)),
         env_steps=tree.env_steps,
         seconds=seconds,

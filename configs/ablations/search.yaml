@@ -1,11 +1,13 @@
 # The search's settings, compared on the same start states (polish-dist ablation search).
 # Each variant lists config overrides on top of the base config; "paper" is the authors' search
-# as our first version ran it (Q bounds over the whole tree).
+# as our first version ran it (Q bounds over the whole tree, the policy's own std).
 variants:
-  paper:            [search.q_normalization=tree]
-  step_bounds:      [search.q_normalization=step]
-  node_bounds:      [search.q_normalization=node]
-  node_mean_backup: [search.q_normalization=node, search.backup=mean]
-  node_no_noise:    [search.q_normalization=node, search.dirichlet_weight=0.0]
-  node_noise_0.25:  [search.q_normalization=node, search.dirichlet_alpha=0.6, search.dirichlet_weight=0.25]
-  node_act_q:       [search.q_normalization=node, search.acting=q]
+  paper:              [search.q_normalization=tree]
+  node_bounds:        [search.q_normalization=node]
+  tree_std0.3:        [search.q_normalization=tree, search.sample_std=0.3]
+  step_std0.3:        [search.q_normalization=step, search.sample_std=0.3]
+  node_std0.3:        [search.q_normalization=node, search.sample_std=0.3]
+  node_std0.5:        [search.q_normalization=node, search.sample_std=0.5]
+  node_std0.3_mean:   [search.q_normalization=node, search.sample_std=0.3, search.backup=mean]
+  node_std0.3_noise0: [search.q_normalization=node, search.sample_std=0.3, search.dirichlet_weight=0.0]
+  node_std0.3_act_q:  [search.q_normalization=node, search.sample_std=0.3, search.acting=q]

@@ -61,6 +61,7 @@ def _search_job(args) -> list[dict]:
                          "steps": len(seg), "search_return": seg.search_return,
                          "policy_return": seg.policy_return,
                          "policy_mean_return": seg.policy_mean_return, "kl": seg.kl,
+                         "segment_advantage": seg.segment_advantage,
                          "terminated": seg.terminated})
     return rows
 
@@ -101,6 +102,8 @@ def summarize_search(rows: list[dict]) -> list[dict]:
                 "over_mean_action_pct_seed_std": float(np.std(per_seed)),
                 "over_mean_action": float((s - m).mean()),
                 "ahead_of_mean_action": float(np.mean(s > m)),
+                "segment_advantage": float(np.mean([r["segment_advantage"] for r in sel])),
+                "segments_better": float(np.mean([r["segment_advantage"] > 0 for r in sel])),
                 "over_sampled_pct": float(100 * (s - p).sum() / abs(p).sum()),
                 "over_sampled": float((s - p).mean()),
                 "kl": float(np.mean([r["kl"] for r in sel])),

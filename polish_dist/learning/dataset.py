@@ -45,12 +45,13 @@ class Dataset:
 
     @classmethod
     def from_segments(cls, segments, discount: float, gae_lambda: float, target=None,
-                      low=None, high=None) -> "Dataset":
+                      low=None, high=None, only_better: bool = False) -> "Dataset":
         """Rows in the order of ``segments`` (the caller orders them by key, not by arrival).
 
         ``target``: a ``TargetSpec`` computing each root's target from the search's evidence
         (``low``/``high``: the action bounds); None keeps the paper's fitted target as
-        ``run_segment`` computed it."""
+        ``run_segment`` computed it. ``only_better``: segments where the search did no better
+        than the policy's mean action get the policy itself as target."""
         from polish_dist.learning.targets import search_target
 
         parts = {f: [] for f in FIELDS}
@@ -61,11 +62,15 @@ class Dataset:
                 mean, std = seg.target_mean, seg.target_std
             else:
                 mean, std, _ = search_target(target, seg.actions, seg.visits, seg.q,
-                                             seg.policy_mean, seg.policy_std, low, high)
+                                             seg.policy_mean, seg.policy_std, low, high,
+                                             seg.taken_index)
+            policy_std = np.broadcast_to(seg.policy_std, seg.policy_mean.shape)
+            if only_better and not seg.segment_advantage > 0:
+                mean, std = seg.policy_mean, policy_std
             parts["target_mean"].append(mean)
             parts["target_std"].append(std)
             parts["search_mean"].append(seg.policy_mean)
-            parts["search_std"].append(np.broadcast_to(seg.policy_std, seg.policy_mean.shape))
+            parts["search_std"].append(policy_std)
             parts["old_value"].append(seg.value)
             parts["value_target"].append(
                 gae_targets(scaled, seg.value, seg.last_value, discount, gae_lambda))

@@ -28,6 +28,11 @@ class TrainSettings:
     target_clip: bool = True  # compare the searched actions as the env receives them (clipped)
     target_std: str = "fit"  # the target's std: from the weights, or the policy's own
     min_target_std: float = 1e-3
+    # Which segments' targets are trusted: all ("all"), or only those whose search trajectory
+    # did better than the policy's mean action from the same start ("better": segment_advantage
+    # > 0, real rewards plus the value of where each ended); the other segments' states get the
+    # policy itself as their target, which holds the policy where the search found nothing.
+    segment_filter: str = "all"
     # Trust region: kl_coef * KL(pi_old || pi), pi_old the policy before this iteration's
     # training, on the searched states. 0 turns it off.
     kl_coef: float = 0.0
@@ -56,12 +61,14 @@ class TrainSettings:
         need(self.value_clip is None or self.value_clip > 0, "value_clip", "must be > 0 or null")
         need(0 <= self.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
         need(self.on_nonfinite in ("stop", "skip"), "on_nonfinite", "must be 'stop' or 'skip'")
-        need(self.target in ("visits", "q"), "target", "must be 'visits' or 'q'")
+        need(self.target in ("visits", "q", "taken"), "target", "must be 'visits', 'q' or 'taken'")
         need(self.target_form in ("fit", "shift"), "target_form", "must be 'fit' or 'shift'")
         need(self.target_temperature > 0, "target_temperature", "must be > 0")
         need(self.target_std in ("fit", "policy"), "target_std", "must be 'fit' or 'policy'")
         need(self.min_target_std > 0, "min_target_std", "must be > 0")
         need(self.kl_coef >= 0, "kl_coef", "must be >= 0")
+        need(self.segment_filter in ("all", "better"), "segment_filter",
+             "must be 'all' or 'better'")
         need(self.lr_schedule in ("constant", "linear"), "lr_schedule",
              "must be 'constant' or 'linear'")
         need(self.value_data in ("search", "rollouts", "both"), "value_data",

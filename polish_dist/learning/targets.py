@@ -10,6 +10,7 @@ Which actions the evidence favours (the weights over the K actions):
   the samples come from the policy, so the weighted samples represent pi * exp(A / eta)). The
   temperature is relative to the spread of the root's Q values, so it means the same in every
   state and at every reward scale.
+- ``taken``: all the weight on the action the expert took (its own trajectory).
 
 What the weights say about the Gaussian (the form):
 - ``fit``: the weighted mean and std of the K actions (the paper's): the target carries the
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-WEIGHTS = ("visits", "q")
+WEIGHTS = ("visits", "q", "taken")
 FORMS = ("fit", "shift")
 
 
@@ -67,14 +68,19 @@ class TargetSpec:
 
 def search_target(spec: TargetSpec, actions: np.ndarray, visits: np.ndarray, q: np.ndarray,
                   policy_mean: np.ndarray, policy_std: np.ndarray, low: np.ndarray,
-                  high: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  high: np.ndarray, taken: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Target mean, std (each (n, act_dim)) and the weights (n, K) for n roots.
 
     ``actions`` (n, K, act_dim) as sampled (unclipped), ``visits`` and ``q`` (n, K),
-    ``policy_mean`` (n, act_dim) and ``policy_std`` (act_dim,) at search time."""
+    ``policy_mean`` (n, act_dim) and ``policy_std`` (act_dim,) at search time, ``taken`` (n,)
+    the index of the action the expert took."""
     actions = np.asarray(actions, dtype=np.float64)
     if spec.weights == "visits":
         w = visit_weights(visits)
+    elif spec.weights == "taken":
+        w = np.zeros(np.shape(visits))
+        w[np.arange(len(w)), np.asarray(taken)] = 1.0
     else:
         w = q_weights(q, spec.temperature)
     a = np.clip(actions, low, high) if spec.clip else actions

@@ -78,6 +78,8 @@ class MCTS:
         self.q_min = math.inf
         self.q_max = -math.inf
         self._per_node = settings.q_normalization == "node"
+        # the std the search samples with: the policy's, floored at settings.sample_std
+        self.std = np.maximum(policy.std, settings.sample_std)
         self.env_steps = 0  # every env step the search takes (all K children of each expansion)
         self.root: Node | None = None
 
@@ -91,10 +93,10 @@ class MCTS:
         s = self.s
         mean = self.policy.mean(node.obs)
         n_sampled = s.num_actions - 1 if s.include_policy_action else s.num_actions
-        actions = self.policy.sample(mean, n_sampled, self.rng, s.antithetic)
+        actions = self.policy.sample(mean, n_sampled, self.rng, s.antithetic, std=self.std)
         if s.include_policy_action:
             actions = np.vstack([mean[None, :], actions])
-        logp = self.policy.log_prob(actions, mean)
+        logp = self.policy.log_prob(actions, mean, std=self.std)
         prior = np.exp(logp - logp.max())
         prior /= prior.sum()
 

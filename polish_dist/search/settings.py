@@ -38,6 +38,11 @@ class SearchSettings:
     # from the policy only where the visit counts do, not by the noise of K random draws.
     antithetic: bool = True
     min_target_std: float = 1e-3  # floor on the fitted target's std (keeps the KL finite)
+    # A floor on the std of the K actions the search samples (and on its prior's), in action
+    # units. A PPO policy trained long enough has a std of ~0.1 on actions in [-1, 1]; samples
+    # that close to its mean lead to states the search can't tell apart, so it finds nothing
+    # the mean action doesn't do (measured in docs/results.md). 0: the policy's own std.
+    sample_std: float = 0.0
 
     def __post_init__(self):
         self.validate()
@@ -60,6 +65,7 @@ class SearchSettings:
              f"must be one of {Q_NORMALIZATIONS}")
         need(self.acting in ACTING, "acting", f"must be one of {ACTING}")
         need(self.min_target_std > 0, "min_target_std", "must be > 0")
+        need(self.sample_std >= 0, "sample_std", "must be >= 0")
 
     def to_dict(self) -> dict:
         return asdict(self)
