@@ -44,6 +44,10 @@ def test_cli_run_logs_checkpoints_and_resumes(ray_local, tiny, tmp_path, capsys)
     assert main(["run", "--config", str(path), "--workers", "2", "--logdir", str(logdir)]) == 0
     out = capsys.readouterr().out
     assert "iter 2/2" in out and "final:" in out
+    # what the run is, where it writes, and every return with its horizon
+    assert "POLISH on Hopper-v5: T = 40 steps, t = 8" in out and "a new run" in out
+    assert f"tensorboard --logdir {logdir}" in out
+    assert "eval" in out and "(T=40)" in out and "episodes of T = 40 steps" in out
 
     # TensorBoard scalars, per iteration
     events = EventAccumulator(str(logdir))
@@ -62,13 +66,17 @@ def test_cli_run_logs_checkpoints_and_resumes(ray_local, tiny, tmp_path, capsys)
     action, _ = model.predict(np.zeros(11), deterministic=True)
     assert action.shape == (3,)
 
-    # eval prints mean and std
+    # eval prints mean and std, which checkpoint and which horizon (the run's own T by default)
     assert main(["eval", str(logdir), "--episodes", "2"]) == 0
-    assert "±" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "±" in out and f"checkpoint {ckpt}" in out and "T = 40 steps" in out
+    assert main(["eval", str(logdir), "--episodes", "1", "--max-episode-steps", "7"]) == 0
+    assert "T = 7 steps" in capsys.readouterr().out
 
     # --resume continues from the checkpoint
     assert main(["run", "--config", str(path), "--logdir", str(logdir), "--resume",
                  "--iterations", "3"]) == 0
+    assert "resuming from iteration 3" in capsys.readouterr().out
     rows = read_metrics(logdir)
     assert [r["iteration"] for r in rows] == [0, 1, 2, 3]
     assert latest_checkpoint(logdir / "checkpoints").name == "iter_00003"
@@ -128,3 +136,36 @@ def test_metrics_jsonl_has_one_line_per_iteration(ray_local, tiny):
     assert [r["iteration"] for r in rows] == [0, 1, 2]
     assert rows[-1]["search/segments"] >= 2
     assert json.loads((result.logdir / "run.json").read_text())["env"] == "Hopper-v5"
+
+
+def test_only_the_newest_and_the_best_checkpoints_are_kept(ray_local, tiny):
+    from polish_dist.checkpoint import best_checkpoint, list_checkpoints
+
+    result = train(tiny("keep", **{"algo.iterations": 4, "run.keep_checkpoints": 1}),
+                   display=False)
+    root = result.logdir / "checkpoints"
+    history = read_metrics(result.logdir)
+    best = max((r for r in history if r["iteration"] >= 1),
+               key=lambda r: (r["eval/return_mean"], r["iteration"]))["iteration"]
+    kept = {p.name for p in list_checkpoints(root)}
+    assert kept == {"iter_00004", f"iter_{best:05d}"}
+    assert best_checkpoint(root).name == f"iter_{best:05d}"
+    assert latest_checkpoint(root).name == "iter_00004"
+
+
+@pytest.mark.slow
+def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny):
+    # Algorithm 1 in one process (polish_dist/reference.py) is the oracle: the driver, its
+    # workers and its learner must produce exactly the same weights and evaluations.
+    from polish_dist.reference import run_reference
+
+    cfg = tiny("oracle", **{"algo.iterations": 2, "train.value_data": "both",
+                            "search.sample_std": 0.3})
+    result = train(cfg, display=False)
+    reference = run_reference(cfg)
+    ours = _weights(result.logdir)
+    theirs = reference.learner.policy.get_weights()
+    for key in theirs:
+        np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
+    assert [r["eval/return_mean"] for r in result.history] == \
+        [r["eval/return_mean"] for r in reference.history]
