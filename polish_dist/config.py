@@ -44,6 +44,12 @@ class AlgoConfig:
     rollouts: int = 1  # trajectories sampled from the policy per iteration (n)
     aggregate: bool = False  # train on the datasets of earlier iterations too
     aggregate_window: int | None = None  # how many iterations to keep (None: all)
+    # Keep an iteration's training only if the new policy's mean action does at least as well
+    # as the policy it replaces on validation_episodes fixed episodes (reset seeds
+    # validation_seed + e, apart from the evaluation's); otherwise the iteration's update is
+    # undone and the next iteration searches from the same policy again. 0: always keep.
+    validation_episodes: int = 0
+    validation_seed: int = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -254,6 +260,10 @@ def validate(c: Config) -> None:
     need(c.algo.rollouts >= 1, "algo.rollouts", c.algo.rollouts, "must be >= 1")
     need(c.algo.aggregate_window is None or c.algo.aggregate_window >= 1,
          "algo.aggregate_window", c.algo.aggregate_window, "must be >= 1 or null")
+    need(c.algo.validation_episodes >= 0, "algo.validation_episodes",
+         c.algo.validation_episodes, "must be >= 0")
+    need(c.algo.validation_seed >= 0, "algo.validation_seed", c.algo.validation_seed,
+         "must be >= 0")
     need(c.eval.episodes >= 0, "eval.episodes", c.eval.episodes, "must be >= 0")
     need(c.eval.every >= 1, "eval.every", c.eval.every, "must be >= 1")
     need(c.eval.seed >= 0, "eval.seed", c.eval.seed, "must be >= 0")

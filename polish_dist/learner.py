@@ -4,6 +4,7 @@ aggregation is on), trains, and produces the weights to publish. Plain Python; t
 
 from __future__ import annotations
 
+import copy
 import io
 import tempfile
 from pathlib import Path
@@ -70,6 +71,8 @@ class Learner:
         if trajectories and (c.train.ppo_coef > 0 or c.train.value_data != "search"):
             rollouts = RolloutData.from_trajectories(trajectories, self.policy.reward_scale,
                                                      c.search.discount, c.train.gae_lambda)
+        self._before = (self.policy.get_weights(), copy.deepcopy(self.trainer.state_dict()),
+                        self.version, list(self.datasets))
         lr = self.trainer.set_progress(iteration, c.algo.iterations)
         stats = self.trainer.train(data, rollouts, current)
         stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
@@ -77,6 +80,14 @@ class Learner:
                      rollout_rows=len(rollouts) if rollouts is not None else 0)
         self.version = iteration
         return stats
+
+    def revert(self) -> None:
+        """Undo the last ``train``: the weights and optimizer state it started from (its
+        iteration's data stays out of an aggregated dataset too)."""
+        weights, trainer_state, version, datasets = self._before
+        self.policy.set_weights(weights)
+        self.trainer.load_state_dict(trainer_state)
+        self.version, self.datasets = version, datasets
 
     # ------------------------------------------------------------------ checkpoint state
     def state_files(self) -> dict[str, bytes]:

@@ -58,8 +58,17 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
         "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
         "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
     }
-    row.update({f"train/{k}": v for k, v in stats.items()})
+    row.update({f"train/{k}": v for k, v in stats.items()
+                if k not in ("validation_return",)})
+    if "validation_return" in stats:
+        row["validation/return_mean"] = stats["validation_return"]
     return row
+
+
+def validation_return(config: Config, env: SnapshotEnv, policy) -> float:
+    """Mean return of the policy's mean action on the validation episodes."""
+    return float(np.mean(evaluate(env, policy, config.algo.validation_episodes,
+                                  config.algo.validation_seed, True)))
 
 
 def run_reference(config: Config, iterations: int | None = None, log=None,
@@ -76,6 +85,10 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     run.history.append({"iteration": 0, "eval/return_mean": float(np.mean(ev)) if ev else
                         float("nan"), "eval/return_std": float(np.std(ev)) if ev else
                         float("nan")})
+    accepted = None  # the validation return of the policy in use (validation on)
+    if c.algo.validation_episodes:
+        accepted = validation_return(c, env, policy.numpy())
+        run.history[0]["validation/return_mean"] = accepted
     if log:
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
@@ -91,6 +104,14 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                 seg.key = (it, j, index)
                 segments.append(seg)
         stats = learner.train(segments, it, trajectories)
+        if accepted is not None:
+            score = validation_return(c, env, learner.publish().numpy_policy())
+            stats["validation_return"] = score
+            stats["accepted"] = float(score >= accepted)
+            if score >= accepted:
+                accepted = score
+            else:
+                learner.revert()
         ev = []
         if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
             ev = evaluate(env, learner.publish().numpy_policy(), c.eval.episodes,

@@ -159,13 +159,14 @@ def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny)
     # workers and its learner must produce exactly the same weights and evaluations.
     from polish_dist.reference import run_reference
 
-    cfg = tiny("oracle", **{"algo.iterations": 2, "train.value_data": "both",
-                            "search.sample_std": 0.3})
+    cfg = tiny("oracle", **{"algo.iterations": 3, "train.value_data": "both",
+                            "search.sample_std": 0.3, "algo.validation_episodes": 2})
     result = train(cfg, display=False)
     reference = run_reference(cfg)
     ours = _weights(result.logdir)
     theirs = reference.learner.policy.get_weights()
     for key in theirs:
         np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
-    assert [r["eval/return_mean"] for r in result.history] == \
-        [r["eval/return_mean"] for r in reference.history]
+    for key in ("eval/return_mean", "validation/return_mean", "train/accepted"):
+        assert [r.get(key) for r in result.history] == \
+            [r.get(key) for r in reference.history], key

@@ -86,6 +86,7 @@ class MCTSWorker(_EnvWorker):
         summary = {"key": tuple(key), "steps": len(result), "search_return": result.search_return,
                    "policy_return": result.policy_return,
                    "policy_mean_return": result.policy_mean_return, "kl": result.kl,
+                   "segment_advantage": result.segment_advantage,
                    "env_steps": result.env_steps, "seconds": result.seconds,
                    "search_seconds": result.search_seconds, "received": received,
                    "finished": time.time(), "pid": os.getpid()}
@@ -184,6 +185,9 @@ class LearnerActor:
 
     def state_files(self) -> dict:
         return self.learner.state_files()
+
+    def revert(self) -> None:
+        self.learner.revert()
 
 
 def _policy_from_bytes(policy_zip: bytes, vecnormalize: bytes | None):

@@ -113,6 +113,7 @@ class Driver:
         self.train_clock_before = 0.0  # its training wall-clock (no start-up, no evaluations)
         self.files: dict | None = None
         self.started_ray = False
+        self.accepted_validation: float | None = None  # validation return of the policy in use
         if self.resume_from is not None:
             self.files, state = checkpoint_state(self.resume_from)
             saved = from_dict(state["config"])
@@ -121,6 +122,7 @@ class Driver:
             self.history = list(state.get("history", []))
             self.elapsed_before = float(state.get("elapsed_s", 0.0))
             self.train_clock_before = float(state.get("train_clock_s", 0.0))
+            self.accepted_validation = state.get("accepted_validation")
         self.config = config
         self._check_env_and_policy()
         self.overwrite = overwrite and self.resume_from is None
@@ -295,7 +297,12 @@ class Driver:
         began = time.perf_counter()
         ev = self._evaluate(0)
         self.eval_total += time.perf_counter() - began
+        if self.config.algo.validation_episodes:
+            self.accepted_validation = self._episodes(
+                self.weights_ref, self.config.algo.validation_episodes,
+                self.config.algo.validation_seed, True)[0]
         row = {"iteration": 0, "eval/return_mean": ev[0], "eval/return_std": ev[1],
+               "validation/return_mean": self.accepted_validation,
                "time/eval_s": time.perf_counter() - began, "time/wall_clock_s": 0.0,
                "time/run_clock_s": self.elapsed(), "env_steps/total": 0,
                "env_steps/search_total": 0}
@@ -414,9 +421,25 @@ class Driver:
             rollout_data = [trajectories[j]["data"] for j in sorted(trajectories)]
         stats = self._train([o.data_ref for o in outcomes], it, rollout_data)
         train_done = time.perf_counter()
-        self.weights_ref = self.learner.publish.remote()
-        ray.wait([self.weights_ref], timeout=c.run.call_timeout_s)
+        candidate = self.learner.publish.remote()
+        ray.wait([candidate], timeout=c.run.call_timeout_s)
         broadcast_done = time.perf_counter()
+        if c.algo.validation_episodes:
+            # keep the update only if the new policy does at least as well on the validation
+            # episodes as the one it would replace; else undo it in the learner
+            self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
+            score = self._episodes(candidate, c.algo.validation_episodes,
+                                   c.algo.validation_seed, True)[0]
+            stats["validation_return"] = score
+            stats["accepted"] = float(score >= self.accepted_validation)
+            if score >= self.accepted_validation:
+                self.accepted_validation = score
+                self.weights_ref = candidate
+            else:
+                self._get(self.learner.revert.remote())
+        else:
+            self.weights_ref = candidate
+        validated = time.perf_counter()
 
         # -- evaluation ---------------------------------------------------------------------
         ev = (float("nan"), float("nan"))
@@ -424,12 +447,12 @@ class Driver:
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
             ev = self._evaluate(it)
         eval_done = time.perf_counter()
-        self.eval_total += eval_done - broadcast_done
+        self.eval_total += eval_done - validated
 
         return self._row(it, trajectories, outcomes, stats, ev, sched, {
             "began": began, "search_began": search_began, "rollout_done": rollout_done_at,
             "search_done": search_done, "train_began": train_began, "train_done": train_done,
-            "broadcast_done": broadcast_done, "eval_done": eval_done})
+            "broadcast_done": broadcast_done, "validated": validated, "eval_done": eval_done})
 
     def _train(self, data_refs: list, it: int, rollout_data=None) -> dict:
         import ray
@@ -467,25 +490,32 @@ class Driver:
                 time.sleep(0.5)
 
     def _evaluate(self, it: int) -> tuple[float, float]:
+        c = self.config
+        if c.eval.episodes == 0:
+            return float("nan"), float("nan")
+        return self._episodes(self.weights_ref, c.eval.episodes, c.eval.seed,
+                              c.eval.deterministic)
+
+    def _episodes(self, weights_ref, episodes: int, seed: int, deterministic: bool
+                  ) -> tuple[float, float]:
+        """(mean, std) return of ``episodes`` episodes from reset(seed + e), spread over the
+        rollout workers."""
         import ray
 
-        c = self.config
-        episodes = c.eval.episodes
-        if episodes == 0:
-            return float("nan"), float("nan")
-        seed = c.eval.seed
-        chunks = np.array_split(np.arange(episodes), len(self.rollout_workers))
-        refs = [w.evaluate.remote(self.weights_ref, len(chunk), seed + int(chunk[0]),
-                                  c.eval.deterministic)
-                for w, chunk in zip(self.rollout_workers, chunks) if len(chunk)]
+        chunks = [c for c in np.array_split(np.arange(episodes), len(self.rollout_workers))
+                  if len(c)]
+
+        def submit():
+            return [w.evaluate.remote(weights_ref, len(chunk), seed + int(chunk[0]),
+                                      deterministic)
+                    for w, chunk in zip(self.rollout_workers, chunks)]
+
         try:
-            parts = self._get(refs)
+            parts = self._get(submit())
         except ray.exceptions.RayActorError:
             # A rollout worker died (it restarts): evaluate again, same seeds, same episodes.
-            log.warning("a rollout worker died during evaluation %d; evaluating again", it)
-            parts = self._get([w.evaluate.remote(self.weights_ref, len(chunk), seed + int(chunk[0]),
-                                                 c.eval.deterministic)
-                               for w, chunk in zip(self.rollout_workers, chunks) if len(chunk)])
+            log.warning("a rollout worker died during an evaluation; evaluating again")
+            parts = self._get(submit())
         returns = [r for part in parts for r in part]
         return float(np.mean(returns)), float(np.std(returns))
 
@@ -500,7 +530,8 @@ class Driver:
         search_s = tm["search_done"] - tm["search_began"]
         train_s = tm["train_done"] - tm["train_began"]
         broadcast_s = tm["broadcast_done"] - tm["train_done"]
-        eval_s = tm["eval_done"] - tm["broadcast_done"]
+        validation_s = tm["validated"] - tm["broadcast_done"]
+        eval_s = tm["eval_done"] - tm["validated"]
         iteration_s = tm["eval_done"] - tm["began"]
         releases = self._releases(trajectories, outcomes)
         ideal = release_schedule(releases, [s["seconds"] for s in summaries], len(self.workers))
@@ -535,9 +566,21 @@ class Driver:
             "train/kl": stats.get("kl"), "train/entropy": stats.get("entropy"),
             "train/value_loss": stats.get("value_loss"), "train/grad_norm": stats.get("grad_norm"),
             "train/updates": stats.get("updates"), "train/dataset_size": stats["dataset_size"],
+            "train/kl_old": stats.get("kl_old_final"),
+            "train/mean_shift_std": stats.get("mean_shift_std"),
+            "train/target_shift_std": stats.get("target_shift_std"),
+            "train/policy_std": stats.get("policy_std"),
+            "train/learning_rate": stats.get("learning_rate"),
+            "train/accepted": stats.get("accepted"),
+            "validation/return_mean": stats.get("validation_return"),
+            "search/segment_advantage_mean": float(np.mean([s["segment_advantage"]
+                                                             for s in summaries])),
+            "search/segments_better": float(np.mean([s["segment_advantage"] > 0
+                                                      for s in summaries])),
             "train/new_rows": stats["new_rows"],
             "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
             "time/broadcast_s": broadcast_s, "time/eval_s": eval_s,
+            "time/validation_s": validation_s,
             "time/iteration_s": iteration_s,
             "time/ideal_rollout_search_s": ideal,
             "time/ray_overhead_s": ray_overhead,
@@ -587,6 +630,7 @@ class Driver:
         state = {"iteration": it, "config": self.config.to_dict(),
                  "history": self.history, "elapsed_s": self.elapsed(),
                  "train_clock_s": self.training_elapsed(),
+                 "accepted_validation": self.accepted_validation,
                  "env_id": self.config.env.id, "obs_dim": self.obs_dim, "act_dim": self.act_dim}
         files["state.json"] = json.dumps(state, default=_json_default).encode()
         path = write_checkpoint(self.logdir / CHECKPOINTS, it, files)
