@@ -51,13 +51,19 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     assert (out / "figure2.png").stat().st_size > 10_000
     rows = _read(out / "figure2.csv")
     assert set(rows[0]) == {"env", "method", "axis", "x", "mean", "std", "seeds"}
-    assert {r["method"] for r in rows} == {"polish", "bc", "dagger", "ppo"}
+    assert {r["method"] for r in rows} == {"polish", "bc", "dagger", "ppo", "ppo_steps"}
     assert {r["axis"] for r in rows} == {"iteration", "wall_clock_s", "env_steps"}
     iters = [r for r in rows if r["method"] == "polish" and r["axis"] == "iteration"]
     assert [float(r["x"]) for r in iters] == [0, 1, 2]
     table = (out / "figure2.md").read_text()
-    for label in ("POLISH t=32", "BC (t=T)", "DAgger", "PPO"):
+    for label in ("POLISH t=32", "BC (t=T)", "DAgger", "PPO (same wall-clock)",
+                  "PPO (same policy-rollout env steps)"):
         assert label in table
+    # PPO at POLISH's policy-rollout env steps: no more than POLISH's rollouts simulated
+    runs = _read(out / "figure2_runs.csv")
+    polish_steps = max(int(r["env_steps"]) for r in runs if r["method"] == "polish")
+    ppo_steps = max(int(r["env_steps"]) for r in runs if r["method"] == "ppo_steps")
+    assert 0 < ppo_steps <= polish_steps + 1  # (SB3 checks the budget after each env step)
     # finished runs are read, not run again
     assert main(["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
                  str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out),
@@ -73,7 +79,8 @@ def test_figure3_measures_improvement_and_kl_per_t(ray_local, pretrained, tmp_pa
     assert (out / "figure3.png").stat().st_size > 10_000
     rows = _read(out / "figure3.csv")
     assert [int(r["t"]) for r in rows] == [1, 4, 30]
-    assert {"improvement_mean", "improvement_std", "kl_mean", "kl_std", "segments"} <= set(rows[0])
+    assert {"improvement_mean", "improvement_std", "kl_mean", "kl_std", "segments",
+            "mean_action_improvement_mean", "mean_action_improvement_pct"} <= set(rows[0])
     segs = _read(out / "figure3_segments.csv")
     by_t = {t: [s for s in segs if int(s["t"]) == t] for t in (1, 4, 30)}
     # t = 1 starts a segment at every state of the trajectory, t = 30 at one

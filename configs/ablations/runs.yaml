@@ -15,3 +15,6 @@ variants:
   paper_node_better_vboth: [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, train.segment_filter=better, train.value_data=both]
   visits_shift_node_better_vboth: [search.q_normalization=node, train.target=visits, train.target_form=shift, train.segment_filter=better, train.value_data=both]
   q_shift_node_better_vboth: [search.q_normalization=node, train.target=q, train.target_form=shift, train.segment_filter=better, train.value_data=both]
+  paper_node_validated:  [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, algo.validation_episodes=20]
+  q_shift_node_validated: [search.q_normalization=node, train.target=q, train.target_form=shift, algo.validation_episodes=20]
+  paper_validated:       [search.q_normalization=tree, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, algo.validation_episodes=20]

@@ -41,8 +41,10 @@ class ProgressCallback(BaseCallback):
     (training time: evaluations are excluded, as they are from POLISH's comparisons)."""
 
     def __init__(self, total: int, display: Display, evaluate=None, eval_every: int = 0,
-                 seconds: float | None = None, metrics: MetricsLog | None = None):
+                 seconds: float | None = None, metrics: MetricsLog | None = None,
+                 stop_at_total: bool = False):
         super().__init__()
+        self.stop_at_total = stop_at_total
         self.total = total
         self.display = display
         self.evaluate_fn = evaluate
@@ -59,6 +61,9 @@ class ProgressCallback(BaseCallback):
         return time.perf_counter() - self.began - self.eval_s
 
     def _on_step(self) -> bool:
+        # Stop exactly at the env-step budget too, not at the end of the next 2048-step rollout.
+        if self.stop_at_total and self.num_timesteps >= self.total:
+            return False
         return self.seconds is None or self.train_seconds() < self.seconds
 
     def _on_rollout_end(self) -> None:
@@ -173,7 +178,8 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
 
     metrics = MetricsLog(logdir)
     budget = timesteps if timesteps is not None else 10**12
-    cb = ProgressCallback(budget, display, evaluate_model, eval_every, seconds, metrics)
+    cb = ProgressCallback(budget, display, evaluate_model, eval_every, seconds, metrics,
+                          stop_at_total=timesteps is not None)
     # Iteration 0: the initial policy, as POLISH runs log it.
     mean, std = evaluate_model(model)
     metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
