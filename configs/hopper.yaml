@@ -1,12 +1,16 @@
-# POLISH on Hopper-v5 with the paper's settings: T = 1000, t = 32, and the authors' search and
-# training settings (google-research polish/). Start from a PPO policy:
-#   polish-dist pretrain --env Hopper-v5 --out runs/pretrain/hopper
-#   polish-dist run --config configs/hopper.yaml --init runs/pretrain/hopper/ppo.zip --workers 32
+# POLISH on Hopper-v5: the paper's scale (T = 1000, t = 32, K = 32 sampled actions, 8 simulations
+# per step, c = 2.0, Dirichlet 1.75 / 0.5, discount 0.99, Adam 3e-4, batch 1024) with the
+# search and learning step chosen by measurement (docs/results.md): Q normalised per node, a
+# Q-weighted target applied as a shift of the policy, updates kept only when validated.
+# hopper_paper.yaml is the authors' search and loss exactly.
+# The initial policy policies/Hopper-v5/ppo.zip was made as the paper makes its own (policies/README.md):
+#   polish-dist pretrain --env Hopper-v5 --out policies/Hopper-v5 --iterations 1000 --seed 0
+#   polish-dist run --config configs/hopper.yaml --workers 32
 env:
   id: Hopper-v5
   max_episode_steps: 1000     # T
 policy:
-  init: null                  # an SB3 PPO .zip (--init); null starts from a fresh network
+  init: policies/Hopper-v5/ppo.zip
   net_arch: [64, 64]          # separate 2x64 tanh MLPs for the actor and the value function
   activation: tanh
 algo:
@@ -14,6 +18,7 @@ algo:
   segment_length: 32          # t
   rollouts: 4                 # trajectories of the current policy per iteration
   aggregate: false
+  validation_episodes: 20     # keep an update only if these episodes don't get worse
 search:
   num_actions: 32             # K sampled actions per node
   simulations: 8              # per step taken
@@ -22,19 +27,23 @@ search:
   dirichlet_weight: 0.5
   discount: 0.99
   backup: max
+  q_normalization: node       # the authors' (MuZero's) tree-wide bounds: tree
   include_policy_action: true
 train:
+  target: q                   # softmax(A / std A) over the K searched actions; paper: visits
+  target_form: shift          # the policy moved by what the weights prefer; paper: fit
+  target_clip: true           # actions as the env receives them
+  entropy_coef: 0.0           # the paper's KL(pi || pi_MCTS) + H(pi): 1.0
   learning_rate: 3.0e-4
   adam_eps: 1.0e-5
   batch_size: 1024
   epochs: 10
   max_grad_norm: 0.5
-  entropy_coef: 1.0           # the paper's KL(pi || pi_MCTS) + H(pi)
   value_coef: 0.5
   value_clip: 0.2
   gae_lambda: 0.95
 eval:
-  episodes: 10
+  episodes: 30
   every: 1
 run:
   workers: 32

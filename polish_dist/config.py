@@ -47,8 +47,10 @@ class AlgoConfig:
     # Keep an iteration's training only if the new policy's mean action does at least as well
     # as the policy it replaces on validation_episodes fixed episodes (reset seeds
     # validation_seed + e, apart from the evaluation's); otherwise the iteration's update is
-    # undone and the next iteration searches from the same policy again. 0: always keep.
-    validation_episodes: int = 0
+    # undone and the next iteration searches from the same policy again. 0: always keep (the
+    # paper's). Measured in docs/results.md: without it every search setting that improves
+    # the policy quickly also drives it down later.
+    validation_episodes: int = 20
     validation_seed: int = 2_000_000
 
 

@@ -87,7 +87,7 @@ def test_training_with_the_papers_entropy_term_lowers_the_kl_too(search_dataset)
     env = SnapshotEnv("Hopper-v5")
     policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=0)
     _, data, _ = search_dataset
-    trainer = Trainer(policy, TrainSettings(epochs=20, batch_size=16), seed=0)
+    trainer = Trainer(policy, TrainSettings(epochs=20, batch_size=16, entropy_coef=1.0), seed=0)
     before = trainer.evaluate(data)["kl"]
     trainer.train(data)
     assert trainer.evaluate(data)["kl"] < before

@@ -14,7 +14,9 @@ class TrainSettings:
     batch_size: int = 1024
     epochs: int = 10
     max_grad_norm: float = 0.5
-    entropy_coef: float = 1.0  # the paper's loss is KL + H; 0 trains on the KL alone
+    # The paper's loss is KL + H (entropy_coef 1), the cross-entropy to the target, which only
+    # ever shrinks the policy's std; 0 trains on the KL alone, so the std follows the target's.
+    entropy_coef: float = 0.0
     value_coef: float = 0.5
     value_clip: float | None = 0.2  # PPO2-style clip of the value update; None: no clip
     gae_lambda: float = 0.95
