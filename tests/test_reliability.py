@@ -162,11 +162,10 @@ def test_driver_killed_then_resumed_ends_with_the_uninterrupted_weights(ray_loca
     proc = subprocess.Popen([str(exe), "run", "--config", str(cfg_path)], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 180
-        while time.time() < deadline:
+        deadline = time.time() + 600  # generous: a loaded 2-core machine starts Ray slowly
+        while latest_checkpoint(logdir / "checkpoints") is None:
             # Iteration 2 starts the moment checkpoint 1 is written: kill inside it.
-            if latest_checkpoint(logdir / "checkpoints") is not None:
-                break
+            assert time.time() < deadline, "no first checkpoint within 600 s"
             assert proc.poll() is None, "the run ended before it could be killed"
             time.sleep(0.05)
         time.sleep(0.3)
