@@ -9,11 +9,11 @@ from importlib import import_module
 _EXPORTS = {
     "train": "polish_dist.api", "evaluate": "polish_dist.api", "load_policy": "polish_dist.api",
     "resolve_checkpoint": "polish_dist.api", "Config": "polish_dist.config",
-    "load_config": "polish_dist.config", "Snapshot": "polish_dist.envs.snapshot_env",
-    "SnapshotEnv": "polish_dist.envs.snapshot_env", "PolishError": "polish_dist.errors",
-    "Policy": "polish_dist.policy", "SearchSettings": "polish_dist.search.settings",
-    "SegmentResult": "polish_dist.segments", "run_segment": "polish_dist.segments",
-    "start_indices": "polish_dist.segments",
+    "load_config": "polish_dist.config", "Snapshot": "polish_dist.algorithm.envs.snapshot_env",
+    "SnapshotEnv": "polish_dist.algorithm.envs.snapshot_env", "PolishError": "polish_dist.errors",
+    "Policy": "polish_dist.algorithm.policy", "SearchSettings": "polish_dist.algorithm.search.settings",
+    "SegmentResult": "polish_dist.algorithm.segments", "run_segment": "polish_dist.algorithm.segments",
+    "start_indices": "polish_dist.algorithm.segments",
 }
 __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"

@@ -18,7 +18,7 @@ from polish_dist.checkpoint import MANIFEST, latest_checkpoint, read_checkpoint
 from polish_dist.config import Config, load_config
 from polish_dist.errors import CheckpointError, PolishError
 from polish_dist.metrics import Display
-from polish_dist.policy import Policy
+from polish_dist.algorithm.policy import Policy
 
 
 def train(config: Config | str | os.PathLike, overrides=(), *, resume: bool = False,
@@ -123,8 +123,8 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
 
     The horizon is ``max_episode_steps``, else the run's own T (for a run or checkpoint), else
     the env's limit (``evaluation_horizon``)."""
-    from polish_dist.envs.snapshot_env import SnapshotEnv
-    from polish_dist.rollout import evaluate as run_episodes
+    from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+    from polish_dist.algorithm.rollout import evaluate as run_episodes
 
     if episodes < 1:
         raise PolishError(f"--episodes = {episodes}: must be >= 1")

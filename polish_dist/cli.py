@@ -133,7 +133,7 @@ def cmd_export(args) -> int:
 
 # ---------------------------------------------------------------------- baselines, figures
 def cmd_pretrain(args) -> int:
-    from polish_dist.baselines.ppo import pretrain
+    from polish_dist.studies.ppo import pretrain
 
     pretrain(args.env, args.out, iterations=args.iterations, n_steps=args.n_steps,
              seed=args.seed, normalize=not args.no_normalize,
@@ -142,7 +142,7 @@ def cmd_pretrain(args) -> int:
 
 
 def cmd_ppo(args) -> int:
-    from polish_dist.baselines.ppo import continue_ppo
+    from polish_dist.studies.ppo import continue_ppo
 
     continue_ppo(args.init, args.env, args.logdir, seconds=args.seconds,
                  timesteps=args.timesteps, n_envs=args.envs, eval_every=args.eval_every,
@@ -165,7 +165,7 @@ def _default_config(env_id: str) -> str:
 
 
 def cmd_figure2(args) -> int:
-    from polish_dist.experiments.figure2 import Figure2Spec, run_figure2
+    from polish_dist.studies.figure2 import Figure2Spec, run_figure2
 
     configs = dict(zip(args.env, args.config)) if args.config else {
         e: _default_config(e) for e in args.env}
@@ -181,7 +181,7 @@ def cmd_figure2(args) -> int:
 
 def cmd_figure3(args) -> int:
     from polish_dist.config import load_config
-    from polish_dist.experiments.figure3 import run_figure3
+    from polish_dist.studies.figure3 import run_figure3
 
     config = load_config(args.config or _default_config(args.env),
                          list(args.set or []) + [f"run.workers={args.workers}"]
@@ -198,7 +198,7 @@ def cmd_ablation(args) -> int:
 
     from polish_dist.config import load_config
     from polish_dist.errors import ConfigError
-    from polish_dist.experiments import ablation
+    from polish_dist.studies import ablation
 
     try:
         spec = yaml.safe_load(Path(args.variants).read_text()) or {}
@@ -247,9 +247,9 @@ def cmd_ablation(args) -> int:
 
 # ---------------------------------------------------------------------- bench
 def cmd_bench_search(args) -> int:
-    from polish_dist.bench.search_bench import bench_search, format_result, write_json
-    from polish_dist.policy import Policy
-    from polish_dist.search.settings import SearchSettings
+    from polish_dist.studies.bench_search import bench_search, format_result, write_json
+    from polish_dist.algorithm.policy import Policy
+    from polish_dist.algorithm.search.settings import SearchSettings
 
     policy = Policy.load_sb3(args.policy) if args.policy else None
     settings = SearchSettings(num_actions=args.num_actions, simulations=args.simulations)
@@ -269,7 +269,7 @@ def cmd_bench_search(args) -> int:
 def cmd_bench_speedup(args) -> int:
     import json
 
-    from polish_dist.bench.speedup import SpeedupSpec, run_speedup
+    from polish_dist.studies.speedup import SpeedupSpec, run_speedup
 
     import yaml
 
@@ -310,7 +310,7 @@ def cmd_bench_speedup(args) -> int:
 
 def _full_length_kwargs(env_id: str) -> dict:
     """``{terminate_when_unhealthy: False}`` for envs that take it (Hopper, Walker2d, Ant)."""
-    from polish_dist.envs.snapshot_env import make_gym_env
+    from polish_dist.algorithm.envs.snapshot_env import make_gym_env
 
     try:
         make_gym_env(env_id, {"terminate_when_unhealthy": False}).close()
@@ -320,7 +320,7 @@ def _full_length_kwargs(env_id: str) -> dict:
 
 
 def cmd_bench_faults(args) -> int:
-    from polish_dist.bench.faults import format_rows, run_faults
+    from polish_dist.studies.faults import format_rows, run_faults
 
     table = format_rows(run_faults())
     print(table)

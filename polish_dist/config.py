@@ -17,8 +17,8 @@ from pathlib import Path
 import yaml
 
 from polish_dist.errors import ConfigError
-from polish_dist.learning.settings import TrainSettings
-from polish_dist.search.settings import SearchSettings
+from polish_dist.algorithm.learning.settings import TrainSettings
+from polish_dist.algorithm.search.settings import SearchSettings
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 import yaml
 
 from polish_dist.errors import PolishError
-from polish_dist.policy import Policy, vecnormalize_path
+from polish_dist.algorithm.policy import Policy, vecnormalize_path
 
 
 def next_exp_id(folder: Path, env_id: str) -> int:

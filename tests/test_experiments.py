@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from polish_dist.cli import main
-from polish_dist.policy import Policy
+from polish_dist.algorithm.policy import Policy
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.export import export_zoo
-from polish_dist.policy import ObsNormalizer, Policy
+from polish_dist.algorithm.policy import ObsNormalizer, Policy
 
 
 @pytest.fixture

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 
 
 # A narrower healthy range for Ant, so random actions reach terminal children too.

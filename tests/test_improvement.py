@@ -8,16 +8,16 @@ import pytest
 import torch
 
 from polish_dist.config import from_dict
-from polish_dist.envs.snapshot_env import SnapshotEnv
-from polish_dist.learner import Learner
-from polish_dist.learning.dataset import Dataset
-from polish_dist.learning.settings import TrainSettings
-from polish_dist.learning.targets import TargetSpec, q_weights, search_target
-from polish_dist.learning.trainer import Trainer
-from polish_dist.policy import Policy
-from polish_dist.rollout import evaluate, rollout
-from polish_dist.search.settings import SearchSettings
-from polish_dist.segments import run_segment
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.learning.learner import Learner
+from polish_dist.algorithm.learning.dataset import Dataset
+from polish_dist.algorithm.learning.settings import TrainSettings
+from polish_dist.algorithm.learning.targets import TargetSpec, q_weights, search_target
+from polish_dist.algorithm.learning.trainer import Trainer
+from polish_dist.algorithm.policy import Policy
+from polish_dist.algorithm.rollout import evaluate, rollout
+from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.segments import run_segment
 
 
 def _config(**train):

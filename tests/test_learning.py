@@ -2,15 +2,15 @@ import numpy as np
 import pytest
 import torch
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import ConfigError, NumericalError
-from polish_dist.learning.dataset import Dataset, gae_targets
-from polish_dist.learning.losses import clipped_value_loss, gaussian_entropy, gaussian_kl
-from polish_dist.learning.trainer import Trainer, TrainSettings
-from polish_dist.policy import Policy
-from polish_dist.search.settings import SearchSettings
-from polish_dist.segments import gaussian_kl as numpy_kl
-from polish_dist.segments import run_segment
+from polish_dist.algorithm.learning.dataset import Dataset, gae_targets
+from polish_dist.algorithm.learning.losses import clipped_value_loss, gaussian_entropy, gaussian_kl
+from polish_dist.algorithm.learning.trainer import Trainer, TrainSettings
+from polish_dist.algorithm.policy import Policy
+from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.segments import gaussian_kl as numpy_kl
+from polish_dist.algorithm.segments import run_segment
 
 
 def test_torch_kl_and_entropy_match_closed_forms():

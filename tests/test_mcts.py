@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import ConfigError
-from polish_dist.policy import Policy
-from polish_dist.search.mcts import MCTS
-from polish_dist.search.settings import SearchSettings
-from polish_dist.segments import fitted_target, gaussian_kl, run_segment
+from polish_dist.algorithm.policy import Policy
+from polish_dist.algorithm.search.mcts import MCTS
+from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.segments import fitted_target, gaussian_kl, run_segment
 
 
 @pytest.fixture(scope="module")

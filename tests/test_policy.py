@@ -7,9 +7,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import PolicyError
-from polish_dist.policy import ObsNormalizer, Policy, vecnormalize_path
+from polish_dist.algorithm.policy import ObsNormalizer, Policy, vecnormalize_path
 
 
 def _hopper_policy(obs_norm=None):

@@ -157,7 +157,7 @@ def test_only_the_newest_and_the_best_checkpoints_are_kept(ray_local, tiny):
 def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny):
     # Algorithm 1 in one process (polish_dist/reference.py) is the oracle: the driver, its
     # workers and its learner must produce exactly the same weights and evaluations.
-    from polish_dist.reference import run_reference
+    from polish_dist.algorithm.reference import run_reference
 
     cfg = tiny("oracle", **{"algo.iterations": 3, "train.value_data": "both",
                             "search.sample_std": 0.3, "algo.validation_episodes": 2})

@@ -1,7 +1,7 @@
 import pytest
 
 from polish_dist.errors import ConfigError
-from polish_dist.segments import start_indices
+from polish_dist.algorithm.segments import start_indices
 
 
 def test_t1_starts_at_every_state():

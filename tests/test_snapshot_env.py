@@ -3,7 +3,7 @@ import pickle
 import numpy as np
 import pytest
 
-from polish_dist.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import EnvError
 
 

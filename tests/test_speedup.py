@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
-from polish_dist.bench.speedup import SpeedupSpec, run_speedup
+from polish_dist.studies.speedup import SpeedupSpec, run_speedup
 from polish_dist.distributed.driver import release_schedule
-from polish_dist.envs.emulated import EmulatedEnv, calibrate_step_seconds
+from polish_dist.algorithm.envs.emulated import EmulatedEnv, calibrate_step_seconds
 
 
 def test_emulated_env_takes_its_calibrated_time_with_almost_no_cpu():
@@ -45,8 +45,8 @@ def test_calibration_measures_physics_time():
 
 
 def test_machine_parallel_efficiency_times_plain_processes():
-    from polish_dist.bench.speedup import machine_parallel_efficiency
-    from polish_dist.search.settings import SearchSettings
+    from polish_dist.studies.speedup import machine_parallel_efficiency
+    from polish_dist.algorithm.search.settings import SearchSettings
 
     eff = machine_parallel_efficiency("Hopper-v5", {}, 2, steps=4,
                                       settings=SearchSettings(num_actions=4, simulations=2))
@@ -70,7 +70,7 @@ def test_release_schedule():
 
 
 def test_model_schedules_pipelined_and_unpipelined_from_the_same_segment_times():
-    from polish_dist.bench.speedup import run_model
+    from polish_dist.studies.speedup import run_model
 
     one = {"t": 4, "workers": 1, "pipeline": True, "segments": 4, "datagen_s": 4.05,
            "iteration_s": 4.2, "segment_seconds": [1.0] * 4, "segment_release": [0, .1, .2, .3],
@@ -156,7 +156,7 @@ def test_speedup_refuses_trajectories_too_short_for_its_workers(capsys):
 
 
 def test_speedup_defaults_to_full_length_trajectories():
-    from polish_dist.bench.speedup import SpeedupSpec, check_start_states
+    from polish_dist.studies.speedup import SpeedupSpec, check_start_states
     from polish_dist.cli import _full_length_kwargs
 
     kwargs = _full_length_kwargs("Hopper-v5")

@@ -21,11 +21,11 @@ import time
 import ray
 
 from polish_dist.config import Config
-from polish_dist.envs.snapshot_env import SnapshotEnv
-from polish_dist.rollout import evaluate, iter_rollout, rollout
-from polish_dist.search.settings import SearchSettings
-from polish_dist.segments import SegmentResult, run_segment
-from polish_dist.weights import PolicyWeights
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.rollout import evaluate, iter_rollout, rollout
+from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.segments import SegmentResult, run_segment
+from polish_dist.algorithm.weights import PolicyWeights
 
 
 def _one_torch_thread() -> None:
@@ -38,7 +38,7 @@ def _one_torch_thread() -> None:
 
 def make_env(config: Config) -> SnapshotEnv:
     if config.run.emulate_step_s is not None:
-        from polish_dist.envs.emulated import EmulatedEnv
+        from polish_dist.algorithm.envs.emulated import EmulatedEnv
 
         return EmulatedEnv(config.env.id, config.env.kwargs, config.env.max_episode_steps,
                            step_seconds=config.run.emulate_step_s)
@@ -130,7 +130,7 @@ class LearnerActor:
     def __init__(self, config: Config, policy_zip: bytes | None = None,
                  vecnormalize: bytes | None = None):
         _one_torch_thread()
-        from polish_dist.learner import Learner, initial_policy
+        from polish_dist.algorithm.learning.learner import Learner, initial_policy
 
         self.config = config
         env = make_env(config)
@@ -195,7 +195,7 @@ def _policy_from_bytes(policy_zip: bytes, vecnormalize: bytes | None):
     import tempfile
     from pathlib import Path
 
-    from polish_dist.policy import Policy, vecnormalize_path
+    from polish_dist.algorithm.policy import Policy, vecnormalize_path
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "policy.zip"

@@ -130,7 +130,7 @@ class Driver:
     def _check_env_and_policy(self) -> None:
         """Fail before Ray starts: the env id, the initial policy and its shapes."""
         from polish_dist.distributed.actors import make_env
-        from polish_dist.learner import initial_policy
+        from polish_dist.algorithm.learning.learner import initial_policy
 
         env = make_env(self.config)
         if self.files is not None:

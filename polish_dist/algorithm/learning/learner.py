@@ -1,0 +1,130 @@
+"""The learner: aggregates the iteration's search data (and earlier iterations' when
+aggregation is on), trains, and produces the weights to publish. Plain Python; the Ray actor in
+``distributed/actors.py`` wraps it."""
+
+from __future__ import annotations
+
+import copy
+import io
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from polish_dist.config import Config
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.errors import CheckpointError
+from polish_dist.algorithm.learning.dataset import Dataset, RolloutData
+from polish_dist.algorithm.learning.trainer import Trainer
+from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
+from polish_dist.seeds import derive_seed
+
+POLICY_FILE = "policy.zip"
+
+
+def initial_policy(config: Config, env: SnapshotEnv) -> Policy:
+    """The policy a run starts from: ``policy.init`` (an SB3 PPO .zip) or a fresh network."""
+    pc = config.policy
+    if pc.init:
+        policy = Policy.load_sb3(pc.init, pc.vecnormalize, env_id=env.env_id)
+    else:
+        policy = Policy.create(env.observation_space, env.action_space, env.env_id,
+                               net_arch=pc.net_arch, activation=pc.activation,
+                               log_std_init=pc.log_std_init,
+                               seed=derive_seed(config.run.seed, "init"))
+    policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
+    return policy
+
+
+class Learner:
+    def __init__(self, config: Config, policy: Policy):
+        self.config = config
+        self.policy = policy
+        self.trainer = Trainer(policy, config.train, seed=derive_seed(config.run.seed, "train"))
+        self.datasets: list[tuple[int, Dataset]] = []  # (iteration, its data), when aggregating
+        self.version = 0
+
+    def publish(self) -> PolicyWeights:
+        return self.policy.publish(self.version)
+
+    def train(self, segments, iteration: int, trajectories=None) -> dict:
+        """Train on the iteration's segments (already ordered by key) and, where the settings use
+        them, its rollouts (ordered by trajectory index); returns the loss stats."""
+        c = self.config
+        space = self.policy.action_space
+        new = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
+                                    c.train.target_spec(), space.low.astype(np.float64),
+                                    space.high.astype(np.float64),
+                                    only_better=c.train.segment_filter == "better")
+        if c.algo.aggregate:
+            self.datasets.append((iteration, new))
+            if c.algo.aggregate_window is not None:
+                self.datasets = self.datasets[-c.algo.aggregate_window:]
+            data = self.datasets[0][1]
+            for _, d in self.datasets[1:]:
+                data = data.concat(d)
+        else:
+            data = new
+        current = np.arange(len(data)) >= len(data) - len(new)  # the rows this policy searched
+        rollouts = None
+        if trajectories and (c.train.ppo_coef > 0 or c.train.value_data != "search"):
+            rollouts = RolloutData.from_trajectories(trajectories, self.policy.reward_scale,
+                                                     c.search.discount, c.train.gae_lambda)
+        self._before = (self.policy.get_weights(), copy.deepcopy(self.trainer.state_dict()),
+                        self.version, list(self.datasets))
+        lr = self.trainer.set_progress(iteration, c.algo.iterations)
+        stats = self.trainer.train(data, rollouts, current)
+        stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
+                     segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
+                     rollout_rows=len(rollouts) if rollouts is not None else 0)
+        self.version = iteration
+        return stats
+
+    def revert(self) -> None:
+        """Undo the last ``train``: the weights and optimizer state it started from (its
+        iteration's data stays out of an aggregated dataset too)."""
+        weights, trainer_state, version, datasets = self._before
+        self.policy.set_weights(weights)
+        self.trainer.load_state_dict(trainer_state)
+        self.version, self.datasets = version, datasets
+
+    # ------------------------------------------------------------------ checkpoint state
+    def state_files(self) -> dict[str, bytes]:
+        files = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            path = self.policy.save_sb3(Path(tmp) / POLICY_FILE, self.trainer.optimizer)
+            files[POLICY_FILE] = path.read_bytes()
+            vn = vecnormalize_path(path)
+            if vn.is_file():
+                files[vn.name] = vn.read_bytes()
+        buf = io.BytesIO()
+        torch.save({"trainer": self.trainer.state_dict(), "version": self.version,
+                    "weights": self.policy.get_weights()}, buf)
+        files["learner.pt"] = buf.getvalue()
+        if self.datasets:
+            arrays = {}
+            for i, (it, d) in enumerate(self.datasets):
+                arrays.update({f"{i}/{k}": v for k, v in d.to_dict().items()})
+                arrays[f"{i}/iteration"] = np.asarray(it)
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            files["datasets.npz"] = buf.getvalue()
+        return files
+
+    def restore(self, files: dict[str, bytes]) -> None:
+        try:
+            state = torch.load(io.BytesIO(files["learner.pt"]), weights_only=False)
+        except Exception as exc:
+            raise CheckpointError(f"learner state is unreadable: {exc}") from None
+        self.policy.set_weights(state["weights"])
+        self.trainer.load_state_dict(state["trainer"])
+        self.version = int(state["version"])
+        self.datasets = []
+        if "datasets.npz" in files:
+            z = np.load(io.BytesIO(files["datasets.npz"]))
+            count = len({k.split("/")[0] for k in z.files})
+            for i in range(count):
+                d = Dataset.from_dict({k.split("/", 1)[1]: z[k] for k in z.files
+                                       if k.startswith(f"{i}/") and not k.endswith("/iteration")})
+                self.datasets.append((int(z[f"{i}/iteration"]), d))

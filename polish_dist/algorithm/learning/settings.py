@@ -1,0 +1,88 @@
+"""The learner's settings (no torch here: configs are read where torch isn't needed)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from polish_dist.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    learning_rate: float = 3e-4
+    adam_eps: float = 1e-5
+    batch_size: int = 1024
+    epochs: int = 10
+    max_grad_norm: float = 0.5
+    # The paper's loss is KL + H (entropy_coef 1), the cross-entropy to the target, which only
+    # ever shrinks the policy's std; 0 trains on the KL alone, so the std follows the target's.
+    entropy_coef: float = 0.0
+    value_coef: float = 0.5
+    value_clip: float | None = 0.2  # PPO2-style clip of the value update; None: no clip
+    gae_lambda: float = 0.95
+    # The target the policy imitates at each searched root (learning/targets.py): weights over
+    # the K searched actions from their visit counts (the paper's) or their Q values, and the
+    # Gaussian's form: the weighted fit of the actions (the paper's) or the policy shifted by
+    # what the weights prefer.
+    target: str = "q"
+    target_form: str = "shift"
+    target_temperature: float = 1.0  # q weights: softmax(A / (temperature * std of root Q))
+    target_clip: bool = True  # compare the searched actions as the env receives them (clipped)
+    target_std: str = "fit"  # the target's std: from the weights, or the policy's own
+    min_target_std: float = 1e-3
+    # Which segments' targets are trusted: all ("all"), or only those whose search trajectory
+    # did better than the policy's mean action from the same start ("better": segment_advantage
+    # > 0, real rewards plus the value of where each ended); the other segments' states get the
+    # policy itself as their target, which holds the policy where the search found nothing.
+    segment_filter: str = "all"
+    # Trust region: kl_coef * KL(pi_old || pi), pi_old the policy before this iteration's
+    # training, on the searched states. 0 turns it off.
+    kl_coef: float = 0.0
+    lr_schedule: str = "constant"  # or "linear": decays to 0 over algo.iterations
+    # What the value network learns from: GAE returns along the search's trajectories
+    # ("search"), along the policy's own rollouts ("rollouts", where the policy goes), or both.
+    value_data: str = "search"
+    # The authors' hybrid: PPO's clipped surrogate on the policy's own rollouts beside the
+    # search target, with this weight (0: POLISH alone).
+    ppo_coef: float = 0.0
+    ppo_clip: float = 0.2
+    # What to do with a non-finite loss or gradient: "stop" the run, or "skip" the minibatch.
+    on_nonfinite: str = "stop"
+
+    def __post_init__(self):
+        def need(ok, key, why):
+            if not ok:
+                raise ConfigError(f"train.{key} = {getattr(self, key)!r}: {why}")
+
+        need(self.learning_rate > 0, "learning_rate", "must be > 0")
+        need(self.adam_eps > 0, "adam_eps", "must be > 0")
+        need(self.batch_size >= 1, "batch_size", "must be >= 1")
+        need(self.epochs >= 1, "epochs", "must be >= 1")
+        need(self.max_grad_norm > 0, "max_grad_norm", "must be > 0")
+        need(self.value_coef >= 0, "value_coef", "must be >= 0")
+        need(self.value_clip is None or self.value_clip > 0, "value_clip", "must be > 0 or null")
+        need(0 <= self.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
+        need(self.on_nonfinite in ("stop", "skip"), "on_nonfinite", "must be 'stop' or 'skip'")
+        need(self.target in ("visits", "q", "taken"), "target", "must be 'visits', 'q' or 'taken'")
+        need(self.target_form in ("fit", "shift"), "target_form", "must be 'fit' or 'shift'")
+        need(self.target_temperature > 0, "target_temperature", "must be > 0")
+        need(self.target_std in ("fit", "policy"), "target_std", "must be 'fit' or 'policy'")
+        need(self.min_target_std > 0, "min_target_std", "must be > 0")
+        need(self.kl_coef >= 0, "kl_coef", "must be >= 0")
+        need(self.segment_filter in ("all", "better"), "segment_filter",
+             "must be 'all' or 'better'")
+        need(self.lr_schedule in ("constant", "linear"), "lr_schedule",
+             "must be 'constant' or 'linear'")
+        need(self.value_data in ("search", "rollouts", "both"), "value_data",
+             "must be 'search', 'rollouts' or 'both'")
+        need(self.ppo_coef >= 0, "ppo_coef", "must be >= 0")
+        need(self.ppo_clip > 0, "ppo_clip", "must be > 0")
+
+    def target_spec(self):
+        from polish_dist.algorithm.learning.targets import TargetSpec
+
+        return TargetSpec(self.target, self.target_form, self.target_temperature,
+                          self.target_clip, self.target_std, self.min_target_std)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

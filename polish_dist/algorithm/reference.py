@@ -1,0 +1,124 @@
+"""Algorithm 1 in one process, without Ray: the reference the distributed run must equal.
+
+    for each iteration:
+        roll out the policy (n trajectories, horizon T)       # Algorithm 1, line 3
+        cut each into start states every t steps               # lines 6-9
+        run the MCTS expert t steps from each start            # lines 10-14 (parallel on Ray)
+        train the policy on the search's data                  # line 15
+        evaluate the new policy's mean action
+
+Every seed comes from the same ``derive_seed`` calls as in the driver, segments reach the learner
+in key order, so this loop and ``polish-dist run`` with any number of workers produce the same
+weights (tests/test_run.py). It is also the cheapest way to study a setting on 2 cores.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from polish_dist.config import Config
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.learning.learner import Learner, initial_policy
+from polish_dist.algorithm.rollout import evaluate, rollout
+from polish_dist.seeds import derive_seed
+from polish_dist.algorithm.segments import run_segment
+
+
+def make_env(config: Config) -> SnapshotEnv:
+    return SnapshotEnv(config.env.id, config.env.kwargs, config.env.max_episode_steps)
+
+
+@dataclass
+class ReferenceRun:
+    config: Config
+    learner: Learner
+    history: list[dict] = field(default_factory=list)
+
+
+def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float]) -> dict:
+    """The numbers one iteration is judged by (the same names as the driver's metrics)."""
+    search = np.array([s.search_return for s in segments])
+    sampled = np.array([s.policy_return for s in segments])
+    mean_action = np.array([s.policy_mean_return for s in segments])
+    row = {
+        "iteration": it,
+        "eval/return_mean": float(np.mean(ev)) if ev else float("nan"),
+        "eval/return_std": float(np.std(ev)) if ev else float("nan"),
+        "rollout/return_mean": float(np.mean([t.episode_return for t in trajectories])),
+        "rollout/length_mean": float(np.mean([t.length for t in trajectories])),
+        "search/segments": len(segments),
+        "search/improvement_mean": float((search - sampled).mean()),
+        "search/improvement_over_mean_action": float((search - mean_action).mean()),
+        "search/improvement_over_mean_action_pct": float(
+            100 * (search - mean_action).sum() / max(abs(mean_action).sum(), 1e-9)),
+        "search/kl_mean": float(np.mean([s.kl for s in segments])),
+        "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
+        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
+    }
+    row.update({f"train/{k}": v for k, v in stats.items()
+                if k not in ("validation_return",)})
+    if "validation_return" in stats:
+        row["validation/return_mean"] = stats["validation_return"]
+    return row
+
+
+def validation_return(config: Config, env: SnapshotEnv, policy) -> float:
+    """Mean return of the policy's mean action on the validation episodes."""
+    return float(np.mean(evaluate(env, policy, config.algo.validation_episodes,
+                                  config.algo.validation_seed, True)))
+
+
+def run_reference(config: Config, iterations: int | None = None, log=None,
+                  env: SnapshotEnv | None = None) -> ReferenceRun:
+    """Run ``iterations`` (default ``algo.iterations``) of POLISH in this process."""
+    c = config
+    env = env or make_env(c)
+    policy = initial_policy(c, env)
+    learner = Learner(c, policy)
+    run = ReferenceRun(c, learner)
+    t, n = c.algo.segment_length, c.algo.rollouts
+    ev = evaluate(env, policy.numpy(), c.eval.episodes, c.eval.seed,
+                  c.eval.deterministic) if c.eval.episodes else []
+    run.history.append({"iteration": 0, "eval/return_mean": float(np.mean(ev)) if ev else
+                        float("nan"), "eval/return_std": float(np.std(ev)) if ev else
+                        float("nan")})
+    accepted = None  # the validation return of the policy in use (validation on)
+    if c.algo.validation_episodes:
+        accepted = validation_return(c, env, policy.numpy())
+        run.history[0]["validation/return_mean"] = accepted
+    if log:
+        log(run.history[-1])
+    for it in range(1, (iterations or c.algo.iterations) + 1):
+        began = time.perf_counter()
+        np_policy = learner.publish().numpy_policy()
+        trajectories = [rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", it, j))
+                        for j in range(n)]
+        segments = []
+        for j, traj in enumerate(trajectories):
+            for index, start in enumerate(traj.starts):
+                seg = run_segment(start, np_policy, t, c.search,
+                                  derive_seed(c.run.seed, "segment", it, j, index), env=env)
+                seg.key = (it, j, index)
+                segments.append(seg)
+        stats = learner.train(segments, it, trajectories)
+        if accepted is not None:
+            score = validation_return(c, env, learner.publish().numpy_policy())
+            stats["validation_return"] = score
+            stats["accepted"] = float(score >= accepted)
+            if score >= accepted:
+                accepted = score
+            else:
+                learner.revert()
+        ev = []
+        if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
+            ev = evaluate(env, learner.publish().numpy_policy(), c.eval.episodes,
+                          c.eval.seed, c.eval.deterministic)
+        row = iteration_row(it, trajectories, segments, stats, ev)
+        row["time/iteration_s"] = time.perf_counter() - began
+        run.history.append(row)
+        if log:
+            log(row)
+    return run

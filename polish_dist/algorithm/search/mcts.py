@@ -1,0 +1,212 @@
+"""The MCTS expert: prior-weighted UCT over K policy samples per node, value-network leaves.
+
+Each node holds K actions sampled from pi(.|s) (the policy's own mean action among them), with a
+prior over them from the policy's density, normalised to sum 1. Expanding a node steps all K
+children in one batched call and values them in one network batch; that evaluation counts as
+each child's first visit, n(s,a) = 1 with return r + discount * V(s'), so the paper's rule
+
+    UCT(s,a) = Q(s,a) + c * prior(a|s) * sqrt(log n(s) / n(s,a))
+
+is defined from the start (n(s) = sum of n(s,a)). Q is normalised to [0, 1] since MuJoCo rewards
+are not in [0, 1]: by the node's own children's Q (``q_normalization: node``, the default), by
+the Q values seen in the current step's search ("step"), or by every Q the tree has seen ("tree",
+MuZero's; in a long segment those bounds only widen and squeeze every node's Q term, so prior
+and noise steer the search; measured in docs/results.md). A simulation walks
+down by UCT to a child that hasn't been expanded, expands it, and backs its value up the path
+with the discount; terminated children are worth 0 and are never expanded; children at the time
+limit are worth their network value. The root's prior is mixed with Dirichlet noise. The expert
+acts with the most-visited action and keeps the chosen child's subtree for the next step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from polish_dist.algorithm.envs.snapshot_env import Children, SnapshotEnv, Snapshot
+from polish_dist.algorithm.numpy_policy import NumpyPolicy
+from polish_dist.algorithm.search.settings import SearchSettings
+
+
+class Node:
+    """A state in the tree. Its children's edge statistics live in arrays on the node."""
+
+    __slots__ = ("snapshot", "value", "terminated", "truncated", "actions", "prior",
+                 "prior_clean", "c_prior", "n", "n_total", "w", "q", "u", "children",
+                 "child_value", "nodes")
+
+    def __init__(self, snapshot: Snapshot, value: float, terminated: bool, truncated: bool):
+        self.snapshot = snapshot
+        self.value = value  # network V(s), 0 when terminated; in the policy's reward units
+        self.terminated = terminated
+        self.truncated = truncated
+        self.children: Children | None = None  # set by expansion
+
+    @property
+    def expanded(self) -> bool:
+        return self.children is not None
+
+    @property
+    def obs(self) -> np.ndarray:
+        return self.snapshot.obs
+
+    def set_prior(self, prior: np.ndarray, c_puct: float) -> None:
+        self.prior = prior
+        self.c_prior = c_puct * prior
+        self.u = self.c_prior / np.sqrt(self.n)
+
+    def child(self, k: int) -> "Node":
+        node = self.nodes[k]
+        if node is None:
+            c = self.children
+            node = Node(c.snapshot(k), float(self.child_value[k]), bool(c.terminated[k]),
+                        bool(c.truncated[k]))
+            self.nodes[k] = node
+        return node
+
+
+class MCTS:
+    """One search tree, advanced step by step along the expert's own trajectory."""
+
+    def __init__(self, env: SnapshotEnv, policy: NumpyPolicy, settings: SearchSettings,
+                 rng: np.random.Generator):
+        self.env = env
+        self.policy = policy
+        self.s = settings
+        self.rng = rng
+        self.q_min = math.inf
+        self.q_max = -math.inf
+        self._per_node = settings.q_normalization == "node"
+        # the std the search samples with: the policy's, floored at settings.sample_std
+        self.std = np.maximum(policy.std, settings.sample_std)
+        self.env_steps = 0  # every env step the search takes (all K children of each expansion)
+        self.root: Node | None = None
+
+    # ------------------------------------------------------------------ tree building
+    def set_root(self, snapshot: Snapshot) -> None:
+        value = float(self.policy.value(snapshot.obs))
+        self.root = Node(snapshot, value, False, False)
+
+    def expand(self, node: Node) -> float:
+        """Sample K actions at ``node``, step and value all K children; return the node's value."""
+        s = self.s
+        mean = self.policy.mean(node.obs)
+        n_sampled = s.num_actions - 1 if s.include_policy_action else s.num_actions
+        actions = self.policy.sample(mean, n_sampled, self.rng, s.antithetic, std=self.std)
+        if s.include_policy_action:
+            actions = np.vstack([mean[None, :], actions])
+        logp = self.policy.log_prob(actions, mean, std=self.std)
+        prior = np.exp(logp - logp.max())
+        prior /= prior.sum()
+
+        children = self.env.expand(node.snapshot, actions)
+        self.env_steps += len(actions)
+        values = self.policy.value(children.obs)
+        values = np.where(children.terminated, 0.0, values)
+        q0 = children.rewards * self.policy.reward_scale + s.discount * values
+
+        node.actions = actions
+        node.prior_clean = prior
+        node.n = np.ones(len(actions))
+        node.n_total = float(len(actions))
+        node.w = q0.copy()
+        node.q = q0  # w / n, kept up to date by the backups
+        node.set_prior(prior, s.c_puct)  # u = c * prior / sqrt(n), likewise
+        node.children = children
+        node.child_value = values
+        node.nodes = [None] * len(actions)
+        self._update_bounds(q0)
+        if s.backup == "max":
+            return float(q0.max())
+        return float(np.dot(prior, q0))
+
+    def add_root_noise(self) -> None:
+        s, root = self.s, self.root
+        if s.dirichlet_weight > 0 and root.expanded:
+            noise = self.rng.dirichlet(np.full(len(root.prior_clean), s.dirichlet_alpha))
+            root.set_prior((1 - s.dirichlet_weight) * root.prior_clean
+                           + s.dirichlet_weight * noise, s.c_puct)
+
+    # ------------------------------------------------------------------ one simulation
+    def _update_bounds(self, q: np.ndarray) -> None:
+        lo, hi = float(q.min()), float(q.max())
+        if lo < self.q_min:
+            self.q_min = lo
+        if hi > self.q_max:
+            self.q_max = hi
+
+    def _select(self, node: Node) -> int:
+        # UCT = (Q - q_min) / span + c * prior * sqrt(log n(s)) / sqrt(n(s,a)), with node.u
+        # holding c * prior / sqrt(n(s,a)) so the hot loop does few array operations.
+        score = node.u * math.sqrt(math.log(node.n_total))
+        q = node.q
+        if self._per_node:
+            lo, hi = q.min(), q.max()
+        else:
+            lo, hi = self.q_min, self.q_max
+        span = hi - lo
+        if span > 0:
+            score += (q - lo) * (1.0 / span)
+        return int(score.argmax())
+
+    def simulate(self) -> None:
+        path: list[tuple[Node, int]] = []
+        node = self.root
+        while True:
+            k = self._select(node)
+            path.append((node, k))
+            child = node.child(k)
+            if child.terminated:
+                value = 0.0
+                break
+            if child.truncated:
+                value = child.value
+                break
+            if not child.expanded:
+                value = self.expand(child)
+                break
+            node = child
+        scale, gamma = self.policy.reward_scale, self.s.discount
+        for parent, k in reversed(path):
+            value = parent.children.rewards[k] * scale + gamma * value
+            n = parent.n[k] + 1.0
+            parent.n[k] = n
+            parent.n_total += 1.0
+            parent.w[k] += value
+            q = parent.w[k] / n
+            parent.q[k] = q
+            parent.u[k] = parent.c_prior[k] / math.sqrt(n)
+            if q < self.q_min:
+                self.q_min = q
+            if q > self.q_max:
+                self.q_max = q
+
+    # ------------------------------------------------------------------ acting
+    def search(self) -> None:
+        """Expand the root if needed, noise its prior, run the step's simulations."""
+        if self.s.q_normalization == "step":  # bounds from this step's search only
+            self.q_min, self.q_max = math.inf, -math.inf
+            if self.root.expanded:
+                self._update_bounds(self.root.q)
+        if not self.root.expanded:
+            self.expand(self.root)
+        self.add_root_noise()
+        for _ in range(self.s.simulations):
+            self.simulate()
+
+    def best_action_index(self) -> int:
+        root = self.root
+        if self.s.acting == "q":
+            # The best mean return among the children searched at least half as often as the
+            # most visited one (a single-visit Q is one value-network guess).
+            eligible = root.n >= 0.5 * root.n.max()
+            return int(np.where(eligible, root.q, -np.inf).argmax())
+        # Most visits; ties broken by the higher mean return.
+        order = np.lexsort((root.q, root.n))
+        return int(order[-1])
+
+    def advance(self, k: int) -> Node:
+        """Make child ``k`` the root (its subtree is kept); the rest of the tree is dropped."""
+        self.root = self.root.child(k)
+        return self.root

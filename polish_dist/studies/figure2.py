@@ -1,0 +1,239 @@
+"""Figure 2: evaluation return against wall-clock, iterations and env steps, for POLISH (t = 32),
+behavioural cloning (t = T), DAgger (t = 1, aggregated) and PPO, from the same initial policy,
+mean and ±1 std over seeds, one row of panels per env.
+
+Runs live under ``out/<env>/<method>/seed_<s>``; a finished run is read, not run again, and a
+partial one is resumed, so the command can be interrupted and re-run, or pointed at runs
+finished elsewhere (a cluster) with ``--reuse-only``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.config import load_config
+from polish_dist.errors import PolishError
+from polish_dist.studies.tables import write_csv
+from polish_dist.metrics import Display, read_metrics
+
+SEARCH_METHODS = {
+    "polish": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False},
+    "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
+    "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True},
+}
+LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
+          "ppo": "PPO (same wall-clock)", "ppo_steps": "PPO (same policy-rollout env steps)"}
+COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
+          "ppo_steps": "tab:olive"}
+AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
+        ("env_steps/total", "environment steps (search included)")]
+
+
+@dataclass
+class Figure2Spec:
+    envs: list[str]
+    inits: dict[str, str]  # env id -> initial policy .zip
+    out: Path
+    seeds: list[int]
+    configs: dict[str, str]  # env id -> base config file
+    overrides: list[str] = field(default_factory=list)
+    methods: list[str] = field(default_factory=lambda: ["polish", "bc", "dagger", "ppo"])
+    ppo_envs: int = 2
+    reuse_only: bool = False
+    baseline_seeds: int | None = None  # BC, DAgger and PPO run the first this many seeds
+
+
+def _finished(logdir: Path, iterations: int) -> bool:
+    rows = read_metrics(logdir)
+    return bool(rows) and rows[-1]["iteration"] >= iterations and (logdir / "checkpoints").is_dir()
+
+
+def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
+                      display: Display) -> Path:
+    from polish_dist.api import train
+
+    base = load_config(spec.configs[env_id], spec.overrides)
+    T = base.env.max_episode_steps
+    logdir = spec.out / env_id / method / f"seed_{seed}"
+    changes = {**SEARCH_METHODS[method](T), "run.seed": seed, "run.logdir": str(logdir),
+               "policy.init": spec.inits[env_id]}
+    cfg = base.replace(**changes)
+    if _finished(logdir, cfg.algo.iterations):
+        return logdir
+    if spec.reuse_only:
+        raise PolishError(f"--reuse-only: no finished run in {logdir}")
+    resume = (logdir / "checkpoints").is_dir()
+    display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: "
+                 f"{'resuming' if resume else 'running'} {cfg.algo.iterations} iterations")
+    train(cfg, resume=resume, overwrite=not resume, display=display)
+    return logdir
+
+
+def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, display: Display,
+            timesteps: int | None = None, method: str = "ppo") -> Path:
+    from polish_dist.studies.ppo import continue_ppo
+
+    logdir = spec.out / env_id / method / f"seed_{seed}"
+    done = logdir / "run.json"
+    if done.is_file() and json.loads(done.read_text()).get("finished"):
+        return logdir
+    if spec.reuse_only:
+        raise PolishError(f"--reuse-only: no finished PPO run in {logdir}")
+    if logdir.exists():
+        import shutil
+
+        shutil.rmtree(logdir)  # PPO runs are short and not resumable: start it over
+    base = load_config(spec.configs[env_id], spec.overrides)
+    budget = f"{budget_s:.0f}s of training" if budget_s else f"{timesteps:,} env steps"
+    display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: {budget}")
+    continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
+                 n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
+                 max_episode_steps=base.env.max_episode_steps, display=display,
+                 eval_seed=base.eval.seed)
+    return logdir
+
+
+def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
+    display = display or Display()
+    rows = []
+    n_base = spec.baseline_seeds if spec.baseline_seeds is not None else len(spec.seeds)
+    for env_id in spec.envs:
+        for i, seed in enumerate(spec.seeds):
+            budget = steps = None
+            for method in [m for m in spec.methods if not m.startswith("ppo")]:
+                if method != "polish" and i >= n_base:
+                    continue
+                logdir = run_search_method(spec, env_id, method, seed, display)
+                metrics = read_metrics(logdir)
+                rows += [_row(env_id, method, seed, r) for r in metrics]
+                if method == "polish":
+                    budget = metrics[-1]["time/wall_clock_s"]
+                    steps = int(sum(r.get("env_steps/rollout", 0) for r in metrics))
+            if i >= n_base:
+                continue
+            for method in [m for m in spec.methods if m.startswith("ppo")]:
+                if budget is None:
+                    raise PolishError("PPO's budgets come from the POLISH run: include the "
+                                      "'polish' method")
+                logdir = (run_ppo(spec, env_id, seed, budget, display) if method == "ppo" else
+                          run_ppo(spec, env_id, seed, None, display, timesteps=steps,
+                                  method=method))
+                rows += [_row(env_id, method, seed, r) for r in read_metrics(logdir)]
+    return write_figure2(rows, spec.out)
+
+
+def _row(env_id, method, seed, r) -> dict:
+    return {"env": env_id, "method": method, "seed": seed, "iteration": r["iteration"],
+            "wall_clock_s": r.get("time/wall_clock_s", 0.0),
+            "env_steps": r.get("env_steps/total", 0),
+            "eval_return_mean": r.get("eval/return_mean"),
+            "eval_return_std": r.get("eval/return_std")}
+
+
+def _curves(rows: list[dict], axis: str, points: int = 60) -> list[dict]:
+    """Mean and std over seeds. Iterations align exactly; wall-clock and env steps are put on a
+    common grid up to the shortest seed's end (each seed's curve is a step function: the last
+    evaluation before x)."""
+    key = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
+           "env_steps/total": "env_steps"}[axis]
+    out = []
+    groups = {}
+    for r in rows:
+        if r["eval_return_mean"] is None or not np.isfinite(r["eval_return_mean"]):
+            continue
+        groups.setdefault((r["env"], r["method"]), {}).setdefault(r["seed"], []).append(r)
+    for (env_id, method), by_seed in sorted(groups.items()):
+        series = {s: sorted(v, key=lambda r: r[key]) for s, v in by_seed.items()}
+        if key == "iteration":
+            xs = sorted(set.intersection(*[{r["iteration"] for r in v} for v in series.values()]))
+            grid = [(x, [next(r["eval_return_mean"] for r in v if r["iteration"] == x)
+                         for v in series.values()]) for x in xs]
+        else:
+            end = min(v[-1][key] for v in series.values())
+            xs = np.linspace(0, end, points) if end > 0 else [0.0]
+            grid = []
+            for x in xs:
+                ys = []
+                for v in series.values():
+                    before = [r for r in v if r[key] <= x + 1e-9]
+                    ys.append((before[-1] if before else v[0])["eval_return_mean"])
+                grid.append((float(x), ys))
+        for x, ys in grid:
+            out.append({"env": env_id, "method": method, "axis": key, "x": x,
+                        "mean": float(np.mean(ys)), "std": float(np.std(ys)), "seeds": len(ys)})
+    return out
+
+
+def write_figure2(rows: list[dict], out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "figure2_runs.csv", rows)
+    curves = [c for axis, _ in AXES for c in _curves(rows, axis)]
+    write_csv(out / "figure2.csv", curves)
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(len(envs), len(AXES), figsize=(5 * len(AXES), 3.8 * len(envs)),
+                             squeeze=False)
+    for i, env_id in enumerate(envs):
+        for j, (axis, label) in enumerate(AXES):
+            ax = axes[i][j]
+            key = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
+                   "env_steps/total": "env_steps"}[axis]
+            for method in LABELS:
+                pts = [c for c in curves if c["env"] == env_id and c["method"] == method
+                       and c["axis"] == key]
+                if not pts:
+                    continue
+                if method.startswith("ppo") and key == "iteration":
+                    continue  # PPO's updates are not POLISH iterations
+                x = np.array([p["x"] for p in pts])
+                m = np.array([p["mean"] for p in pts])
+                s = np.array([p["std"] for p in pts])
+                ax.plot(x, m, label=f"{LABELS[method]} (n={pts[0]['seeds']})",
+                        color=COLORS[method], drawstyle="steps-post" if key != "iteration"
+                        else "default")
+                ax.fill_between(x, m - s, m + s, color=COLORS[method], alpha=0.2,
+                                step="post" if key != "iteration" else None)
+            ax.set_xlabel(label)
+            ax.set_ylabel("evaluation return")
+            ax.set_title(env_id)
+            ax.grid(alpha=0.3)
+            if key == "env_steps":
+                ax.set_xscale("symlog", linthresh=1e4)
+            ax.legend(fontsize=8, loc="best")
+    fig.suptitle("Figure 2: evaluation return, mean ± 1 std over seeds")
+    fig.tight_layout()
+    fig.savefig(out / "figure2.png", dpi=120)
+    plt.close(fig)
+    table = final_table(rows)
+    (out / "figure2.md").write_text(table)
+    return {"png": out / "figure2.png", "csv": out / "figure2.csv", "table": table}
+
+
+def final_table(rows: list[dict]) -> str:
+    lines = ["| env | method | seeds | iterations / updates | final eval return (mean ± std over "
+             "seeds) | best eval return | wall-clock (s) | env steps |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    groups = {}
+    for r in rows:
+        if r["eval_return_mean"] is not None and np.isfinite(r["eval_return_mean"]):
+            groups.setdefault((r["env"], r["method"]), {}).setdefault(r["seed"], []).append(r)
+    for (env_id, method), by_seed in sorted(groups.items(), key=lambda kv: (
+            kv[0][0], list(LABELS).index(kv[0][1]))):
+        finals = [max(v, key=lambda r: r["iteration"]) for v in by_seed.values()]
+        best = [max(r["eval_return_mean"] for r in v) for v in by_seed.values()]
+        vals = [f["eval_return_mean"] for f in finals]
+        lines.append(
+            f"| {env_id} | {LABELS[method]} | {len(finals)} | "
+            f"{np.mean([f['iteration'] for f in finals]):.0f} | "
+            f"{np.mean(vals):.1f} ± {np.std(vals):.1f} | {np.mean(best):.1f} | "
+            f"{np.mean([f['wall_clock_s'] for f in finals]):.0f} | "
+            f"{np.mean([f['env_steps'] for f in finals]):,.0f} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,198 @@
+"""PPO with stable-baselines3: pretraining the initial policy, and PPO as a baseline.
+
+``pretrain`` produces what ``polish-dist run --init`` takes: an SB3 PPO ``.zip`` and, beside
+it, its VecNormalize statistics (``<name>_vecnormalize.pkl``). ``continue_ppo`` trains PPO on
+from the same initial policy under a wall-clock and/or env-step budget, logging evaluations in
+the same ``metrics.jsonl`` format as a POLISH run, so the figure commands read both alike.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from polish_dist.errors import PolishError
+from polish_dist.metrics import Display, MetricsLog
+from polish_dist.algorithm.policy import METADATA_KEY, Policy, vecnormalize_path
+
+
+def _make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs=None, max_episode_steps=None):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from polish_dist.algorithm.envs.snapshot_env import make_gym_env
+
+    make_gym_env(env_id, env_kwargs).close()  # a clear error for an unknown id, before forking
+    kwargs = dict(env_kwargs or {})
+    if max_episode_steps:
+        kwargs["max_episode_steps"] = max_episode_steps
+    cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
+    return make_vec_env(env_id, n_envs=n_envs, seed=seed, vec_env_cls=cls, env_kwargs=kwargs)
+
+
+class ProgressCallback(BaseCallback):
+    """Live status, an evaluation every ``eval_every`` updates, and a wall-clock budget
+    (training time: evaluations are excluded, as they are from POLISH's comparisons)."""
+
+    def __init__(self, total: int, display: Display, evaluate=None, eval_every: int = 0,
+                 seconds: float | None = None, metrics: MetricsLog | None = None,
+                 stop_at_total: bool = False):
+        super().__init__()
+        self.stop_at_total = stop_at_total
+        self.total = total
+        self.display = display
+        self.evaluate_fn = evaluate
+        self.eval_every = eval_every
+        self.seconds = seconds
+        self.metrics = metrics
+        self.updates = 0
+        self.logged_at = -1
+        self.eval_s = 0.0
+        self.began = time.perf_counter()
+        self.last_return = float("nan")
+
+    def train_seconds(self) -> float:
+        return time.perf_counter() - self.began - self.eval_s
+
+    def _on_step(self) -> bool:
+        # Stop exactly at the env-step budget too, not at the end of the next 2048-step rollout.
+        if self.stop_at_total and self.num_timesteps >= self.total:
+            return False
+        return self.seconds is None or self.train_seconds() < self.seconds
+
+    def _on_rollout_end(self) -> None:
+        if self.model.ep_info_buffer:
+            self.last_return = float(np.mean([e["r"] for e in self.model.ep_info_buffer]))
+
+    def _on_rollout_start(self) -> None:  # runs after every update (and once before the first)
+        if self.num_timesteps == 0:
+            return
+        self.updates += 1
+        steps = f"{self.num_timesteps:,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
+        self.display.status(f"PPO update {self.updates}  {steps} steps  episode return "
+                            f"{self.last_return:.1f}  {self.train_seconds():.0f}s")
+        if self.evaluate_fn and self.eval_every and self.updates % self.eval_every == 0:
+            self.log_eval()
+
+    def log_eval(self) -> None:
+        if self.logged_at == self.updates:
+            return
+        t0 = time.perf_counter()
+        mean, std = self.evaluate_fn(self.model)
+        self.eval_s += time.perf_counter() - t0
+        self.metrics.log(self.updates, {
+            "eval/return_mean": mean, "eval/return_std": std,
+            "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
+            "env_steps/total": int(self.num_timesteps)})
+        self.logged_at = self.updates
+        self.display.line(f"PPO update {self.updates}  eval {mean:.1f} ± {std:.1f}  "
+                          f"{self.num_timesteps:,} steps  {self.train_seconds():.0f}s")
+
+
+def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_steps: int = 2048,
+             seed: int = 0, normalize: bool = True, env_kwargs=None,
+             max_episode_steps: int | None = None, display: Display | None = None) -> Path:
+    """SB3 PPO for ``iterations`` updates of ``n_steps`` env steps; writes ``out/ppo.zip`` (+
+    ``out/ppo_vecnormalize.pkl``) and TensorBoard logs under ``out/tb``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if iterations < 1:
+        raise PolishError(f"--iterations = {iterations}: must be >= 1")
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    display = display or Display()
+    venv = _make_vec_env(env_id, 1, seed, env_kwargs, max_episode_steps)
+    if normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
+    model = PPO("MlpPolicy", venv, n_steps=n_steps, seed=seed, device="cpu",
+                tensorboard_log=str(out / "tb"), verbose=0)
+    total = iterations * n_steps
+    began = time.perf_counter()
+    model.learn(total, callback=ProgressCallback(total, display), tb_log_name="pretrain")
+    path = out / "ppo.zip"
+    # Record the env id where polish-dist looks for it (its VecNormalize file sits beside).
+    setattr(model, METADATA_KEY, {"env_id": env_id, "reward_scale": 1.0, "obs_norm": None})
+    model.save(path)
+    if normalize:
+        venv.save(str(vecnormalize_path(path)))
+    seconds = time.perf_counter() - began
+    (out / "pretrain.json").write_text(json.dumps(
+        {"env": env_id, "iterations": iterations, "n_steps": n_steps, "timesteps": total,
+         "seed": seed, "normalize": normalize, "seconds": seconds}, indent=1))
+    display.line(f"pretrained {env_id}: {iterations} PPO iterations ({total:,} steps) in "
+                 f"{seconds:.0f}s -> {path}")
+    return path
+
+
+def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike,
+                 seconds: float | None = None, timesteps: int | None = None, n_envs: int = 1,
+                 eval_every: int = 1, eval_episodes: int = 10, seed: int = 0,
+                 max_episode_steps: int | None = None, display: Display | None = None,
+                 eval_seed: int = 1_000_000) -> Path:
+    """PPO from the same initial policy, for a wall-clock budget (training time, evaluations
+    excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+    from polish_dist.algorithm.rollout import evaluate
+
+    if seconds is None and timesteps is None:
+        raise PolishError("continue_ppo needs a budget: seconds and/or timesteps")
+    torch.set_num_threads(1)
+    logdir = Path(logdir)
+    logdir.mkdir(parents=True, exist_ok=True)
+    display = display or Display()
+    init = Path(init)
+    Policy.load_sb3(init)  # a clear error if it isn't an SB3 PPO model
+    venv = _make_vec_env(env_id, n_envs, seed, None, max_episode_steps)
+    vn_path = vecnormalize_path(init)
+    if vn_path.is_file():
+        venv = VecNormalize.load(str(vn_path), venv)
+        venv.training = True
+    n_steps = max(64, 2048 // n_envs)
+    model = PPO.load(init, env=venv, device="cpu", n_steps=n_steps, seed=seed,
+                     tensorboard_log=str(logdir / "tb"))
+    eval_env = SnapshotEnv(env_id, max_episode_steps=max_episode_steps)
+
+    def evaluate_model(m) -> tuple[float, float]:
+        from polish_dist.algorithm.policy import ObsNormalizer
+
+        norm = None
+        if isinstance(venv, VecNormalize):  # the statistics PPO uses right now
+            norm = ObsNormalizer(venv.obs_rms.mean.copy(), venv.obs_rms.var.copy(),
+                                 venv.clip_obs, venv.epsilon)
+        policy = Policy(m.policy, env_id, norm)
+        returns = evaluate(eval_env, policy.numpy(), eval_episodes, seed=eval_seed)
+        return float(np.mean(returns)), float(np.std(returns))
+
+    metrics = MetricsLog(logdir)
+    budget = timesteps if timesteps is not None else 10**12
+    cb = ProgressCallback(budget, display, evaluate_model, eval_every, seconds, metrics,
+                          stop_at_total=timesteps is not None)
+    # Iteration 0: the initial policy, as POLISH runs log it.
+    mean, std = evaluate_model(model)
+    metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
+                    "time/wall_clock_s": 0.0, "env_steps/total": 0})
+    model.learn(budget, callback=cb, tb_log_name="ppo", reset_num_timesteps=True)
+    cb.log_eval()  # the final policy, unless its update was just evaluated
+    model.save(logdir / "ppo.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(vecnormalize_path(logdir / "ppo.zip")))
+    (logdir / "run.json").write_text(json.dumps(
+        {"method": "ppo", "env": env_id, "init": str(init), "seconds_budget": seconds,
+         "timesteps_budget": timesteps, "n_envs": n_envs, "updates": cb.updates,
+         "timesteps": int(model.num_timesteps), "finished": True}, indent=1))
+    metrics.close()
+    venv.close()
+    return logdir

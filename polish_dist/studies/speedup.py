@@ -1,0 +1,530 @@
+"""The speedup experiment: POLISH's parallel segment search against one global sequential
+search, for the same policy and the same start states (paper Section 6.4, Figure 3c).
+
+- global sequential search: the expert run over the whole T-step trajectory on one worker
+  (t = T, W = 1), as methods that plan globally do;
+- POLISH: the trajectory's segments of length t spread over W MCTS workers.
+
+Three modes, each labelled in every row:
+- ``real``: real MuJoCo physics on this machine's cores;
+- ``emulated``: several Ray nodes on this machine (``ray.cluster_utils.Cluster``) and an env
+  whose physics is a calibrated wait (``envs/emulated.py``), so 32 workers fit on 2 cores while
+  scheduling, transfers and broadcasts stay real Ray; times are scaled by the stated factor;
+- ``model``: per-segment times measured on real compute plus measured Ray overheads, predicting
+  W = 8, 32, 128 (a list schedule of the measured segments).
+
+Every configuration runs one real POLISH iteration through the driver (rollout, search, train,
+broadcast; evaluation off), with the same seed, so the trajectory and start states are the same.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.config import Config, from_dict
+from polish_dist.studies.tables import write_csv
+from polish_dist.metrics import Display, read_metrics
+
+FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "iteration_s",
+          "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "segment_slowdown",
+          "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores",
+          "machine_cpu_cores"]
+
+
+@dataclass
+class SpeedupSpec:
+    env: str = "Hopper-v5"
+    policy: str | None = None
+    t_values: list[int] = field(default_factory=lambda: [1, 4, 32, 256, 1000])
+    workers: list[int] = field(default_factory=lambda: [1, 2])
+    episode_steps: int = 1000  # T
+    rollouts: int = 1  # trajectories per iteration
+    num_actions: int = 32
+    simulations: int = 8
+    seed: int = 0
+    pipeline: list[bool] = field(default_factory=lambda: [True, False])
+    modes: list[str] = field(default_factory=lambda: ["real", "model"])
+    emulated_workers: list[int] = field(default_factory=lambda: [2, 8, 32])
+    emulated_nodes: int = 4
+    emulate_scale: float = 10.0  # emulated physics sleeps this many times the measured step
+    model_workers: list[int] = field(default_factory=lambda: [8, 32, 128])
+    out: Path = Path("runs/bench_speedup")
+    env_kwargs: dict = field(default_factory=dict)
+    address: str | None = None  # real mode: a running Ray cluster ("auto" on a ray up cluster)
+
+    def config(self, t: int, workers: int, pipeline: bool, logdir: str,
+               emulate_step_s: float | None = None) -> Config:
+        return from_dict({
+            "env": {"id": self.env, "max_episode_steps": self.episode_steps,
+                    "kwargs": self.env_kwargs},
+            "policy": {"init": self.policy},
+            "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts},
+            "search": {"num_actions": self.num_actions, "simulations": self.simulations},
+            "eval": {"episodes": 0},
+            "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
+                    "pipeline": pipeline, "emulate_step_s": emulate_step_s},
+        })
+
+
+# ---------------------------------------------------------------------- one measured run
+def _proc_cpu_seconds(pids) -> float:
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def _machine_busy_seconds() -> float:
+    vals = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    idle = vals[3] + vals[4]
+    return (sum(vals) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pipeline: bool,
+            emulate_step_s: float | None = None) -> dict:
+    """One POLISH iteration with ``len(workers)`` MCTS workers; its timings."""
+    import ray
+
+    from polish_dist.distributed.driver import Driver
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = spec.config(t, len(workers), pipeline, tmp, emulate_step_s)
+        driver = Driver(cfg, overwrite=True, display=Display(enabled=False), workers=workers,
+                        rollout_workers=rollout_workers)
+        pids = ray.get([w.pid.remote() for w in workers])
+        cpu0, busy0, wall0 = _proc_cpu_seconds(pids), _machine_busy_seconds(), time.perf_counter()
+        driver.run()
+        wall = time.perf_counter() - wall0
+        cpu = _proc_cpu_seconds(pids) - cpu0
+        busy = _machine_busy_seconds() - busy0
+        row = read_metrics(tmp)[-1]
+    seconds = np.asarray(row["segments/seconds"])
+    W = len(workers)
+    iteration_s = row["time/iteration_s"] - row["time/eval_s"]
+    return {
+        "t": t, "workers": W, "pipeline": pipeline, "segments": len(seconds),
+        "datagen_s": row["time/search_s"], "iteration_s": iteration_s,
+        "segment_seconds": seconds.tolist(), "segment_release": row["segments/release"],
+        "ideal_s": float(max(seconds.max(), seconds.sum() / W)),
+        "rollout_s": row["time/rollout_s"], "train_s": row["time/train_s"],
+        "broadcast_s": row["time/broadcast_s"], "ray_overhead_s": row["time/ray_overhead_s"],
+        "search_env_steps": row["env_steps/search"],
+        "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
+    }
+
+
+def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> list[dict]:
+    """Speedups against the global sequential search (t = T, W = 1, same pipeline setting)."""
+    rows = []
+    T = max(r["t"] for r in runs)
+    for r in runs:
+        base = next((g for g in runs if g["t"] == T and g["workers"] == 1
+                     and g["pipeline"] == r["pipeline"]), None)
+        one = next((g for g in runs if g["t"] == r["t"] and g["workers"] == 1
+                    and g["pipeline"] == r["pipeline"]), None)
+        # T1: the same segments on one worker, measured where that run exists, else their
+        # total compute time
+        sequential = one["datagen_s"] if one else sum(r["segment_seconds"])
+        rows.append({
+            "mode": mode, "env": env, "t": r["t"], "workers": r["workers"],
+            "pipeline": r["pipeline"], "segments": r["segments"],
+            "datagen_s": r["datagen_s"] / scale, "iteration_s": r["iteration_s"] / scale,
+            "ideal_s": r["ideal_s"] / scale,
+            "speedup_datagen": base["datagen_s"] / r["datagen_s"] if base else None,
+            "speedup_iteration": base["iteration_s"] / r["iteration_s"] if base else None,
+            # parallel efficiency T1 / (W x T_W)
+            "efficiency": sequential / (r["workers"] * r["datagen_s"]),
+            # how much longer each segment's own search took than on one worker: CPU
+            # contention between the workers, which no scheduling can win back
+            "segment_slowdown": (float(np.mean(r["segment_seconds"])
+                                       / np.mean(one["segment_seconds"])) if one else None),
+            # Ray's overhead (dispatch, transfers, broadcast, the learner's data fetch) does not
+            # scale with the emulated physics: its share is taken of the scaled-back iteration.
+            "ray_overhead_s": r["ray_overhead_s"],
+            "ray_overhead_share": r["ray_overhead_s"] / (r["iteration_s"] / scale),
+            "search_env_steps": r["search_env_steps"],
+            "cpu_cores": r.get("worker_cpu_cores"),
+            "machine_cpu_cores": r.get("machine_cpu_cores"),
+        })
+    return rows
+
+
+# ---------------------------------------------------------------------- the machine itself
+def _timed_search(env_id: str, env_kwargs: dict, steps: int, settings, seed: int, barrier,
+                  results):
+    """One plain process (no Ray): set up, wait for the others, time one search of ``steps``."""
+    import torch
+
+    from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+    from polish_dist.algorithm.policy import Policy
+    from polish_dist.algorithm.segments import run_segment
+
+    torch.set_num_threads(1)
+    env = SnapshotEnv(env_id, env_kwargs=env_kwargs)
+    env.reset(seed=seed)
+    policy = Policy.create(env.observation_space, env.action_space, env_id, seed=seed).numpy()
+    barrier.wait()
+    began = time.perf_counter()
+    run_segment(env.snapshot(), policy, steps, settings, seed, env=env)
+    results.put(time.perf_counter() - began)
+
+
+def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
+                                steps: int = 64, settings=None) -> float:
+    """The ceiling no scheduler can beat: the same search run alone, then in ``processes``
+    plain processes at once (no Ray); alone / mean time when together. 1.0 means the cores are
+    really independent; a shared VM's vCPUs often are not."""
+    import multiprocessing as mp
+    import queue
+
+    from polish_dist.errors import PolishError
+    from polish_dist.algorithm.search.settings import SearchSettings
+
+    ctx = mp.get_context("spawn")  # no fork of a process that holds Ray's threads
+    settings = settings or SearchSettings()
+
+    def together(n: int) -> list[float]:
+        barrier, results = ctx.Barrier(n), ctx.Queue()
+        procs = [ctx.Process(target=_timed_search, args=(env_id, env_kwargs, steps, settings, 0,
+                                                         barrier, results)) for _ in range(n)]
+        for proc in procs:
+            proc.start()
+        times, deadline = [], time.monotonic() + 600
+        try:
+            while len(times) < n:
+                try:
+                    times.append(results.get(timeout=1.0))
+                except queue.Empty:
+                    failed = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                    if failed or time.monotonic() > deadline:
+                        raise PolishError(f"machine check on {env_id}: a search process "
+                                          f"{'exited with ' + str(failed) if failed else 'hung'}")
+        finally:
+            for proc in procs:
+                proc.join(timeout=5)
+                if proc.is_alive():
+                    proc.kill()
+        return times
+
+    alone = together(1)[0]
+    return alone / float(np.mean(together(processes)))
+
+
+# ---------------------------------------------------------------------- the three modes
+def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
+    """Measured runs on this machine's cores: W = 1 (for every t) and each of ``spec.workers``;
+    and, on a local instance, the machine's own parallel efficiency before and after them."""
+    import ray
+
+    from polish_dist.distributed.actors import RolloutWorker
+    from polish_dist.distributed.cluster import connect
+    from polish_dist.distributed.pool import start_mcts_workers
+
+    started = connect(spec.address)
+    try:
+        cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
+        pool = start_mcts_workers(cfg, max(spec.workers))
+        rollout = [RolloutWorker.options(num_cpus=0).remote(cfg)]
+        local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
+        settings = cfg.search
+        steps = min(64, spec.episode_steps)
+
+        def machine(when: str) -> dict:
+            out = {}
+            for W in local:
+                out[W] = machine_parallel_efficiency(spec.env, spec.env_kwargs, W, steps, settings)
+                display.line(f"[machine] {W} plain processes, {when}: parallel efficiency "
+                             f"{out[W]:.2f} (no Ray)")
+            return out
+
+        before = machine("before the runs")
+        runs = []
+        # t outermost: the runs that are compared (W against W = 1, pipelined against not)
+        # follow one another, so their ratios are taken side by side rather than across
+        # minutes of a shared machine's drift
+        for t in spec.t_values:
+            for W in sorted(set(spec.workers) | {1}):
+                for pipeline in spec.pipeline:
+                    r = measure(spec, t, pool[:W], rollout, pipeline)
+                    runs.append(r)
+                    display.line(f"[real] t={t} W={W} pipeline={pipeline}: datagen "
+                                 f"{r['datagen_s']:.2f}s (ideal {r['ideal_s']:.2f}s), iteration "
+                                 f"{r['iteration_s']:.2f}s, {r['segments']} segments")
+        after = machine("after the runs")
+    finally:
+        if started:
+            ray.shutdown()
+    return runs, {f"W={W}": [round(before[W], 3), round(after[W], 3)] for W in local}
+
+
+def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float]:
+    """Measured runs on an emulated cluster; returns them and the calibrated physics step."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from polish_dist.distributed.actors import RolloutWorker
+    from polish_dist.distributed.pool import start_mcts_workers
+    from polish_dist.algorithm.envs.emulated import calibrate_step_seconds
+
+    step = calibrate_step_seconds(spec.env)
+    emulate = step * spec.emulate_scale
+    W_max = max(spec.emulated_workers)
+    per_node = int(np.ceil(W_max / spec.emulated_nodes))
+    display.line(f"[emulated] {spec.env}: physics {step * 1e6:.0f} us per env step here; "
+                 f"emulated step sleeps {emulate * 1e6:.0f} us (x{spec.emulate_scale:g}); "
+                 f"{spec.emulated_nodes} nodes x {per_node} worker CPUs")
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    for _ in range(spec.emulated_nodes):
+        cluster.add_node(num_cpus=per_node)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address)
+    runs = []
+    try:
+        cfg = spec.config(spec.t_values[0], W_max, True, "unused", emulate)
+        cfg = cfg.replace(**{"run.address": cluster.address})
+        pool = start_mcts_workers(cfg, W_max, cpus=1.0)
+        rollout = [RolloutWorker.options(num_cpus=0).remote(cfg)]
+        for W in sorted(set(spec.emulated_workers) | {1}):
+            for t in spec.t_values:
+                if (W == 1) != (t == spec.episode_steps):
+                    # W = 1 only for the global sequential search (t = T; slow when emulated),
+                    # and t = T only there (one segment can't use a second worker)
+                    continue
+                r = measure(spec, t, pool[:W], rollout, True, emulate)
+                runs.append(r)
+                display.line(f"[emulated] t={t} W={W}: datagen {r['datagen_s']:.2f}s (ideal "
+                             f"{r['ideal_s']:.2f}s), workers used {r['worker_cpu_cores']:.2f} "
+                             f"cores, machine {r['machine_cpu_cores']:.2f} cores")
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    return runs, step
+
+
+def _no_overhead_s(run: dict, workers: int, per_call: float = 0.0) -> float:
+    """The search phase's best schedule: each segment (plus ``per_call``) starts once its start
+    state exists (its release) on the first free of ``workers``."""
+    from polish_dist.distributed.driver import release_schedule
+
+    d = np.asarray(run["segment_seconds"]) + per_call
+    return release_schedule(run["segment_release"], d, workers)
+
+
+def fit_overheads(runs: list[dict]) -> tuple[float, float]:
+    """Ray's cost in the search phase, from one-worker runs (where nothing hides it), fitted as
+    ``datagen - best schedule of the measured compute = c0 + S * o``: a fixed cost per
+    iteration ``c0`` (first dispatch, the last result's way back) and a cost per call ``o``
+    (submitting, scheduling, transfers, the driver's bookkeeping). Least squares."""
+    ones = [r for r in runs if r["workers"] == 1]
+    if not ones:
+        return 0.0, 0.0
+    S = np.array([r["segments"] for r in ones], dtype=float)
+    y = np.array([r["datagen_s"] - _no_overhead_s(r, 1) for r in ones])
+    if len(ones) == 1 or np.ptp(S) == 0:
+        return max(0.0, float(y.mean())), 0.0
+    c0, o = np.linalg.lstsq(np.stack([np.ones_like(S), S], axis=1), y, rcond=None)[0]
+    return max(0.0, float(c0)), max(0.0, float(o))
+
+
+def predict(base: dict, workers: int, overheads: tuple[float, float]) -> dict:
+    """The model for W workers, from one measured run's segment times (``base``): the segments
+    (each plus the per-call cost) list-scheduled on W workers as their start states become
+    available, plus the fixed cost; never faster than the driver can hand out calls one after
+    another (S x o).
+    The iteration adds the measured rollout (not hidden when not pipelined), training and
+    broadcast. Weights go to each node once per iteration (~100 KB): not modelled."""
+    c0, o = overheads
+    seconds = np.asarray(base["segment_seconds"])
+    S = len(seconds)
+    datagen = c0 + max(_no_overhead_s(base, workers, o), S * o)
+    rollout = base["rollout_s"] if not base["pipeline"] else 0.0
+    iteration = datagen + rollout + base["train_s"] + base["broadcast_s"]
+    return {"t": base["t"], "workers": workers, "pipeline": base["pipeline"], "segments": S,
+            "datagen_s": datagen, "iteration_s": iteration, "segment_seconds": seconds.tolist(),
+            "ideal_s": float(max(seconds.max(), seconds.sum() / workers)),
+            "ray_overhead_s": datagen - _no_overhead_s(base, workers) + base["broadcast_s"],
+            "segment_release": base["segment_release"],
+            "search_env_steps": base["search_env_steps"]}
+
+
+def run_model(spec: SpeedupSpec, real_runs: list[dict]) -> list[dict]:
+    """Predictions for ``spec.model_workers`` from the real one-worker runs (pipelined where
+    measured) and the overheads fitted on them, for each of ``spec.pipeline``: both schedules
+    use the same measured segment times, so they differ only in when each segment may start."""
+    overheads = fit_overheads(real_runs)
+    preds = []
+    for t in spec.t_values:
+        ones = [r for r in real_runs if r["t"] == t and r["workers"] == 1]
+        on = next((r for r in ones if r["pipeline"]), None)
+        off = next((r for r in ones if not r["pipeline"]), None)
+        for pipeline in spec.pipeline:
+            base = on or off
+            if not pipeline and on is not None:
+                # every start state exists once the whole rollout (measured unpipelined where
+                # it was, else the pipelined run's) is done
+                base = dict(on, pipeline=False, segment_release=[0.0] * on["segments"],
+                            rollout_s=(off or on)["rollout_s"])
+            preds += [predict(base, W, overheads) for W in sorted(set(spec.model_workers) | {1})]
+    return _finish_rows("model", spec.env, preds)
+
+
+def model_check(runs: list[dict], overheads: tuple[float, float]) -> list[dict]:
+    """The model fed with each emulated run's own segment times and the overheads measured on
+    real compute, against the wall-clock the emulated cluster measured (emulated seconds)."""
+    out = []
+    for r in runs:
+        if r["workers"] == 1:
+            continue
+        p = predict(r, r["workers"], overheads)
+        out.append({"t": r["t"], "workers": r["workers"], "measured_datagen_s": r["datagen_s"],
+                    "predicted_datagen_s": p["datagen_s"],
+                    "error": (p["datagen_s"] - r["datagen_s"]) / r["datagen_s"]})
+    return out
+
+
+# ---------------------------------------------------------------------- the report
+def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
+    """The start states each t gets from the trajectory every run will search (the same seed);
+    a one-line refusal if some t has fewer than the most workers measured, because then the
+    speedup says how short the trajectory is, not how well the search scales."""
+    from polish_dist.errors import ConfigError
+    from polish_dist.algorithm.learning.learner import initial_policy
+    from polish_dist.algorithm.reference import make_env
+    from polish_dist.algorithm.rollout import rollout
+    from polish_dist.seeds import derive_seed
+    from polish_dist.algorithm.segments import start_indices
+
+    cfg = spec.config(1, 1, True, "unused")
+    env = make_env(cfg)
+    policy = initial_policy(cfg, env).numpy()
+    lengths = [rollout(env, policy, 1, derive_seed(spec.seed, "rollout", 1, j)).length
+               for j in range(spec.rollouts)]
+    counts = {t: sum(len(start_indices(n, t)) for n in lengths) for t in spec.t_values}
+    workers = max([*spec.workers, *(spec.emulated_workers if "emulated" in spec.modes else [])])
+    short = [t for t, k in counts.items() if t < spec.episode_steps and k < workers]
+    if short:
+        t = short[-1]
+        raise ConfigError(
+            f"bench speedup: the policy's trajectory ends after {max(lengths)} of "
+            f"{spec.episode_steps} steps, so t = {t} gives {counts[t]} start state(s) for up to "
+            f"{workers} workers; pass a trained --policy, or --env-kwargs "
+            "'{terminate_when_unhealthy: false}' for full-length trajectories")
+    return counts
+
+
+def run_speedup(spec: SpeedupSpec, display: Display | None = None) -> dict:
+    display = display or Display()
+    counts = check_start_states(spec)
+    display.line(f"[speedup] {spec.env}: start states per t: "
+                 + ", ".join(f"t={t}: {k}" for t, k in counts.items()))
+    rows: list[dict] = []
+    check: list[dict] = []
+    notes = {}
+    real: list[dict] = []
+    out = Path(spec.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if "real" in spec.modes or "model" in spec.modes:  # the model is fed by the real runs
+        real, notes["machine_parallel_efficiency"] = run_real(spec, display)
+        (out / "runs_real.json").write_text(json.dumps(real))  # raw, to re-derive the report
+        if "real" in spec.modes:
+            rows += _finish_rows("real", spec.env, real)
+        if "model" in spec.modes:
+            rows += run_model(spec, real)
+        notes["overheads_c0_s"], notes["overheads_per_call_s"] = fit_overheads(real)
+    if "emulated" in spec.modes:
+        emulated, step = run_emulated(spec, display)
+        (out / "runs_emulated.json").write_text(json.dumps(emulated))
+        rows += _finish_rows("emulated", spec.env, emulated, scale=spec.emulate_scale)
+        check = model_check(emulated, fit_overheads(real) if real else fit_overheads(emulated))
+        notes["calibrated_step_us"] = step * 1e6
+        notes["emulate_scale"] = spec.emulate_scale
+        notes["emulated_cpu_cores"] = {f"t={r['t']} W={r['workers']}": {
+            "mcts_workers": round(r["worker_cpu_cores"], 2),
+            "machine": round(r["machine_cpu_cores"], 2)} for r in emulated}
+    return write_report(spec, rows, check, notes)
+
+
+def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: dict) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    out = Path(spec.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "speedup.csv", rows, FIELDS)
+    (out / "speedup.json").write_text(json.dumps(rows, indent=1))
+    (out / "speedup_notes.json").write_text(json.dumps({"model_check": check, **notes},
+                                                       indent=1))
+    lines = [f"| mode | t | W | pipelined | segments | data-gen (s) | ideal (s) | "
+             f"iteration (s) | speedup data-gen | speedup iteration | efficiency | "
+             f"segment time vs W=1 | Ray overhead share |",
+             "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+             "| ---: |"]
+
+    def fmt(v, spec_=".2f"):
+        return "-" if v is None else format(v, spec_)
+
+    for r in rows:
+        lines.append(f"| {r['mode']} | {r['t']} | {r['workers']} | {'yes' if r['pipeline'] else 'no'}"
+                     f" | {r['segments']} | {fmt(r['datagen_s'])} | {fmt(r['ideal_s'])} | "
+                     f"{fmt(r['iteration_s'])} | {fmt(r['speedup_datagen'], '.1f')} | "
+                     f"{fmt(r['speedup_iteration'], '.1f')} | {fmt(r['efficiency'])} | "
+                     f"{fmt(r['segment_slowdown'])} | {fmt(r['ray_overhead_share'], '.1%')} |")
+    if check:
+        lines += ["", "Model against the emulated cluster (its segment times, real overheads; "
+                  "emulated seconds):", "",
+                  "| t | W | measured data-gen (s) | predicted (s) | error |",
+                  "| ---: | ---: | ---: | ---: | ---: |"]
+        lines += [f"| {c['t']} | {c['workers']} | {c['measured_datagen_s']:.2f} | "
+                  f"{c['predicted_datagen_s']:.2f} | {c['error']:+.1%} |" for c in check]
+    if notes.get("machine_parallel_efficiency"):
+        lines += ["", "The machine's own parallel efficiency (the same search in plain processes "
+                  "at once, no Ray; before / after the runs): " + ", ".join(
+                      f"{w}: {a:.2f} / {b:.2f}"
+                      for w, (a, b) in notes["machine_parallel_efficiency"].items())]
+    table = "\n".join(lines) + "\n"
+    (out / "speedup.md").write_text(table)
+
+    modes = sorted({r["mode"] for r in rows})
+    fig, axes = plt.subplots(1, len(modes), figsize=(5.2 * len(modes), 4), squeeze=False)
+    for ax, mode in zip(axes[0], modes):
+        sel = [r for r in rows if r["mode"] == mode and r["pipeline"]]
+        for W in sorted({r["workers"] for r in sel}):
+            pts = sorted((r for r in sel if r["workers"] == W), key=lambda r: r["t"])
+            t = [p["t"] for p in pts]
+            line, = ax.plot(t, [p["datagen_s"] for p in pts], "o-", label=f"actual, W={W}")
+            ax.plot(t, [p["ideal_s"] for p in pts], "--", color=line.get_color(), alpha=0.7,
+                    label=f"ideal, W={W}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        # plain seconds at 1-2-5 steps: a panel may span less than a decade
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+        ts = sorted({r["t"] for r in sel})
+        ax.set_xticks(ts)
+        ax.set_xticklabels([str(v) for v in ts])
+        ax.set_xlabel("segment length t")
+        ax.set_ylabel("data generation per iteration (s)")
+        ax.set_title(f"{spec.env}, {mode}", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle("Figure 3c: time to generate the search data (actual vs ideal = one segment)")
+    fig.tight_layout()
+    fig.savefig(out / "speedup.png", dpi=120)
+    plt.close(fig)
+    return {"rows": rows, "table": table, "png": out / "speedup.png", "check": check}
