@@ -11,7 +11,7 @@ _EXPORTS = {
     "resolve_checkpoint": "polish_dist.api", "Config": "polish_dist.config",
     "load_config": "polish_dist.config", "Snapshot": "polish_dist.algorithm.envs.snapshot_env",
     "SnapshotEnv": "polish_dist.algorithm.envs.snapshot_env", "PolishError": "polish_dist.errors",
-    "Policy": "polish_dist.algorithm.policy", "SearchSettings": "polish_dist.algorithm.search.settings",
+    "Policy": "polish_dist.algorithm.policy", "SearchConfig": "polish_dist.algorithm.search.settings",
     "SegmentResult": "polish_dist.algorithm.segments", "run_segment": "polish_dist.algorithm.segments",
     "start_indices": "polish_dist.algorithm.segments",
 }

@@ -15,42 +15,29 @@ from pathlib import Path
 import numpy as np
 
 from polish_dist.checkpoint import MANIFEST, latest_checkpoint, read_checkpoint
-from polish_dist.config import Config, load_config
+from polish_dist.config import Config
 from polish_dist.errors import CheckpointError, PolishError
 from polish_dist.metrics import Display
 from polish_dist.algorithm.policy import Policy
 
 
-def train(config: Config | str | os.PathLike, overrides=(), *, resume: bool = False,
-          overwrite: bool = False, display: bool | Display = True, callbacks=()):
+def train(config: Config | str | os.PathLike | None = None, overrides=(), *,
+          resume: bool = False, overwrite: bool = False, display: bool | Display = True,
+          callbacks=()):
     """Run POLISH as configured; returns a ``RunResult`` (history, last checkpoint, log dir).
 
-    Starts a local Ray instance (and shuts it down after) unless Ray is already initialised or
-    ``run.address`` / $RAY_ADDRESS names a cluster."""
+    ``config``: a ``Config``, a YAML file, or None (the defaults; with ``resume``, the run's own
+    config, found in ``run.logdir``), or a ``run_dir.RunPlan`` already made. ``overrides``: ``"section.key=value"`` strings or
+    ``("section.key", value)`` pairs. Starts a local Ray instance (and shuts it down after)
+    unless Ray is already initialised or ``run.address`` / $RAY_ADDRESS names a cluster."""
     from polish_dist.distributed.driver import Driver
+    from polish_dist.run_dir import RunPlan, plan_run
 
-    if not isinstance(config, Config):
-        config = load_config(config, overrides)
-    elif overrides:
-        config = config.replace(**dict(_split(o) for o in overrides))
+    plan = config if isinstance(config, RunPlan) else plan_run(
+        config, overrides, resume=resume, overwrite=overwrite)
     if not isinstance(display, Display):
         display = Display(enabled=bool(display))
-    driver = Driver(config, resume=resume, overwrite=overwrite, display=display,
-                    callbacks=callbacks)
-    try:
-        return driver.run()
-    finally:
-        if driver.started_ray:
-            import ray
-
-            ray.shutdown()
-
-
-def _split(text: str):
-    from polish_dist.config import parse_override
-
-    (section, key), value = parse_override(text)
-    return f"{section}.{key}", value
+    return Driver(plan, display=display, callbacks=callbacks).run()
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
@@ -124,7 +111,7 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
     The horizon is ``max_episode_steps``, else the run's own T (for a run or checkpoint), else
     the env's limit (``evaluation_horizon``)."""
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-    from polish_dist.algorithm.rollout import evaluate as run_episodes
+    from polish_dist.algorithm.rollout import episode_returns
 
     if episodes < 1:
         raise PolishError(f"--episodes = {episodes}: must be >= 1")
@@ -135,5 +122,5 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
     env = SnapshotEnv(env_id, max_episode_steps=evaluation_horizon(path, max_episode_steps,
                                                                    env_id))
     policy.check_fits(env.obs_dim, env.act_dim, env_id)
-    returns = run_episodes(env, policy.numpy(), episodes, seed, deterministic)
+    returns = episode_returns(env, policy.numpy(), episodes, seed, deterministic)
     return float(np.mean(returns)), float(np.std(returns)), returns

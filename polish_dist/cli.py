@@ -9,51 +9,58 @@ from pathlib import Path
 from polish_dist.errors import PolishError
 
 
-def _threads_one() -> None:
-    # One torch thread per process: measured 2.6x faster than the default on 2 cores.
-    import torch
-
-    torch.set_num_threads(1)
-
-
 # ---------------------------------------------------------------------- run / eval
-RUN_FLAGS = {  # CLI flag -> config key
-    "env": "env.id", "workers": "run.workers", "iterations": "algo.iterations",
-    "segment_length": "algo.segment_length", "seed": "run.seed", "logdir": "run.logdir",
-    "init": "policy.init", "address": "run.address",
-}
+# The run command's own flags: each sets one config key, with that key's type and default.
+RUN_FLAGS = {"env": "env.id", "workers": "run.workers", "iterations": "algo.iterations",
+             "segment_length": "algo.segment_length", "seed": "run.seed",
+             "logdir": "run.logdir", "init": "policy.init", "address": "run.address"}
 
 
-def run_overrides(args) -> list[str]:
-    """``--set`` overrides first, then the dedicated flags (which win)."""
-    import yaml
+def _field(dotted: str):
+    import dataclasses
+    import typing
 
-    out = list(args.set or [])
+    from polish_dist.config import Config
+
+    section, key = dotted.split(".")
+    cls = typing.get_type_hints(Config)[section]
+    (f,) = [f for f in dataclasses.fields(cls) if f.name == key]
+    hint = typing.get_type_hints(cls)[key]
+    kind = next((t for t in (int, float, str) if t is hint or t in typing.get_args(hint)), str)
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    return kind, default
+
+
+def add_run_flags(parser: argparse.ArgumentParser) -> None:
     for flag, key in RUN_FLAGS.items():
-        value = getattr(args, flag, None)
-        if value is not None:
-            out.append(f"{key}={yaml.safe_dump(value, default_flow_style=True).splitlines()[0]}")
+        kind, default = _field(key)
+        parser.add_argument(f"--{flag.replace('_', '-')}", type=kind, metavar=key.upper(),
+                            help=f"sets {key} (built-in default: {default})")
+
+
+def run_overrides(args) -> list:
+    """``--set`` overrides first, then the dedicated flags (which win), as typed pairs."""
+    out = list(args.set or [])
+    out += [(key, getattr(args, flag)) for flag, key in RUN_FLAGS.items()
+            if getattr(args, flag, None) is not None]
     return out
 
 
 def cmd_run(args) -> int:
     from polish_dist.api import train
-    from polish_dist.config import load_config
+    from polish_dist.run_dir import plan_run
 
-    config = load_config(args.config, run_overrides(args))
-    if args.resume and args.config is None:
-        # Resuming without --config: the run's own saved config, plus the flags given.
-        saved = Path(config.run.logdir) / "config.yaml"
-        if saved.is_file():
-            config = load_config(saved, run_overrides(args))
+    plan = plan_run(args.config, run_overrides(args), resume=args.resume,
+                    overwrite=args.overwrite)
+    config = plan.config
     if args.config is None and not args.resume:
         print("polish-dist: no --config given: running the built-in defaults (the paper's "
-              f"Hopper-v5 settings, {config.algo.iterations} iterations); configs/smoke.yaml "
+              f"Hopper-v5 scale, {config.algo.iterations} iterations); configs/smoke.yaml "
               "is a one-minute run")
     try:
-        result = train(config, resume=args.resume, overwrite=args.overwrite)
+        result = train(plan)
     except KeyboardInterrupt:
-        _say_how_to_resume(Path(config.run.logdir))
+        _say_how_to_resume(plan.logdir)
         raise
     final = result.final
     if final:
@@ -249,10 +256,10 @@ def cmd_ablation(args) -> int:
 def cmd_bench_search(args) -> int:
     from polish_dist.studies.bench_search import bench_search, format_result, write_json
     from polish_dist.algorithm.policy import Policy
-    from polish_dist.algorithm.search.settings import SearchSettings
+    from polish_dist.algorithm.search.settings import SearchConfig
 
     policy = Policy.load_sb3(args.policy) if args.policy else None
-    settings = SearchSettings(num_actions=args.num_actions, simulations=args.simulations)
+    settings = SearchConfig(num_actions=args.num_actions, simulations=args.simulations)
     results = []
     for env_id in args.env:
         r = bench_search(env_id, policy, settings, segment_length=args.segment_length,
@@ -339,16 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="train with POLISH on Ray",
                          description="Train with POLISH. Any config value can be set with "
                          "--set section.key=value (e.g. --set search.simulations=16).")
-    run.add_argument("--config", help="a YAML config (default: the built-in defaults)")
-    run.add_argument("--env", help="gymnasium MuJoCo env id (env.id), e.g. Walker2d-v5")
-    run.add_argument("--workers", type=int, help="MCTS worker actors (run.workers)")
-    run.add_argument("--iterations", type=int, help="algo.iterations")
-    run.add_argument("--segment-length", type=int, help="t (algo.segment_length)")
-    run.add_argument("--seed", type=int, help="run.seed")
-    run.add_argument("--logdir", help="run.logdir: TensorBoard logs, metrics, checkpoints")
-    run.add_argument("--init", help="initial policy: an SB3 PPO .zip (policy.init)")
-    run.add_argument("--address", help="Ray cluster address ('auto' on a ray up cluster); "
-                     "default: a local instance (or $RAY_ADDRESS)")
+    run.add_argument("--config", help="a YAML config (default: the built-in defaults; with "
+                     "--resume, the run's own)")
+    add_run_flags(run)
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a config value (repeatable)")
     run.add_argument("--resume", action="store_true",
@@ -558,7 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _threads_one()
+    from polish_dist.runtime import one_torch_thread
+
+    one_torch_thread()
     try:
         return int(args.func(args) or 0)
     except PolishError as exc:

@@ -1,9 +1,11 @@
-"""Experiment configuration: YAML files, ``--set key=value`` overrides, validation.
+"""Experiment configuration: YAML files, ``section.key=value`` overrides, validation, resume.
 
-A config has seven sections. Every key has a default (the paper's settings on Hopper-v5), a YAML
-file overrides some, ``--set section.key=value`` overrides those. Validation happens before any
-Ray process starts: an unknown key, a value of the wrong type or an impossible value (t > T,
-workers < 1, ...) raises ``ConfigError`` with one line naming the key.
+A config has seven sections. Every key has a default (the paper's scale on Hopper-v5), a YAML
+file overrides some, ``section.key=value`` overrides (the CLI's flags and ``--set``, the API's
+``overrides``: one path, ``with_overrides``) override those. Each section validates itself and
+``Config`` checks what spans sections, before any Ray process starts: an unknown key, a value of
+the wrong type or an impossible value (t > T, workers < 1, ...) raises ``ConfigError`` with one
+line naming the key. ``resume_config`` says what a resumed run may change.
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ from pathlib import Path
 
 import yaml
 
-from polish_dist.errors import ConfigError
-from polish_dist.algorithm.learning.settings import TrainSettings
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.learning.settings import TrainConfig
+from polish_dist.algorithm.numpy_policy import ACTIVATIONS
+from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.errors import ConfigError, need
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,11 @@ class EnvConfig:
     id: str = "Hopper-v5"
     kwargs: dict = field(default_factory=dict)  # passed to gymnasium.make
     max_episode_steps: int = 1000  # T
+
+    def __post_init__(self):
+        need(bool(self.id), "env.id", self.id, "must name a gymnasium env")
+        need(self.max_episode_steps >= 1, "env.max_episode_steps", self.max_episode_steps,
+             "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -35,6 +43,12 @@ class PolicyConfig:
     net_arch: list = field(default_factory=lambda: [64, 64])
     activation: str = "tanh"
     log_std_init: float = 0.0
+
+    def __post_init__(self):
+        need(all(isinstance(n, int) and n >= 1 for n in self.net_arch), "policy.net_arch",
+             self.net_arch, "must be a list of layer widths >= 1")
+        need(self.activation in ACTIVATIONS, "policy.activation", self.activation,
+             f"must be one of {sorted(ACTIVATIONS)}")
 
 
 @dataclass(frozen=True)
@@ -53,6 +67,18 @@ class AlgoConfig:
     validation_episodes: int = 20
     validation_seed: int = 2_000_000
 
+    def __post_init__(self):
+        need(self.iterations >= 1, "algo.iterations", self.iterations, "must be >= 1")
+        need(self.segment_length >= 1, "algo.segment_length", self.segment_length,
+             "must be >= 1")
+        need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
+        need(self.aggregate_window is None or self.aggregate_window >= 1,
+             "algo.aggregate_window", self.aggregate_window, "must be >= 1 or null")
+        need(self.validation_episodes >= 0, "algo.validation_episodes",
+             self.validation_episodes, "must be >= 0")
+        need(self.validation_seed >= 0, "algo.validation_seed", self.validation_seed,
+             "must be >= 0")
+
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -63,6 +89,11 @@ class EvalConfig:
     # so evaluations differ only by the policy (a deterministic evaluation is brittle: changing
     # the start states alone moves it by hundreds on Hopper).
     seed: int = 1_000_000
+
+    def __post_init__(self):
+        need(self.episodes >= 0, "eval.episodes", self.episodes, "must be >= 0")
+        need(self.every >= 1, "eval.every", self.every, "must be >= 1")
+        need(self.seed >= 0, "eval.seed", self.seed, "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -77,34 +108,52 @@ class RunConfig:
     pipeline: bool = True  # start a segment's search as soon as the rollout reaches its start
     segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
     call_timeout_s: float = 900.0  # the longest any other remote call may take
-    max_retries: int = 3  # re-runs of a failed or timed-out segment before the run stops
+    max_retries: int = 3  # re-runs of a failed or timed-out call before the run stops
     emulate_step_s: float | None = None  # benchmark only: replace physics by a calibrated wait
     # Checkpoints kept: the newest keep_checkpoints and the best evaluated one (null: all).
     keep_checkpoints: int | None = 3
+
+    def __post_init__(self):
+        need(self.workers >= 1, "run.workers", self.workers, "must be >= 1")
+        need(self.rollout_workers >= 1, "run.rollout_workers", self.rollout_workers,
+             "must be >= 1")
+        need(self.seed >= 0, "run.seed", self.seed, "must be >= 0")
+        need(bool(self.logdir), "run.logdir", self.logdir, "must be a directory path")
+        need(self.num_cpus is None or self.num_cpus >= 1, "run.num_cpus", self.num_cpus,
+             "must be >= 1 or null")
+        need(self.max_in_flight is None or self.max_in_flight >= 1, "run.max_in_flight",
+             self.max_in_flight, "must be >= 1 or null")
+        need(self.segment_timeout_s > 0, "run.segment_timeout_s", self.segment_timeout_s,
+             "must be > 0")
+        need(self.call_timeout_s > 0, "run.call_timeout_s", self.call_timeout_s, "must be > 0")
+        need(self.max_retries >= 0, "run.max_retries", self.max_retries, "must be >= 0")
+        need(self.keep_checkpoints is None or self.keep_checkpoints >= 1,
+             "run.keep_checkpoints", self.keep_checkpoints, "must be >= 1 or null (keep all)")
+        need(self.emulate_step_s is None or self.emulate_step_s > 0, "run.emulate_step_s",
+             self.emulate_step_s, "must be > 0 or null")
 
 
 @dataclass(frozen=True)
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
-    search: SearchSettings = field(default_factory=SearchSettings)
+    search: SearchConfig = field(default_factory=SearchConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
-    train: TrainSettings = field(default_factory=TrainSettings)
+    train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     run: RunConfig = field(default_factory=RunConfig)
+
+    def __post_init__(self):  # what no single section can check
+        T = self.env.max_episode_steps
+        need(self.algo.segment_length <= T, "algo.segment_length", self.algo.segment_length,
+             f"must be <= env.max_episode_steps = {T} (t = T is behavioural cloning)")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def replace(self, **overrides) -> "Config":
         """``cfg.replace(**{"run.workers": 4})``: a validated copy with dotted-key overrides."""
-        data = self.to_dict()
-        for dotted, value in overrides.items():
-            section, _, key = dotted.partition(".")
-            if section not in data or not key:
-                raise ConfigError(f"bad config key {dotted!r}: expected section.key")
-            data[section][key] = value
-        return from_dict(data)
+        return with_overrides(self, list(overrides.items()))
 
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config)}
@@ -180,26 +229,38 @@ def _build_section(name: str, cls, values: dict):
 
 
 def parse_override(text: str) -> tuple[list[str], object]:
+    """``"section.key=value"`` -> (["section", "key"], the value parsed as YAML)."""
     if "=" not in text:
         raise ConfigError(f"bad override {text!r}: expected section.key=value")
     key, raw = text.split("=", 1)
-    path = key.strip().split(".")
-    if len(path) != 2 or not all(path):
-        raise ConfigError(f"bad override key {key!r}: expected section.key (e.g. search.simulations)")
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
         raise ConfigError(f"bad override value in {text!r}: {exc}") from None
-    return path, value
+    return _split_key(key.strip()), value
 
 
-def from_dict(data: dict | None, overrides: list[str] | tuple = ()) -> Config:
+def _split_key(dotted: str) -> list[str]:
+    path = dotted.split(".")
+    if len(path) != 2 or not all(path):
+        raise ConfigError(f"bad config key {dotted!r}: expected section.key (e.g. "
+                          "search.simulations)")
+    return path
+
+
+def from_dict(data: dict | None, overrides=()) -> Config:
+    """A validated config from nested dicts and ``overrides``: ``"section.key=value"``
+    strings (the value parsed as YAML) and ``("section.key", value)`` pairs (typed values, as
+    the CLI's flags give them)."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in (data or {}).items()}
-    for text in overrides:
-        (section, key), value = parse_override(text)
+    for item in overrides:
+        if isinstance(item, str):
+            (section, key), value = parse_override(item)
+        else:
+            (section, key), value = _split_key(item[0]), item[1]
         if section not in SECTIONS:
-            raise ConfigError(f"unknown config section {section!r} in override {text!r} "
-                              f"(known: {', '.join(SECTIONS)})")
+            raise ConfigError(f"unknown config section {section!r} in override "
+                              f"{section}.{key} (known: {', '.join(SECTIONS)})")
         data.setdefault(section, {})
         if not isinstance(data[section], dict):
             raise ConfigError(f"config section {section!r} must be a mapping")
@@ -209,9 +270,13 @@ def from_dict(data: dict | None, overrides: list[str] | tuple = ()) -> Config:
             raise ConfigError(f"unknown config section {section!r} (known: {', '.join(SECTIONS)})")
     types_ = _section_types()
     built = {name: _build_section(name, types_[name], data.get(name) or {}) for name in SECTIONS}
-    config = Config(**built)
-    validate(config)
-    return config
+    return Config(**built)
+
+
+def with_overrides(config: Config, overrides) -> Config:
+    """A validated copy of ``config`` with ``overrides`` (as ``from_dict`` takes them): the
+    one override path of the CLI, the API and every study."""
+    return from_dict(config.to_dict(), overrides)
 
 
 def read_yaml(path: str | Path, _seen: tuple = ()) -> dict:
@@ -242,53 +307,32 @@ def read_yaml(path: str | Path, _seen: tuple = ()) -> dict:
     return merged
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple = ()) -> Config:
-    """Defaults, then the YAML file (if any), then ``section.key=value`` overrides; validated."""
+
+def load_config(path: str | Path | None = None, overrides=()) -> Config:
+    """Defaults, then the YAML file (if any), then the overrides; validated."""
     return from_dict(read_yaml(path) if path is not None else {}, overrides)
-
-
-def validate(c: Config) -> None:
-    def need(ok: bool, key: str, value, why: str):
-        if not ok:
-            raise ConfigError(f"config key {key} = {value!r}: {why}")
-
-    T = c.env.max_episode_steps
-    need(bool(c.env.id), "env.id", c.env.id, "must name a gymnasium env")
-    need(T >= 1, "env.max_episode_steps", T, "must be >= 1")
-    need(c.algo.segment_length >= 1, "algo.segment_length", c.algo.segment_length, "must be >= 1")
-    need(c.algo.segment_length <= T, "algo.segment_length", c.algo.segment_length,
-         f"must be <= env.max_episode_steps = {T} (t = T is behavioural cloning)")
-    need(c.algo.iterations >= 1, "algo.iterations", c.algo.iterations, "must be >= 1")
-    need(c.algo.rollouts >= 1, "algo.rollouts", c.algo.rollouts, "must be >= 1")
-    need(c.algo.aggregate_window is None or c.algo.aggregate_window >= 1,
-         "algo.aggregate_window", c.algo.aggregate_window, "must be >= 1 or null")
-    need(c.algo.validation_episodes >= 0, "algo.validation_episodes",
-         c.algo.validation_episodes, "must be >= 0")
-    need(c.algo.validation_seed >= 0, "algo.validation_seed", c.algo.validation_seed,
-         "must be >= 0")
-    need(c.eval.episodes >= 0, "eval.episodes", c.eval.episodes, "must be >= 0")
-    need(c.eval.every >= 1, "eval.every", c.eval.every, "must be >= 1")
-    need(c.eval.seed >= 0, "eval.seed", c.eval.seed, "must be >= 0")
-    need(c.run.workers >= 1, "run.workers", c.run.workers, "must be >= 1")
-    need(c.run.rollout_workers >= 1, "run.rollout_workers", c.run.rollout_workers, "must be >= 1")
-    need(c.run.seed >= 0, "run.seed", c.run.seed, "must be >= 0")
-    need(bool(c.run.logdir), "run.logdir", c.run.logdir, "must be a directory path")
-    need(c.run.num_cpus is None or c.run.num_cpus >= 1, "run.num_cpus", c.run.num_cpus,
-         "must be >= 1 or null")
-    need(c.run.max_in_flight is None or c.run.max_in_flight >= 1, "run.max_in_flight",
-         c.run.max_in_flight, "must be >= 1 or null")
-    need(c.run.segment_timeout_s > 0, "run.segment_timeout_s", c.run.segment_timeout_s, "must be > 0")
-    need(c.run.call_timeout_s > 0, "run.call_timeout_s", c.run.call_timeout_s, "must be > 0")
-    need(c.run.max_retries >= 0, "run.max_retries", c.run.max_retries, "must be >= 0")
-    need(c.run.keep_checkpoints is None or c.run.keep_checkpoints >= 1, "run.keep_checkpoints",
-         c.run.keep_checkpoints, "must be >= 1 or null (keep all)")
-    need(c.run.emulate_step_s is None or c.run.emulate_step_s > 0, "run.emulate_step_s",
-         c.run.emulate_step_s, "must be > 0 or null")
-    need(all(isinstance(n, int) and n >= 1 for n in c.policy.net_arch), "policy.net_arch",
-         c.policy.net_arch, "must be a list of layer widths >= 1")
-    need(c.policy.activation in ("tanh", "relu"), "policy.activation", c.policy.activation,
-         "must be 'tanh' or 'relu'")
 
 
 def dump_config(c: Config) -> str:
     return yaml.safe_dump(c.to_dict(), sort_keys=False)
+
+
+# What a resumed run may change: how long it runs and where/how wide, not what it computes.
+RESUMABLE_KEYS = ("algo.iterations", "run.logdir", "run.address", "run.num_cpus", "run.workers",
+                  "run.rollout_workers", "run.max_in_flight", "run.segment_timeout_s",
+                  "run.call_timeout_s", "run.max_retries", "run.keep_checkpoints")
+
+
+def resume_config(saved: Config, given: Config) -> Config:
+    """The run's saved config with the given values of ``RESUMABLE_KEYS``; any other key that
+    differs is refused (it would not be the same run)."""
+    s, g = saved.to_dict(), given.to_dict()
+    for section in s:
+        for key in s[section]:
+            dotted = f"{section}.{key}"
+            if dotted not in RESUMABLE_KEYS and s[section][key] != g[section][key]:
+                raise ConfigError(
+                    f"--resume: config key {dotted} = {g[section][key]!r} differs from the "
+                    f"run's {s[section][key]!r}; resume with the run's own config (omit "
+                    "--config) or start a new run in another --logdir")
+    return saved.replace(**{k: g[k.split(".")[0]][k.split(".")[1]] for k in RESUMABLE_KEYS})

@@ -23,3 +23,16 @@ class CheckpointError(PolishError):
 
 class NumericalError(PolishError):
     """A NaN or inf appeared in data, losses, gradients or weights."""
+
+
+def first_line(exc: BaseException, limit: int = 200) -> str:
+    """An exception's message cut to its first line (what a one-line error shows of it)."""
+    text = str(exc).strip()
+    return text.splitlines()[0][:limit] if text else type(exc).__name__
+
+
+def need(ok: bool, key: str, value, why: str) -> None:
+    """Raise ``ConfigError("config key <key> = <value>: <why>")`` unless ``ok``: every config
+    check uses it."""
+    if not ok:
+        raise ConfigError(f"config key {key} = {value!r}: {why}")

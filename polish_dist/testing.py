@@ -40,7 +40,7 @@ if "FaultyHopper-v0" not in gym.registry:
 import os  # noqa: E402
 import signal  # noqa: E402
 
-from polish_dist.distributed.driver import Callback  # noqa: E402
+from polish_dist.distributed.callbacks import Callback  # noqa: E402
 
 
 def _busy_worker(driver) -> int | None:

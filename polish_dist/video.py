@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from polish_dist.errors import PolishError
+from polish_dist.errors import PolishError, first_line
 
 FORMATS = (".mp4", ".gif")
 
@@ -44,35 +44,29 @@ def record_episode(policy, env_id: str, out: str | os.PathLike, max_episode_step
         raise PolishError(f"--video-stride = {stride}: must be >= 1")
     if size < 16:
         raise PolishError(f"--video-size = {size}: must be >= 16 pixels")
-    import gymnasium as gym
+    from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+    from polish_dist.algorithm.rollout import policy_steps
 
-    try:
-        env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
-                       max_episode_steps=max_episode_steps)
-    except gym.error.Error as exc:
-        raise PolishError(f"can't make {env_id!r} for rendering: {exc}") from None
+    # The same env class, reset and actions as an evaluation: the video's episode is the
+    # evaluation's episode of this seed, return for return.
+    env = SnapshotEnv(env_id, {"render_mode": "rgb_array", "width": size, "height": size},
+                      max_episode_steps)
     fast = policy.numpy()
-    rng = np.random.default_rng(seed)
+    rng = None if deterministic else np.random.default_rng(seed)
     began = time.perf_counter()
-    obs, _ = env.reset(seed=seed)
+    obs = env.reset(seed=seed)
     try:
         frames = [env.render()]
     except Exception as exc:  # the GL backend failed to start
         env.close()
         raise PolishError(f"rendering failed ({os.environ.get('MUJOCO_GL')}): "
-                          f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from None
+                          f"{type(exc).__name__}: {first_line(exc)}") from None
     total, steps = 0.0, 0
-    while True:
-        mean = fast.mean(obs)
-        action = mean if deterministic else fast.sample(mean, 1, rng)[0]
-        obs, reward, terminated, truncated, _ = env.step(np.clip(action, env.action_space.low,
-                                                                 env.action_space.high))
-        total += float(reward)
+    for _, _, _, r in policy_steps(env, fast, obs, max_episode_steps, rng):
+        total += r.reward
         steps += 1
-        if steps % stride == 0 or terminated or truncated:
+        if steps % stride == 0 or r.terminated or r.truncated:
             frames.append(env.render())
-        if terminated or truncated:
-            break
     dt = env.unwrapped.dt
     env.close()
     fps = max(1, round(1.0 / (dt * stride)))

@@ -25,7 +25,7 @@ def normalised_policy(weak_hopper_policy):
 
 
 def test_rl_zoo3_loads_an_export_and_acts_as_the_policy(normalised_policy, tmp_path):
-    rl_zoo3 = pytest.importorskip("rl_zoo3")
+    pytest.importorskip("rl_zoo3")
     from rl_zoo3 import ALGOS, create_test_env, get_saved_hyperparams
     from rl_zoo3.utils import get_model_path
 

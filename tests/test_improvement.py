@@ -11,12 +11,12 @@ from polish_dist.config import from_dict
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner
 from polish_dist.algorithm.learning.dataset import Dataset
-from polish_dist.algorithm.learning.settings import TrainSettings
+from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.targets import TargetSpec, q_weights, search_target
-from polish_dist.algorithm.learning.trainer import Trainer
+from polish_dist.algorithm.learning.update import PolicyUpdate
 from polish_dist.algorithm.policy import Policy
-from polish_dist.algorithm.rollout import evaluate, rollout
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.rollout import episode_returns, rollout
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
 
 
@@ -33,7 +33,7 @@ def searched(weak_hopper_policy):
     env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
     policy = Policy.load_sb3(weak_hopper_policy)
     fast = policy.numpy()
-    settings = SearchSettings(num_actions=8, simulations=4)
+    settings = SearchConfig(num_actions=8, simulations=4)
     trajectories = [rollout(env, fast, 8, seed) for seed in (1, 2)]
     segments = [run_segment(s, fast, 8, settings, seed=i, env=env)
                 for i, s in enumerate(s for tr in trajectories for s in tr.starts)]
@@ -52,14 +52,14 @@ def test_uniform_weights_leave_the_policy_exactly_unchanged(searched, weak_hoppe
     flat = [_with(seg, q=np.zeros_like(seg.q)) for seg in segments]
     policy = Policy.load_sb3(weak_hopper_policy)
     before = _actor(policy)
-    ev_before = evaluate(env, policy.numpy(), 2, seed=5)
+    ev_before = episode_returns(env, policy.numpy(), 2, seed=5)
     learner = Learner(_config(target="q", target_form="shift"), policy)
     stats = learner.train(flat, 1, trajectories)
     assert stats["updates"] > 0
     after = _actor(policy)
     for k in before:
         assert torch.equal(before[k], after[k]), k
-    assert evaluate(env, policy.numpy(), 2, seed=5) == ev_before
+    assert episode_returns(env, policy.numpy(), 2, seed=5) == ev_before
 
 
 def test_shift_target_is_the_policy_when_weights_are_uniform(searched):
@@ -127,9 +127,58 @@ def test_known_better_target_moves_the_policy_toward_it_and_no_further(
     delta[0] = 0.3 * std[0]
     data = _shifted_dataset(policy, obs, delta)
     before = policy.numpy().mean(obs)
-    trainer = Trainer(policy, TrainSettings(epochs=150, batch_size=64, entropy_coef=0.0,
+    trainer = PolicyUpdate(policy, TrainConfig(epochs=150, batch_size=64, entropy_coef=0.0,
                                             kl_coef=kl_coef, learning_rate=1e-3), seed=0)
     trainer.train(data)
     moved = (policy.numpy().mean(obs) - before).mean(axis=0) / delta[0]
     assert lo < moved[0] < hi
     assert np.all(np.abs(moved[1:]) < 0.1)
+
+
+POLICY = __import__("pathlib").Path(__file__).resolve().parents[1] / "policies" / "Hopper-v5" / "ppo.zip"
+
+
+@pytest.mark.slow
+def test_a_short_run_from_a_decent_policy_never_ends_below_its_start():
+    # The committed 2M-step PPO policy, a small POLISH run (T = 200): the validated learning
+    # step may only keep updates that do no worse on its validation episodes, so their return
+    # never falls, and the evaluation (other episodes) ends no lower than 5% under its start.
+    from polish_dist.algorithm.reference import run_reference
+
+    cfg = from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 200},
+                     "policy": {"init": str(POLICY)},
+                     "algo": {"iterations": 3, "segment_length": 16, "rollouts": 2,
+                              "validation_episodes": 5},
+                     "search": {"num_actions": 16, "simulations": 4},
+                     "eval": {"episodes": 5}})
+    history = run_reference(cfg).history
+    validation = [history[0]["validation/return_mean"]] + [
+        r["validation/return_mean"] for r in history[1:]]
+    kept = [validation[0]]
+    for r in history[1:]:
+        if r["train/accepted"]:
+            assert r["validation/return_mean"] >= kept[-1]
+            kept.append(r["validation/return_mean"])
+        else:
+            assert r["validation/return_mean"] < kept[-1]
+    start, end = history[0]["eval/return_mean"], history[-1]["eval/return_mean"]
+    assert end >= 0.95 * start, (start, end)
+
+
+def test_revert_puts_back_the_weights_and_the_optimizer(searched, weak_hopper_policy):
+    env, segments, trajectories = searched
+    policy = Policy.load_sb3(weak_hopper_policy)
+    learner = Learner(_config(target="q"), policy)
+    learner.train(segments, 1, trajectories)  # Adam has moments now
+    before_w = {k: v.copy() for k, v in policy.get_weights().items()}
+    before_opt = __import__("copy").deepcopy(learner.update.state_dict())
+    learner.train(segments, 2, trajectories)
+    assert any(not np.array_equal(before_w[k], v) for k, v in policy.get_weights().items())
+    learner.revert()
+    for k, v in policy.get_weights().items():
+        np.testing.assert_array_equal(before_w[k], v)
+    after_opt = learner.update.state_dict()
+    assert after_opt["rng"] == before_opt["rng"]
+    for a, b in zip(after_opt["optimizer"]["state"].values(),
+                    before_opt["optimizer"]["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"])

@@ -6,9 +6,9 @@ from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import ConfigError, NumericalError
 from polish_dist.algorithm.learning.dataset import Dataset, gae_targets
 from polish_dist.algorithm.learning.losses import clipped_value_loss, gaussian_entropy, gaussian_kl
-from polish_dist.algorithm.learning.trainer import Trainer, TrainSettings
+from polish_dist.algorithm.learning.update import PolicyUpdate, TrainConfig
 from polish_dist.algorithm.policy import Policy
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import gaussian_kl as numpy_kl
 from polish_dist.algorithm.segments import run_segment
 
@@ -59,7 +59,7 @@ def search_dataset():
     for i in range(3):
         env.reset(seed=i)
         segments.append(run_segment(env.snapshot(), policy, 10,
-                                    SearchSettings(num_actions=8, simulations=4), seed=i, env=env))
+                                    SearchConfig(num_actions=8, simulations=4), seed=i, env=env))
     return policy, Dataset.from_segments(segments, 0.99, 0.95), segments
 
 
@@ -73,11 +73,11 @@ def test_dataset_rows_follow_segment_order(search_dataset):
 
 def test_training_lowers_the_kl_to_the_search_targets(search_dataset):
     policy, data, _ = search_dataset
-    trainer = Trainer(policy, TrainSettings(learning_rate=3e-3, epochs=30, batch_size=16,
+    trainer = PolicyUpdate(policy, TrainConfig(learning_rate=3e-3, epochs=30, batch_size=16,
                                         entropy_coef=0.0), seed=0)
-    before = trainer.evaluate(data)
+    before = trainer.losses_on(data)
     stats = trainer.train(data)
-    after = trainer.evaluate(data)
+    after = trainer.losses_on(data)
     assert stats["updates"] == 30 * int(np.ceil(len(data) / 16))
     assert after["kl"] < 0.7 * before["kl"], (before["kl"], after["kl"])
     assert after["value_loss"] < before["value_loss"]
@@ -87,10 +87,10 @@ def test_training_with_the_papers_entropy_term_lowers_the_kl_too(search_dataset)
     env = SnapshotEnv("Hopper-v5")
     policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=0)
     _, data, _ = search_dataset
-    trainer = Trainer(policy, TrainSettings(epochs=20, batch_size=16, entropy_coef=1.0), seed=0)
-    before = trainer.evaluate(data)["kl"]
+    trainer = PolicyUpdate(policy, TrainConfig(epochs=20, batch_size=16, entropy_coef=1.0), seed=0)
+    before = trainer.losses_on(data)["kl"]
     trainer.train(data)
-    assert trainer.evaluate(data)["kl"] < before
+    assert trainer.losses_on(data)["kl"] < before
 
 
 def test_training_is_deterministic_given_the_seed(search_dataset):
@@ -99,7 +99,7 @@ def test_training_is_deterministic_given_the_seed(search_dataset):
     weights = []
     for _ in range(2):
         policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=1)
-        Trainer(policy, TrainSettings(epochs=2, batch_size=8), seed=3).train(data)
+        PolicyUpdate(policy, TrainConfig(epochs=2, batch_size=8), seed=3).train(data)
         weights.append(policy.get_weights())
     for k in weights[0]:
         np.testing.assert_array_equal(weights[0][k], weights[1][k])
@@ -111,21 +111,21 @@ def test_nan_in_the_dataset_is_detected(search_dataset):
     bad.target_mean = bad.target_mean.copy()
     bad.target_mean[3, 1] = np.nan
     with pytest.raises(NumericalError, match="target_mean"):
-        Trainer(policy, TrainSettings()).train(bad)
+        PolicyUpdate(policy, TrainConfig()).train(bad)
 
 
 @pytest.mark.parametrize("key,value", [("learning_rate", 0.0), ("batch_size", 0), ("epochs", 0),
                                        ("gae_lambda", 1.5), ("on_nonfinite", "ignore")])
 def test_bad_train_settings_name_the_value(key, value):
     with pytest.raises(ConfigError, match=f"train.{key}"):
-        TrainSettings(**{key: value})
+        TrainConfig(**{key: value})
 
 
 def test_nonfinite_weights_are_rolled_back(search_dataset):
     env = SnapshotEnv("Hopper-v5")
     policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=2)
     _, data, _ = search_dataset
-    trainer = Trainer(policy, TrainSettings(epochs=3, batch_size=16), seed=0)
+    trainer = PolicyUpdate(policy, TrainConfig(epochs=3, batch_size=16), seed=0)
     real_step = trainer.optimizer.step
     before_each_step = []
 
@@ -152,7 +152,7 @@ def test_skip_mode_skips_the_bad_minibatch(search_dataset):
     bad.value_target = bad.value_target.copy()
     bad.value_target[0] = np.inf
     start = policy.get_weights()
-    stats = Trainer(policy, TrainSettings(epochs=2, batch_size=8, on_nonfinite="skip"),
+    stats = PolicyUpdate(policy, TrainConfig(epochs=2, batch_size=8, on_nonfinite="skip"),
                     seed=0).train(bad)
     assert stats["skipped_batches"] == 2  # the batch holding row 0, once per epoch
     assert stats["updates"] == 2 * int(np.ceil(len(bad) / 8)) - 2

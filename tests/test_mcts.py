@@ -5,7 +5,7 @@ from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import ConfigError
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.search.mcts import MCTS
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import fitted_target, gaussian_kl, run_segment
 
 
@@ -19,7 +19,7 @@ def hopper():
 
 def test_segment_has_all_fields_with_consistent_shapes(hopper):
     env, policy, start = hopper
-    s = SearchSettings(num_actions=8, simulations=4)
+    s = SearchConfig(num_actions=8, simulations=4)
     res = run_segment(start, policy, 6, s, seed=0, env=env)
     n = len(res)
     assert 1 <= n <= 6
@@ -36,9 +36,9 @@ def test_segment_has_all_fields_with_consistent_shapes(hopper):
 
 def test_same_inputs_and_seed_give_the_same_segment(hopper):
     env, policy, start = hopper
-    a = run_segment(start, policy, 8, SearchSettings(), seed=5, env=env)
-    b = run_segment(start, policy, 8, SearchSettings(), seed=5, env=SnapshotEnv("Hopper-v5"))
-    c = run_segment(start, policy, 8, SearchSettings(), seed=6, env=env)
+    a = run_segment(start, policy, 8, SearchConfig(), seed=5, env=env)
+    b = run_segment(start, policy, 8, SearchConfig(), seed=5, env=SnapshotEnv("Hopper-v5"))
+    c = run_segment(start, policy, 8, SearchConfig(), seed=6, env=env)
     for field in ("obs", "actions", "visits", "target_mean", "target_std", "rewards"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert a.search_return == b.search_return and a.kl == b.kl
@@ -47,7 +47,7 @@ def test_same_inputs_and_seed_give_the_same_segment(hopper):
 
 def test_root_includes_the_policys_own_action(hopper):
     env, policy, start = hopper
-    res = run_segment(start, policy, 3, SearchSettings(num_actions=4), seed=0, env=env)
+    res = run_segment(start, policy, 3, SearchConfig(num_actions=4), seed=0, env=env)
     fast = policy.numpy()
     for i in range(len(res)):
         np.testing.assert_allclose(res.actions[i, 0], fast.mean(res.obs[i]), atol=1e-12)
@@ -55,7 +55,7 @@ def test_root_includes_the_policys_own_action(hopper):
 
 def test_expert_acts_with_the_most_visited_action(hopper):
     env, policy, start = hopper
-    res = run_segment(start, policy, 5, SearchSettings(num_actions=6, simulations=12), seed=1,
+    res = run_segment(start, policy, 5, SearchConfig(num_actions=6, simulations=12), seed=1,
                       env=env)
     for i in range(len(res)):
         best = np.flatnonzero(res.visits[i] == res.visits[i].max())
@@ -92,7 +92,7 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
     import mujoco
     mujoco.mj_forward(env.model, env.data)
     state = env.snapshot()
-    tree = MCTS(env, policy.numpy(), SearchSettings(num_actions=8, simulations=8),
+    tree = MCTS(env, policy.numpy(), SearchConfig(num_actions=8, simulations=8),
                 np.random.default_rng(0))
     tree.set_root(state)
     tree.search()
@@ -110,13 +110,13 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
                                        ("dirichlet_weight", 1.5), ("backup", "median")])
 def test_bad_search_settings_name_the_value(key, value):
     with pytest.raises(ConfigError, match=f"search.{key} = {value!r}"):
-        SearchSettings(**{key: value})
+        SearchConfig(**{key: value})
 
 
 def test_segment_length_below_one_is_refused(hopper):
     env, policy, start = hopper
     with pytest.raises(ConfigError, match="t = 0"):
-        run_segment(start, policy, 0, SearchSettings(), seed=0, env=env)
+        run_segment(start, policy, 0, SearchConfig(), seed=0, env=env)
 
 
 def test_search_improves_on_a_weak_policy(weak_hopper_policy):
@@ -139,7 +139,7 @@ def test_search_improves_on_a_weak_policy(weak_hopper_policy):
                 break
     starts = starts[:10]
     assert len(starts) >= 8
-    results = [run_segment(s, fast, 32, SearchSettings(), seed=i, env=env)
+    results = [run_segment(s, fast, 32, SearchConfig(), seed=i, env=env)
                for i, s in enumerate(starts)]
     search = np.mean([r.search_return for r in results])
     own = np.mean([r.policy_return for r in results])
@@ -152,12 +152,12 @@ def test_search_improves_on_a_weak_policy(weak_hopper_policy):
 
 def test_antithetic_samples_average_to_the_policy_mean(hopper):
     env, policy, start = hopper
-    res = run_segment(start, policy, 2, SearchSettings(num_actions=9), seed=0, env=env)
+    res = run_segment(start, policy, 2, SearchConfig(num_actions=9), seed=0, env=env)
     fast = policy.numpy()
     for i in range(len(res)):
         sampled = res.actions[i, 1:]  # child 0 is the mean action itself
         np.testing.assert_allclose(sampled.mean(axis=0), fast.mean(res.obs[i]), atol=1e-12)
         assert not np.allclose(sampled, sampled[0])  # but they are spread out
-    plain = run_segment(start, policy, 2, SearchSettings(num_actions=9, antithetic=False), seed=0,
+    plain = run_segment(start, policy, 2, SearchConfig(num_actions=9, antithetic=False), seed=0,
                         env=env)
     assert np.abs(plain.actions[0, 1:].mean(axis=0) - fast.mean(plain.obs[0])).max() > 1e-3

@@ -46,10 +46,10 @@ def test_calibration_measures_physics_time():
 
 def test_machine_parallel_efficiency_times_plain_processes():
     from polish_dist.studies.speedup import machine_parallel_efficiency
-    from polish_dist.algorithm.search.settings import SearchSettings
+    from polish_dist.algorithm.search.settings import SearchConfig
 
     eff = machine_parallel_efficiency("Hopper-v5", {}, 2, steps=4,
-                                      settings=SearchSettings(num_actions=4, simulations=2))
+                                      settings=SearchConfig(num_actions=4, simulations=2))
     assert 0.2 < eff < 2.0
     # a process that dies is reported, not waited on
     from polish_dist.errors import PolishError

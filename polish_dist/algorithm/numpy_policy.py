@@ -71,10 +71,6 @@ class NumpyPolicy:
         """V(obs) in the policy's (possibly reward-scaled) units, shape () or (n,)."""
         return _mlp(self.vf_layers, self._input(obs))[..., 0]
 
-    def mean_and_value(self, obs: np.ndarray):
-        x = self._input(obs)
-        return _mlp(self.pi_layers, x), _mlp(self.vf_layers, x)[..., 0]
-
     def log_prob(self, actions: np.ndarray, mean: np.ndarray,
                  std: np.ndarray | None = None) -> np.ndarray:
         """log N(a; mean, std^2) of each row of ``actions``, summed over dims (``std``: the

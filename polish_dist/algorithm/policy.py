@@ -24,7 +24,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from polish_dist.errors import PolicyError
+from polish_dist.errors import PolicyError, first_line
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.weights import ObsNormalizer, PolicyWeights
 
@@ -93,7 +93,8 @@ class Policy:
         return NumpyPolicy.from_state_dict(self.torch.state_dict(), self.activation,
                                            self.obs_norm, self.reward_scale)
 
-    def publish(self, version: int) -> PolicyWeights:
+    def to_weights(self, version: int) -> PolicyWeights:
+        """What the learner publishes: numpy parameters plus what inference needs."""
         return PolicyWeights(self.get_weights(), self.activation, self.obs_norm,
                              self.reward_scale, version)
 
@@ -123,6 +124,18 @@ class Policy:
         return path
 
     @classmethod
+    def from_bytes(cls, policy_zip: bytes, vecnormalize: bytes | None = None) -> "Policy":
+        """A policy from a checkpoint's files (its .zip and, if any, VecNormalize pickle)."""
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "policy.zip"
+            path.write_bytes(policy_zip)
+            if vecnormalize is not None:
+                vecnormalize_path(path).write_bytes(vecnormalize)
+            return cls.load_sb3(path)
+
+    @classmethod
     def load_sb3(cls, path: str | os.PathLike, vecnormalize: str | os.PathLike | None = None,
                  env_id: str | None = None) -> "Policy":
         """Load any SB3 PPO ``.zip``; normalisation from its metadata or a VecNormalize pickle."""
@@ -142,7 +155,7 @@ class Policy:
             model = PPO.load(path, device="cpu")
         except Exception as exc:  # SB3 raises many kinds; the user needs the one line
             raise PolicyError(f"{path} is not a loadable SB3 PPO model: "
-                              f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from None
+                              f"{type(exc).__name__}: {first_line(exc)}") from None
         if not isinstance(model.policy, ActorCriticPolicy):
             raise PolicyError(f"{path} holds a {type(model.policy).__name__}, not a PPO "
                               "ActorCriticPolicy")
@@ -157,9 +170,7 @@ class Policy:
             vn = vecnormalize_path(path)
         if vn is not None:
             obs_norm, reward_scale = read_vecnormalize(vn)
-        policy = cls(model.policy, meta.get("env_id") or env_id, obs_norm, reward_scale)
-        policy._loaded_optimizer = model.policy.optimizer
-        return policy
+        return cls(model.policy, meta.get("env_id") or env_id, obs_norm, reward_scale)
 
     def _policy_kwargs(self) -> dict:
         p = self.torch

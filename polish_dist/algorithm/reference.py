@@ -20,15 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from polish_dist.config import Config
+from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner, initial_policy
-from polish_dist.algorithm.rollout import evaluate, rollout
+from polish_dist.algorithm.rollout import episode_returns, rollout
 from polish_dist.seeds import derive_seed
 from polish_dist.algorithm.segments import run_segment
-
-
-def make_env(config: Config) -> SnapshotEnv:
-    return SnapshotEnv(config.env.id, config.env.kwargs, config.env.max_episode_steps)
 
 
 @dataclass
@@ -67,7 +64,7 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
 
 def validation_return(config: Config, env: SnapshotEnv, policy) -> float:
     """Mean return of the policy's mean action on the validation episodes."""
-    return float(np.mean(evaluate(env, policy, config.algo.validation_episodes,
+    return float(np.mean(episode_returns(env, policy, config.algo.validation_episodes,
                                   config.algo.validation_seed, True)))
 
 
@@ -75,12 +72,12 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                   env: SnapshotEnv | None = None) -> ReferenceRun:
     """Run ``iterations`` (default ``algo.iterations``) of POLISH in this process."""
     c = config
-    env = env or make_env(c)
+    env = env or make_env(c.env)
     policy = initial_policy(c, env)
     learner = Learner(c, policy)
     run = ReferenceRun(c, learner)
     t, n = c.algo.segment_length, c.algo.rollouts
-    ev = evaluate(env, policy.numpy(), c.eval.episodes, c.eval.seed,
+    ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed,
                   c.eval.deterministic) if c.eval.episodes else []
     run.history.append({"iteration": 0, "eval/return_mean": float(np.mean(ev)) if ev else
                         float("nan"), "eval/return_std": float(np.std(ev)) if ev else
@@ -93,7 +90,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
         began = time.perf_counter()
-        np_policy = learner.publish().numpy_policy()
+        np_policy = learner.get_weights().numpy_policy()
         trajectories = [rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", it, j))
                         for j in range(n)]
         segments = []
@@ -105,7 +102,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                 segments.append(seg)
         stats = learner.train(segments, it, trajectories)
         if accepted is not None:
-            score = validation_return(c, env, learner.publish().numpy_policy())
+            score = validation_return(c, env, learner.get_weights().numpy_policy())
             stats["validation_return"] = score
             stats["accepted"] = float(score >= accepted)
             if score >= accepted:
@@ -114,7 +111,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                 learner.revert()
         ev = []
         if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
-            ev = evaluate(env, learner.publish().numpy_policy(), c.eval.episodes,
+            ev = episode_returns(env, learner.get_weights().numpy_policy(), c.eval.episodes,
                           c.eval.seed, c.eval.deterministic)
         row = iteration_row(it, trajectories, segments, stats, ev)
         row["time/iteration_s"] = time.perf_counter() - began

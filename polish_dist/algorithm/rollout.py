@@ -8,7 +8,8 @@ from typing import Generator
 
 import numpy as np
 
-from polish_dist.algorithm.envs.snapshot_env import Snapshot, SnapshotEnv
+from polish_dist.algorithm.envs.model import SnapshotModel
+from polish_dist.algorithm.envs.snapshot_env import Snapshot
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 
 
@@ -38,7 +39,22 @@ class Trajectory:
         return float(self.rewards.sum())
 
 
-def iter_rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
+def policy_steps(env: SnapshotModel, policy: NumpyPolicy, obs: np.ndarray, max_steps: int,
+                 rng: np.random.Generator | None = None):
+    """The policy acting from the env's current state (after a reset or a restore, whose
+    observation is ``obs``): yields ``(obs, mean, action, result)`` per step, up to
+    ``max_steps`` or the end of the episode. Its mean action, or a sample when given ``rng``."""
+    for _ in range(max_steps):
+        mean = policy.mean(obs)
+        action = mean if rng is None else policy.sample(mean, 1, rng)[0]
+        result = env.step(action)
+        yield obs, mean, action, result
+        obs = result.obs
+        if result.terminated or result.truncated:
+            return
+
+
+def iter_rollout(env: SnapshotModel, policy: NumpyPolicy, t: int, seed: int,
                  deterministic: bool = False) -> Generator[tuple[int, Snapshot], None, Trajectory]:
     """One episode from ``reset(seed)``, sampling actions with an RNG seeded by ``seed``.
 
@@ -47,36 +63,35 @@ def iter_rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
     ``Trajectory``. Start states are exactly Algorithm 1's: step i is one iff i % t == 0, i < T.
     """
     began = time.perf_counter()
-    rng = np.random.default_rng(seed)
+    rng = None if deterministic else np.random.default_rng(seed)
     obs = env.reset(seed=seed)
     starts, rewards, times = [], [], []
     observations, actions, log_probs, values = [], [], [], []
     terminated = False
-    for i in range(env.max_episode_steps):
-        if i % t == 0:
-            snap = env.snapshot()
-            starts.append(snap)
-            times.append(time.perf_counter() - began)
-            yield len(starts) - 1, snap
-        mean = policy.mean(obs)
-        action = mean if deterministic else policy.sample(mean, 1, rng)[0]
-        observations.append(obs)
+
+    def start():
+        starts.append(env.snapshot())
+        times.append(time.perf_counter() - began)
+        return len(starts) - 1, starts[-1]
+
+    yield start()
+    for i, (obs_i, mean, action, r) in enumerate(
+            policy_steps(env, policy, obs, env.max_episode_steps, rng), start=1):
+        observations.append(obs_i)
         actions.append(action)
         log_probs.append(float(policy.log_prob(action, mean)))
-        values.append(float(policy.value(obs)))
-        r = env.step(action)
+        values.append(float(policy.value(obs_i)))
         rewards.append(r.reward)
-        obs = r.obs
-        if r.terminated or r.truncated:
-            terminated = r.terminated
-            break
+        obs, terminated = r.obs, r.terminated
+        if not (r.terminated or r.truncated) and i % t == 0:
+            yield start()
     last_value = 0.0 if terminated else float(policy.value(obs))
     return Trajectory(starts, np.asarray(rewards), terminated, time.perf_counter() - began, times,
                       np.asarray(observations), np.asarray(actions), np.asarray(log_probs),
                       np.asarray(values), last_value)
 
 
-def rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
+def rollout(env: SnapshotModel, policy: NumpyPolicy, t: int, seed: int,
             deterministic: bool = False) -> Trajectory:
     """``iter_rollout`` run to the end."""
     gen = iter_rollout(env, policy, t, seed, deterministic)
@@ -87,20 +102,14 @@ def rollout(env: SnapshotEnv, policy: NumpyPolicy, t: int, seed: int,
             return stop.value
 
 
-def evaluate(env: SnapshotEnv, policy: NumpyPolicy, episodes: int, seed: int,
-             deterministic: bool = True) -> list[float]:
-    """Episode returns of the policy (its mean action by default, as SB3's evaluate_policy)."""
+def episode_returns(env: SnapshotModel, policy: NumpyPolicy, episodes: int, seed: int,
+                    deterministic: bool = True) -> list[float]:
+    """Returns of ``episodes`` episodes from ``reset(seed + e)``: the policy's mean action by
+    default (as SB3's evaluate_policy), else sampled actions from one RNG seeded by ``seed``."""
+    rng = None if deterministic else np.random.default_rng(seed)
     returns = []
-    rng = np.random.default_rng(seed)
     for e in range(episodes):
         obs = env.reset(seed=seed + e)
-        total = 0.0
-        for _ in range(env.max_episode_steps):
-            mean = policy.mean(obs)
-            r = env.step(mean if deterministic else policy.sample(mean, 1, rng)[0])
-            total += r.reward
-            obs = r.obs
-            if r.terminated or r.truncated:
-                break
-        returns.append(total)
+        returns.append(sum(r.reward for *_, r in
+                           policy_steps(env, policy, obs, env.max_episode_steps, rng)))
     return returns

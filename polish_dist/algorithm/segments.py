@@ -16,11 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from polish_dist.algorithm.envs.model import SnapshotModel
 from polish_dist.algorithm.envs.snapshot_env import Snapshot, SnapshotEnv
 from polish_dist.errors import ConfigError
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
+from polish_dist.algorithm.rollout import policy_steps
 from polish_dist.algorithm.search.mcts import MCTS
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.search.settings import SearchConfig
 
 
 def start_indices(trajectory_length: int, t: int) -> list[int]:
@@ -71,10 +73,6 @@ class SegmentResult:
     def __len__(self) -> int:
         return len(self.rewards)
 
-    @property
-    def improvement(self) -> float:
-        return self.search_return - self.policy_return
-
 
 def gaussian_kl(mean_p, std_p, mean_q, std_q) -> np.ndarray:
     """KL(N(mean_p, std_p^2) || N(mean_q, std_q^2)) for diagonal Gaussians, summed over the last dim."""
@@ -115,31 +113,22 @@ class PolicySegment:
     last_value: float  # V of the state after the last step (0 when it terminated)
 
 
-def policy_segment(env: SnapshotEnv, start: Snapshot, policy: NumpyPolicy, t: int,
+def policy_segment(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy, t: int,
                    discount: float = 0.99, rng: np.random.Generator | None = None
                    ) -> PolicySegment:
     """The policy for up to t steps from ``start``: sampled actions when given an ``rng``, else
     its mean action."""
-    env.restore(start)
-    total, disc, obs, steps, last_value = 0.0, 0.0, start.obs, 0, 0.0
-    for i in range(t):
-        action = policy.mean(obs)
-        if rng is not None:
-            action = policy.sample(action, 1, rng)[0]
-        r = env.step(action)
-        total += r.reward
-        disc += discount**i * r.reward * policy.reward_scale
-        obs = r.obs
+    obs = env.restore(start)
+    total, disc, steps, last = 0.0, 0.0, 0, None
+    for i, (_, _, _, last) in enumerate(policy_steps(env, policy, obs, t, rng)):
+        total += last.reward
+        disc += discount**i * last.reward * policy.reward_scale
         steps += 1
-        if r.terminated:
-            break
-        if r.truncated or i == t - 1:
-            last_value = float(policy.value(obs))
-            break
+    last_value = 0.0 if last.terminated else float(policy.value(last.obs))
     return PolicySegment(total, disc, steps, last_value)
 
 
-def policy_return(env: SnapshotEnv, start: Snapshot, policy: NumpyPolicy, t: int,
+def policy_return(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy, t: int,
                   rng: np.random.Generator | None = None) -> float:
     """Raw return of the policy for up to t steps from ``start`` (see ``policy_segment``)."""
     return policy_segment(env, start, policy, t, rng=rng).raw_return
@@ -153,8 +142,8 @@ def discounted_value(rewards: np.ndarray, last_value: float, discount: float,
     return float(weights @ rewards * reward_scale + discount**n * last_value)
 
 
-def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed: int,
-                env: SnapshotEnv | None = None) -> SegmentResult:
+def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: int,
+                env: SnapshotModel | None = None) -> SegmentResult:
     """Run the MCTS expert for t steps from ``start``; deterministic given its inputs and seed."""
     if t < 1:
         raise ConfigError(f"segment length t = {t!r}: must be >= 1")
@@ -173,25 +162,24 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchSettings, seed:
     terminated = False
     last_value = 0.0
     for _ in range(t):
-        root = tree.root
-        tree.search()
-        mean_t, std_t = fitted_target(root.actions, root.n, settings.min_target_std)
-        k = tree.best_action_index()
-        rows["obs"].append(root.obs)
-        rows["actions"].append(root.actions)
-        rows["visits"].append(root.n - 1.0)
-        rows["q"].append(root.q.copy())
-        policy_mean = policy.mean(root.obs)
+        step = tree.step()
+        # the paper's target: the visit-count Gaussian (Figure 3b's KL is to it)
+        mean_t, std_t = fitted_target(step.actions, step.visits + 1.0, settings.min_target_std)
+        policy_mean = policy.mean(step.obs)
+        rows["obs"].append(step.obs)
+        rows["actions"].append(step.actions)
+        rows["visits"].append(step.visits)
+        rows["q"].append(step.q)
         rows["policy_mean"].append(policy_mean)
         rows["mean"].append(mean_t)
         rows["std"].append(std_t)
-        rows["root_value"].append(root.w.sum() / root.n.sum())
-        rows["value"].append(root.value)
-        rows["taken"].append(root.actions[k])
-        rows["taken_index"].append(k)
-        rows["rewards"].append(root.children.rewards[k])
+        rows["root_value"].append(step.root_value)
+        rows["value"].append(step.value)
+        rows["taken"].append(step.actions[step.chosen])
+        rows["taken_index"].append(step.chosen)
+        rows["rewards"].append(step.reward)
         kls.append(float(gaussian_kl(policy_mean, policy.std, mean_t, std_t)))
-        child = tree.advance(k)
+        child = tree.advance(step.chosen)
         if child.terminated:
             terminated, last_value = True, 0.0
             break

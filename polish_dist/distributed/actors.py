@@ -1,48 +1,35 @@
-"""The Ray actors: thin shells around the plain modules (Ray stays at the edges).
+"""The Ray actors, one per role: thin shells around the plain algorithm (Ray stays at the edges).
 
-MCTS and rollout workers import numpy, MuJoCo and gymnasium but not torch (less memory per
-worker process); only the learner does.
+- ``MCTSActor`` (an MCTS worker): stateless. Each call carries the start snapshot, the
+  published weights (an ObjectRef the driver passes to every call; Ray hands each worker the
+  same stored object), t, the search settings and the seed, so any worker, restarted or new,
+  gives the same answer. The env and the numpy policy of a weights version are caches.
+- ``RolloutActor`` (a rollout worker): rolls out the current policy, streaming each start state
+  back the moment the rollout reaches it (a Ray streaming generator), and runs episodes
+  (evaluation, validation).
+- ``LearnerActor`` (the learner): the algorithm's ``Learner`` behind a Ray handle; fetches each
+  finished segment's data while the search goes on.
 
-- ``MCTSWorker``: stateless. Each call carries the start snapshot, the published weights (an
-  ObjectRef the driver passes to every call; Ray hands each worker the same stored object), t,
-  the search settings and the seed, so any worker, restarted or new, gives the same answer. The
-  env and the numpy policy built from a weights version are caches, not state.
-- ``RolloutWorker``: rolls out the current policy and evaluates it. Start states are streamed
-  back as the rollout reaches them (a Ray streaming generator), so searches can begin early.
-- ``LearnerActor``: the ``Learner`` behind a Ray handle.
+MCTS and rollout actors import numpy, MuJoCo and gymnasium, not torch (less memory per worker
+process); only the learner does. Every actor restarts when it dies (``max_restarts=-1``);
+``group.ActorGroup`` and the segment scheduler re-run what a dead one lost.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
 import ray
 
-from polish_dist.config import Config
-from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-from polish_dist.algorithm.rollout import evaluate, iter_rollout, rollout
-from polish_dist.algorithm.search.settings import SearchSettings
-from polish_dist.algorithm.segments import SegmentResult, run_segment
+from polish_dist.algorithm.envs import make_env
+from polish_dist.algorithm.rollout import episode_returns, iter_rollout, rollout
+from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.weights import PolicyWeights
-
-
-def _one_torch_thread() -> None:
-    # One torch thread in the learner: measured 2.6x faster than torch's default on 2 cores.
-    # (MCTS and rollout workers run numpy only; Ray gives them OMP_NUM_THREADS=1.)
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def make_env(config: Config) -> SnapshotEnv:
-    if config.run.emulate_step_s is not None:
-        from polish_dist.algorithm.envs.emulated import EmulatedEnv
-
-        return EmulatedEnv(config.env.id, config.env.kwargs, config.env.max_episode_steps,
-                           step_seconds=config.run.emulate_step_s)
-    return SnapshotEnv(config.env.id, config.env.kwargs, config.env.max_episode_steps)
+from polish_dist.config import Config
+from polish_dist.distributed.messages import RolloutSummary, SegmentSummary, StartReached
+from polish_dist.runtime import one_torch_thread
 
 
 class _PolicyCache:
@@ -59,12 +46,12 @@ class _PolicyCache:
         return self._policy
 
 
-class _EnvWorker:
-    """What MCTS and rollout workers share: an env and the numpy policy of the latest weights."""
+class _EnvActor:
+    """What MCTS and rollout actors share: an env and the numpy policy of the latest weights."""
 
     def __init__(self, config: Config):
         self.config = config
-        self.env = make_env(config)
+        self.env = make_env(config.env, config.run.emulate_step_s)
         self.policies = _PolicyCache()
 
     def pid(self) -> int:
@@ -75,71 +62,59 @@ class _EnvWorker:
 
 
 @ray.remote
-class MCTSWorker(_EnvWorker):
-    def run_segment(self, start, weights: PolicyWeights, t: int, settings: SearchSettings,
+class MCTSActor(_EnvActor):
+    def run_segment(self, start, weights: PolicyWeights, t: int, settings: SearchConfig,
                     seed: int, key: tuple):
-        """Returns (summary, data): the driver reads the small summary; the learner the data."""
+        """(summary, data): the driver reads the small summary, the learner the data."""
         received = time.time()
-        policy = self.policies.get(weights)
-        result: SegmentResult = run_segment(start, policy, t, settings, seed, env=self.env)
+        result = run_segment(start, self.policies.get(weights), t, settings, seed, env=self.env)
         result.key = tuple(key)
-        summary = {"key": tuple(key), "steps": len(result), "search_return": result.search_return,
-                   "policy_return": result.policy_return,
-                   "policy_mean_return": result.policy_mean_return, "kl": result.kl,
-                   "segment_advantage": result.segment_advantage,
-                   "env_steps": result.env_steps, "seconds": result.seconds,
-                   "search_seconds": result.search_seconds, "received": received,
-                   "finished": time.time(), "pid": os.getpid()}
-        return summary, result
-
-
-def rollout_summary(traj) -> dict:
-    """What the driver keeps of a rollout: its numbers, and the trajectory without its start
-    states (the learner's value and PPO rows)."""
-    return {"return": traj.episode_return, "length": traj.length,
-            "terminated": traj.terminated, "seconds": traj.seconds,
-            "start_times": traj.start_times, "data": dataclasses.replace(traj, starts=[])}
+        return SegmentSummary.of(result, key, received), result
 
 
 @ray.remote
-class RolloutWorker(_EnvWorker):
+class RolloutActor(_EnvActor):
     def rollout_stream(self, weights: PolicyWeights, t: int, seed: int):
-        """A streaming generator: ("start", index, snapshot) as the rollout reaches each start
-        state, then ("done", summary)."""
+        """A streaming generator: a ``StartReached`` as the rollout reaches each start state,
+        then the ``RolloutSummary``."""
         gen = iter_rollout(self.env, self.policies.get(weights), t, seed)
         while True:
             try:
                 index, snap = next(gen)
             except StopIteration as stop:
-                traj = stop.value
-                yield ("done", rollout_summary(traj))
+                yield RolloutSummary.of(stop.value)
                 return
-            yield ("start", index, snap)
+            yield StartReached(index, snap)
 
     def rollout(self, weights: PolicyWeights, t: int, seed: int):
         """The whole rollout at once (the non-pipelined driver): (start states, summary)."""
         traj = rollout(self.env, self.policies.get(weights), t, seed)
-        return traj.starts, rollout_summary(traj)
+        return traj.starts, RolloutSummary.of(traj)
 
-    def evaluate(self, weights: PolicyWeights, episodes: int, seed: int, deterministic: bool):
-        return evaluate(self.env, self.policies.get(weights), episodes, seed, deterministic)
+    def episode_returns(self, weights: PolicyWeights, episodes: int, seed: int,
+                        deterministic: bool) -> list[float]:
+        return episode_returns(self.env, self.policies.get(weights), episodes, seed,
+                               deterministic)
 
 
 @ray.remote
 class LearnerActor:
-    def __init__(self, config: Config, policy_zip: bytes | None = None,
-                 vecnormalize: bytes | None = None):
-        _one_torch_thread()
+    def __init__(self, config: Config, files: dict | None = None):
+        """``files``: a checkpoint's, to start from where it left off."""
+        one_torch_thread()
         from polish_dist.algorithm.learning.learner import Learner, initial_policy
+        from polish_dist.algorithm.policy import Policy
 
         self.config = config
-        env = make_env(config)
-        if policy_zip is not None:  # resuming: the checkpoint's policy, statistics included
-            policy = _policy_from_bytes(policy_zip, vecnormalize)
+        env = make_env(config.env, config.run.emulate_step_s)
+        if files is not None:  # resuming: the checkpoint's policy, statistics included
+            policy = Policy.from_bytes(files["policy.zip"], files.get("policy_vecnormalize.pkl"))
             policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
         else:
             policy = initial_policy(config, env)
         self.learner = Learner(config, policy)
+        if files is not None:
+            self.learner.restore(files)
         self._prefetched: dict[str, object] = {}  # data ref id -> segment, until training
 
     def pid(self) -> int:
@@ -149,8 +124,8 @@ class LearnerActor:
         self.learner.restore(files)
         return self.learner.version
 
-    def publish(self) -> PolicyWeights:
-        return self.learner.publish()
+    def get_weights(self) -> PolicyWeights:
+        return self.learner.get_weights()
 
     def prefetch(self, data_refs: list) -> None:
         """Called as segments finish, so their data travels to the learner while the search
@@ -183,23 +158,44 @@ class LearnerActor:
         stats["compute_s"] = time.perf_counter() - began
         return stats
 
-    def state_files(self) -> dict:
-        return self.learner.state_files()
-
     def revert(self) -> None:
         self.learner.revert()
 
+    def state_files(self) -> dict:
+        return self.learner.state_files()
 
-def _policy_from_bytes(policy_zip: bytes, vecnormalize: bytes | None):
-    """A ``Policy`` from a checkpoint's files (torch is imported only here, in the learner)."""
-    import tempfile
-    from pathlib import Path
 
-    from polish_dist.algorithm.policy import Policy, vecnormalize_path
+# ---------------------------------------------------------------------- starting them
+RESTARTS = {"max_restarts": -1, "max_task_retries": 0}
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "policy.zip"
-        path.write_bytes(policy_zip)
-        if vecnormalize is not None:
-            vecnormalize_path(path).write_bytes(vecnormalize)
-        return Policy.load_sb3(path)
+
+def mcts_worker_cpus(config: Config, workers: int) -> float:
+    """One CPU per MCTS worker; on a local instance with more workers than CPUs they share
+    (on a cluster the autoscaler adds nodes instead)."""
+    from polish_dist.distributed.cluster import on_cluster
+
+    cpus = ray.cluster_resources().get("CPU", 1.0)
+    if on_cluster(config.run.address) or workers <= cpus:
+        return 1.0
+    return cpus / workers
+
+
+def mcts_actors(config: Config, workers: int, cpus: float | None = None) -> list:
+    """The MCTS workers (not waited for)."""
+    cpus = mcts_worker_cpus(config, workers) if cpus is None else cpus
+    return [MCTSActor.options(num_cpus=cpus, **RESTARTS).remote(config) for _ in range(workers)]
+
+
+def rollout_actors(config: Config, workers: int) -> list:
+    # Rollouts run while the MCTS workers wait for them (or briefly beside them, when
+    # pipelined), so they don't reserve CPUs of their own; nor does the learner.
+    return [RolloutActor.options(num_cpus=0, **RESTARTS).remote(config) for _ in range(workers)]
+
+
+def learner_actor(config: Config, files: dict | None = None):
+    return LearnerActor.options(num_cpus=0, max_restarts=-1).remote(config, files)
+
+
+def wait_until_up(actors: list, timeout: float) -> None:
+    """Every actor constructed (imports, env) before anyone times anything."""
+    ray.get([a.pid.remote() for a in actors], timeout=timeout)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import socket
 
-from polish_dist.errors import PolishError
+from polish_dist.errors import PolishError, first_line
 
 
 def _reachable(address: str, timeout: float = 3.0) -> bool:
@@ -45,7 +45,7 @@ def connect(address: str | None, num_cpus: int | None = None,
         ray.init(address=address, namespace=namespace, log_to_driver=True,
                  configure_logging=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        first = first_line(exc)
         raise PolishError(f"can't connect to the Ray cluster at --address {address!r}: "
                           f"{first}") from None
     return True

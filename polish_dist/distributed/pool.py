@@ -1,64 +1,56 @@
-"""A pool of MCTS workers for search-only jobs (Figure 3, the speedup benchmark): the same
-actors and scheduler the driver uses, without the training loop."""
+"""MCTS workers for search-only jobs (Figure 3, the benchmarks): the driver's actors and
+pipeline, without the training loop. The studies use this, not Ray itself.
+
+    with SearchPool(config) as pool:
+        ref = pool.put(policy.to_weights(0))
+        outcomes, wall = pool.search(ref, tasks, t)
+"""
 
 from __future__ import annotations
-
-import time
 
 import ray
 
 from polish_dist.config import Config
-from polish_dist.distributed.scheduler import SegmentOutcome, SegmentScheduler, SegmentTask
+from polish_dist.distributed import actors
+from polish_dist.distributed.cluster import connect
+from polish_dist.distributed.group import ActorGroup
+from polish_dist.distributed.pipeline import Progress, SegmentPipeline
+from polish_dist.distributed.scheduler import SegmentOutcome, SegmentTask
+
+__all__ = ["SearchPool", "SegmentTask"]
 
 
-def mcts_worker_cpus(config: Config, workers: int) -> float:
-    """One CPU per MCTS worker; on a local instance with more workers than CPUs they share
-    (on a cluster the autoscaler adds nodes instead)."""
-    from polish_dist.distributed.cluster import on_cluster
+class SearchPool:
+    def __init__(self, config: Config, workers: int | None = None, cpus: float | None = None):
+        """Connects to Ray (``run.address``, else a local instance of ``run.num_cpus``) and
+        starts ``workers`` (default ``run.workers``) MCTS workers, waiting until they are up."""
+        c = config.run
+        self.started = connect(c.address, c.num_cpus)
+        self.workers = actors.mcts_actors(config, workers or c.workers, cpus)
+        actors.wait_until_up(self.workers, c.call_timeout_s)
+        group = ActorGroup(self.workers, c.call_timeout_s, c.max_retries, "MCTS worker")
+        self.pipeline = SegmentPipeline(config, group)
 
-    cpus = ray.cluster_resources().get("CPU", 1.0)
-    if on_cluster(config.run.address) or workers <= cpus:
-        return 1.0
-    return cpus / workers
+    def put(self, weights):
+        return ray.put(weights)
 
+    def search(self, weights_ref, tasks: list[SegmentTask], t: int, on_progress=None
+               ) -> tuple[list[SegmentOutcome], float]:
+        """The tasks' segments, in key order, and the wall-clock they took;
+        ``on_progress(done, total)`` as they finish."""
+        def on_event(event):
+            if on_progress and isinstance(event, Progress):
+                on_progress(event.done, event.known)
 
-def mcts_workers(config: Config, workers: int, cpus: float | None = None) -> list:
-    """The MCTS worker actors (not waited for). Restarted automatically when they die; the
-    scheduler re-runs the calls a dead worker lost."""
-    from polish_dist.distributed.actors import MCTSWorker
+        return self.pipeline.search(weights_ref, tasks, t, on_event)
 
-    cpus = mcts_worker_cpus(config, workers) if cpus is None else cpus
-    return [MCTSWorker.options(num_cpus=cpus, max_restarts=-1, max_task_retries=0).remote(config)
-            for _ in range(workers)]
+    def close(self) -> None:
+        if self.started:
+            ray.shutdown()
+            self.started = False
 
+    def __enter__(self) -> "SearchPool":
+        return self
 
-def start_mcts_workers(config: Config, workers: int, cpus: float | None = None) -> list:
-    actors = mcts_workers(config, workers, cpus)
-    # Up and ready before anyone times anything.
-    ray.get([a.pid.remote() for a in actors], timeout=config.run.call_timeout_s)
-    return actors
-
-
-def search_all(workers: list, weights_ref, tasks: list[SegmentTask], t: int, settings,
-               config: Config, on_progress=None) -> tuple[list[SegmentOutcome], float]:
-    """Run every task's segment on the pool; returns the outcomes in key order and the wall-clock
-    from the first submission to the last result."""
-    sched = SegmentScheduler(workers, weights_ref, t, settings,
-                             config.run.max_in_flight or 2 * len(workers),
-                             config.run.segment_timeout_s, config.run.max_retries,
-                             restart_worker=lambda i: ray.kill(workers[i], no_restart=False))
-    began = time.perf_counter()
-    for task in tasks:
-        sched.add(task)
-    while sched.pending:
-        refs = sched.refs()
-        if refs:
-            ready, _ = ray.wait(refs, num_returns=1, timeout=1.0)
-            sched.handle_ready(ready)
-        else:
-            time.sleep(0.1)  # queued tasks backing off while a worker restarts
-        sched.tick()
-        if on_progress:
-            on_progress(len(sched.done), len(sched.expected))
-    wall = time.perf_counter() - began
-    return [sched.done[k] for k in sorted(sched.done)], wall
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -11,30 +11,21 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import ray
-from ray.exceptions import ActorUnavailableError, RayActorError, RayError, RayTaskError
+from ray.exceptions import ActorUnavailableError, RayActorError, RayError
 
+from polish_dist.distributed.group import raise_if_code_error
+from polish_dist.distributed.messages import Key, SegmentSummary
 from polish_dist.errors import PolishError
 
 log = logging.getLogger("polish_dist")
 
 
-def raise_if_code_error(exc: BaseException, where: str) -> None:
-    """A remote call that raised (as opposed to a lost worker) is a real error: running it
-    again would only raise again. Re-raise it as a one-line ``PolishError``."""
-    if isinstance(exc, RayTaskError) and not isinstance(exc, RayActorError):
-        cause = getattr(exc, "cause", None) or exc
-        if isinstance(cause, PolishError):
-            raise type(cause)(f"{where}: {cause}") from None
-        first = str(cause).strip().splitlines()[0] if str(cause).strip() else ""
-        raise PolishError(f"{where} failed: {type(cause).__name__}: {first}") from None
-
-
 @dataclass
 class SegmentTask:
-    key: tuple  # (iteration, trajectory, segment)
+    key: Key
     start: object  # Snapshot
     seed: int
     attempts: int = 0
@@ -53,12 +44,10 @@ class _Call:
 
 @dataclass
 class SegmentOutcome:
-    key: tuple
-    summary: dict
-    data_ref: object
+    key: Key
+    summary: SegmentSummary
+    data_ref: object  # the full SegmentResult, in the object store (the learner fetches it)
     worker: int
-    submitted: float
-    seen: float  # when the driver saw the result
 
 
 @dataclass
@@ -66,8 +55,6 @@ class SchedulerStats:
     retries: int = 0
     timeouts: int = 0
     worker_failures: int = 0
-    duplicates: int = 0
-    failures: list = field(default_factory=list)
 
 
 class SegmentScheduler:
@@ -143,10 +130,8 @@ class SegmentScheduler:
                 self._retry(call, exc)
                 continue
             if call.task.key in self.done:
-                self.stats.duplicates += 1
-                continue
-            outcome = SegmentOutcome(call.task.key, summary, call.data_ref, call.worker,
-                                     call.task.submitted, now)
+                continue  # a re-run whose first result came back after all
+            outcome = SegmentOutcome(call.task.key, summary, call.data_ref, call.worker)
             self.done[call.task.key] = outcome
             out.append(outcome)
         self._dispatch()
@@ -207,7 +192,6 @@ class SegmentScheduler:
                               f"(last: {type(exc).__name__}); giving up (run.max_retries = "
                               f"{self.max_retries})")
         self.stats.retries += 1
-        self.stats.failures.append((task.key, type(exc).__name__))
         log.warning("segment %s: %s on worker %d; running it again (attempt %d)", task.key,
                     type(exc).__name__, call.worker, task.attempts + 1)
         self.queue.appendleft(task)

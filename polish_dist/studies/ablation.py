@@ -28,13 +28,9 @@ from polish_dist.seeds import derive_seed
 
 
 def _pool(processes: int):
-    return mp.get_context("spawn").Pool(processes, initializer=_one_thread)
+    from polish_dist.runtime import one_torch_thread
 
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    return mp.get_context("spawn").Pool(processes, initializer=one_torch_thread)
 
 
 # ---------------------------------------------------------------------- the search alone
@@ -42,12 +38,12 @@ def _search_job(args) -> list[dict]:
     config_dict, init, name, t, seed, trajectories = args
     from polish_dist.config import from_dict
     from polish_dist.algorithm.policy import Policy
-    from polish_dist.algorithm.reference import make_env
+    from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.algorithm.segments import run_segment
 
     config = from_dict(config_dict)
-    env = make_env(config)
+    env = make_env(config.env)
     policy = Policy.load_sb3(init).numpy()
     rows = []
     for j in range(trajectories):
@@ -195,12 +191,12 @@ def _data_job(args) -> str:
 
     from polish_dist.config import from_dict
     from polish_dist.algorithm.learning.learner import initial_policy
-    from polish_dist.algorithm.reference import make_env
+    from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.algorithm.segments import run_segment
 
     config = from_dict(config_dict)
-    env = make_env(config)
+    env = make_env(config.env)
     policy = initial_policy(config, env).numpy()
     t = config.algo.segment_length
     trajectories = [rollout(env, policy, t, derive_seed(seed, "rollout", 1, j))
@@ -225,16 +221,16 @@ def _step_job(args) -> dict:
 
     from polish_dist.config import from_dict
     from polish_dist.algorithm.learning.learner import Learner, initial_policy
-    from polish_dist.algorithm.reference import make_env
-    from polish_dist.algorithm.rollout import evaluate
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.rollout import episode_returns
 
     config = from_dict(config_dict)
-    env = make_env(config)
+    env = make_env(config.env)
     with open(data_path, "rb") as f:
         data = pickle.load(f)
     learner = Learner(config, initial_policy(config, env))
     stats = learner.train(data["segments"], 1, data["trajectories"])
-    returns = evaluate(env, learner.publish().numpy_policy(), config.eval.episodes,
+    returns = episode_returns(env, learner.get_weights().numpy_policy(), config.eval.episodes,
                        config.eval.seed, True)
     return {"variant": name, "seed": seed, "eval": float(np.mean(returns)),
             **{k: stats.get(k) for k in ("kl_old_final", "mean_shift_std", "target_shift_std",
@@ -247,13 +243,13 @@ def step_ablation(base: Config, variants: dict[str, list[str]], seeds, out: Path
     the initial policy), each evaluated on the same episodes: the immediate effect of a target
     or a learning step, on many variants for the price of one search."""
     from polish_dist.algorithm.learning.learner import initial_policy
-    from polish_dist.algorithm.reference import make_env
-    from polish_dist.algorithm.rollout import evaluate
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.rollout import episode_returns
 
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
-    env = make_env(base)
-    initial = float(np.mean(evaluate(env, initial_policy(base, env).numpy(), base.eval.episodes,
+    env = make_env(base.env)
+    initial = float(np.mean(episode_returns(env, initial_policy(base, env).numpy(), base.eval.episodes,
                                      base.eval.seed, True)))
     data_jobs = [(base.to_dict(), s, str(out / "data" / f"seed_{s}.pkl")) for s in seeds
                  if not (out / "data" / f"seed_{s}.pkl").is_file()]

@@ -21,7 +21,7 @@ import numpy as np
 
 from polish_dist.algorithm.envs.snapshot_env import STATE_SPEC, SnapshotEnv
 from polish_dist.algorithm.policy import Policy
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
 
 
@@ -96,10 +96,10 @@ def start_states(env: SnapshotEnv, policy, n: int, spacing: int, seed: int):
     return starts
 
 
-def bench_search(env_id: str, policy: Policy | None = None, settings: SearchSettings | None = None,
+def bench_search(env_id: str, policy: Policy | None = None, settings: SearchConfig | None = None,
                  segment_length: int = 32, segments: int = 2, rounds: int = 3, seed: int = 0,
                  fast_path: bool = True) -> SearchBenchResult:
-    settings = settings or SearchSettings()
+    settings = settings or SearchConfig()
     env = SnapshotEnv(env_id, fast_path=fast_path)
     if policy is None:
         policy = Policy.create(env.observation_space, env.action_space, env_id, seed=seed)

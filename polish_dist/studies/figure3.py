@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from polish_dist.config import Config
-from polish_dist.distributed.scheduler import SegmentTask
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display
 from polish_dist.seeds import derive_seed
@@ -26,27 +25,22 @@ T_VALUES = (1, 4, 32, 256, 1000)
 
 def run_figure3(config: Config, init: str, out: Path, t_values=T_VALUES, trajectories: int = 2,
                 seeds=(0, 1), display: Display | None = None) -> dict:
-    import ray
-
-    from polish_dist.distributed.actors import make_env
-    from polish_dist.distributed.cluster import connect
-    from polish_dist.distributed.pool import search_all, start_mcts_workers
+    from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.policy import Policy
     from polish_dist.algorithm.rollout import rollout
+    from polish_dist.distributed.pool import SearchPool, SegmentTask
 
     display = display or Display()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     T = config.env.max_episode_steps
     t_values = [t for t in t_values if t <= T] or [T]
-    env = make_env(config)
+    env = make_env(config.env)
     policy = Policy.load_sb3(init)
     policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
-    started = connect(config.run.address, config.run.num_cpus)
     rows = []
-    try:
-        workers = start_mcts_workers(config, config.run.workers)
-        weights_ref = ray.put(policy.publish(0))
+    with SearchPool(config) as pool:
+        weights_ref = pool.put(policy.to_weights(0))
         fast = policy.numpy()
         for seed in seeds:
             trajs = [rollout(env, fast, 1, derive_seed(seed, "figure3", j))
@@ -56,28 +50,26 @@ def run_figure3(config: Config, init: str, out: Path, t_values=T_VALUES, traject
                                      derive_seed(seed, "segment", t, j, i))
                          for j, traj in enumerate(trajs)
                          for i in range(len(traj.starts[::t]))]
-                outcomes, wall = search_all(
-                    workers, weights_ref, tasks, t, config.search, config,
+                outcomes, wall = pool.search(
+                    weights_ref, tasks, t,
                     on_progress=lambda d, n, t=t, seed=seed: display.status(
                         f"[figure 3] seed {seed} t={t}: {d}/{n} segments"))
                 for o in outcomes:
                     s = o.summary
                     rows.append({"env": config.env.id, "seed": seed, "t": t,
-                                 "trajectory": o.key[0], "segment": o.key[1], "steps": s["steps"],
-                                 "search_return": s["search_return"],
-                                 "policy_return": s["policy_return"],
-                                 "policy_mean_action_return": s["policy_mean_return"],
-                                 "improvement": s["search_return"] - s["policy_return"],
+                                 "trajectory": o.key[0], "segment": o.key[1], "steps": s.steps,
+                                 "search_return": s.search_return,
+                                 "policy_return": s.policy_return,
+                                 "policy_mean_action_return": s.policy_mean_return,
+                                 "improvement": s.search_return - s.policy_return,
                                  "improvement_over_mean_action":
-                                     s["search_return"] - s["policy_mean_return"],
-                                 "kl": s["kl"], "seconds": s["seconds"]})
+                                     s.search_return - s.policy_mean_return,
+                                 "kl": s.kl, "seconds": s.seconds})
+                mine = [r for r in rows if r["t"] == t and r["seed"] == seed]
                 display.line(f"[figure 3] seed {seed} t={t}: {len(outcomes)} segments in "
-                             f"{wall:.1f}s, improvement "
-                             f"{np.mean([r['improvement'] for r in rows if r['t'] == t and r['seed'] == seed]):+.2f}, "
-                             f"KL {np.mean([r['kl'] for r in rows if r['t'] == t and r['seed'] == seed]):.3f}")
-    finally:
-        if started:
-            ray.shutdown()
+                             f"{wall:.1f}s, over the mean action "
+                             f"{np.mean([r['improvement_over_mean_action'] for r in mine]):+.2f}, "
+                             f"KL {np.mean([r['kl'] for r in mine]):.3f}")
     return write_figure3(rows, out)
 
 

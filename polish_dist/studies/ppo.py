@@ -19,6 +19,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from polish_dist.errors import PolishError
 from polish_dist.metrics import Display, MetricsLog
+from polish_dist.runtime import one_torch_thread
 from polish_dist.algorithm.policy import METADATA_KEY, Policy, vecnormalize_path
 
 
@@ -100,13 +101,12 @@ def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_step
              max_episode_steps: int | None = None, display: Display | None = None) -> Path:
     """SB3 PPO for ``iterations`` updates of ``n_steps`` env steps; writes ``out/ppo.zip`` (+
     ``out/ppo_vecnormalize.pkl``) and TensorBoard logs under ``out/tb``."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     if iterations < 1:
         raise PolishError(f"--iterations = {iterations}: must be >= 1")
-    torch.set_num_threads(1)
+    one_torch_thread()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     display = display or Display()
@@ -140,16 +140,15 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
                  eval_seed: int = 1_000_000) -> Path:
     """PPO from the same initial policy, for a wall-clock budget (training time, evaluations
     excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-    from polish_dist.algorithm.rollout import evaluate
+    from polish_dist.algorithm.rollout import episode_returns
 
     if seconds is None and timesteps is None:
         raise PolishError("continue_ppo needs a budget: seconds and/or timesteps")
-    torch.set_num_threads(1)
+    one_torch_thread()
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
     display = display or Display()
@@ -173,7 +172,7 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
             norm = ObsNormalizer(venv.obs_rms.mean.copy(), venv.obs_rms.var.copy(),
                                  venv.clip_obs, venv.epsilon)
         policy = Policy(m.policy, env_id, norm)
-        returns = evaluate(eval_env, policy.numpy(), eval_episodes, seed=eval_seed)
+        returns = episode_returns(eval_env, policy.numpy(), eval_episodes, seed=eval_seed)
         return float(np.mean(returns)), float(np.std(returns))
 
     metrics = MetricsLog(logdir)

@@ -165,13 +165,13 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
 def _timed_search(env_id: str, env_kwargs: dict, steps: int, settings, seed: int, barrier,
                   results):
     """One plain process (no Ray): set up, wait for the others, time one search of ``steps``."""
-    import torch
-
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
     from polish_dist.algorithm.policy import Policy
     from polish_dist.algorithm.segments import run_segment
 
-    torch.set_num_threads(1)
+    from polish_dist.runtime import one_torch_thread
+
+    one_torch_thread()
     env = SnapshotEnv(env_id, env_kwargs=env_kwargs)
     env.reset(seed=seed)
     policy = Policy.create(env.observation_space, env.action_space, env_id, seed=seed).numpy()
@@ -190,10 +190,10 @@ def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
     import queue
 
     from polish_dist.errors import PolishError
-    from polish_dist.algorithm.search.settings import SearchSettings
+    from polish_dist.algorithm.search.settings import SearchConfig
 
     ctx = mp.get_context("spawn")  # no fork of a process that holds Ray's threads
-    settings = settings or SearchSettings()
+    settings = settings or SearchConfig()
 
     def together(n: int) -> list[float]:
         barrier, results = ctx.Barrier(n), ctx.Queue()
@@ -228,15 +228,15 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
     and, on a local instance, the machine's own parallel efficiency before and after them."""
     import ray
 
-    from polish_dist.distributed.actors import RolloutWorker
+    from polish_dist.distributed import actors
     from polish_dist.distributed.cluster import connect
-    from polish_dist.distributed.pool import start_mcts_workers
 
     started = connect(spec.address)
     try:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
-        pool = start_mcts_workers(cfg, max(spec.workers))
-        rollout = [RolloutWorker.options(num_cpus=0).remote(cfg)]
+        pool = actors.mcts_actors(cfg, max(spec.workers))
+        rollout = actors.rollout_actors(cfg, 1)
+        actors.wait_until_up(pool + rollout, cfg.run.call_timeout_s)
         local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
         settings = cfg.search
         steps = min(64, spec.episode_steps)
@@ -274,8 +274,7 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
     import ray
     from ray.cluster_utils import Cluster
 
-    from polish_dist.distributed.actors import RolloutWorker
-    from polish_dist.distributed.pool import start_mcts_workers
+    from polish_dist.distributed import actors
     from polish_dist.algorithm.envs.emulated import calibrate_step_seconds
 
     step = calibrate_step_seconds(spec.env)
@@ -294,8 +293,9 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
     try:
         cfg = spec.config(spec.t_values[0], W_max, True, "unused", emulate)
         cfg = cfg.replace(**{"run.address": cluster.address})
-        pool = start_mcts_workers(cfg, W_max, cpus=1.0)
-        rollout = [RolloutWorker.options(num_cpus=0).remote(cfg)]
+        pool = actors.mcts_actors(cfg, W_max, cpus=1.0)
+        rollout = actors.rollout_actors(cfg, 1)
+        actors.wait_until_up(pool + rollout, cfg.run.call_timeout_s)
         for W in sorted(set(spec.emulated_workers) | {1}):
             for t in spec.t_values:
                 if (W == 1) != (t == spec.episode_steps):
@@ -401,13 +401,13 @@ def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
     speedup says how short the trajectory is, not how well the search scales."""
     from polish_dist.errors import ConfigError
     from polish_dist.algorithm.learning.learner import initial_policy
-    from polish_dist.algorithm.reference import make_env
+    from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.seeds import derive_seed
     from polish_dist.algorithm.segments import start_indices
 
     cfg = spec.config(1, 1, True, "unused")
-    env = make_env(cfg)
+    env = make_env(cfg.env)
     policy = initial_policy(cfg, env).numpy()
     lengths = [rollout(env, policy, 1, derive_seed(spec.seed, "rollout", 1, j)).length
                for j in range(spec.rollouts)]
@@ -469,9 +469,9 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
     (out / "speedup.json").write_text(json.dumps(rows, indent=1))
     (out / "speedup_notes.json").write_text(json.dumps({"model_check": check, **notes},
                                                        indent=1))
-    lines = [f"| mode | t | W | pipelined | segments | data-gen (s) | ideal (s) | "
-             f"iteration (s) | speedup data-gen | speedup iteration | efficiency | "
-             f"segment time vs W=1 | Ray overhead share |",
+    lines = ["| mode | t | W | pipelined | segments | data-gen (s) | ideal (s) | "
+             "iteration (s) | speedup data-gen | speedup iteration | efficiency | "
+             "segment time vs W=1 | Ray overhead share |",
              "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
              "| ---: |"]
 

@@ -256,5 +256,9 @@ class SnapshotEnv:
                     "actions after a restore gave different observations or rewards"
                 )
 
+    def render(self):
+        """The current state as the env's ``render_mode`` draws it (made with that kwarg)."""
+        return self.unwrapped.render()
+
     def close(self) -> None:
         self._gym.close()

@@ -16,7 +16,7 @@ from polish_dist.config import Config
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import CheckpointError
 from polish_dist.algorithm.learning.dataset import Dataset, RolloutData
-from polish_dist.algorithm.learning.trainer import Trainer
+from polish_dist.algorithm.learning.update import PolicyUpdate
 from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
 from polish_dist.seeds import derive_seed
 
@@ -41,12 +41,13 @@ class Learner:
     def __init__(self, config: Config, policy: Policy):
         self.config = config
         self.policy = policy
-        self.trainer = Trainer(policy, config.train, seed=derive_seed(config.run.seed, "train"))
+        self.update = PolicyUpdate(policy, config.train, seed=derive_seed(config.run.seed, "train"))
         self.datasets: list[tuple[int, Dataset]] = []  # (iteration, its data), when aggregating
         self.version = 0
 
-    def publish(self) -> PolicyWeights:
-        return self.policy.publish(self.version)
+    def get_weights(self) -> PolicyWeights:
+        """The current weights, as the workers receive them."""
+        return self.policy.to_weights(self.version)
 
     def train(self, segments, iteration: int, trajectories=None) -> dict:
         """Train on the iteration's segments (already ordered by key) and, where the settings use
@@ -71,10 +72,10 @@ class Learner:
         if trajectories and (c.train.ppo_coef > 0 or c.train.value_data != "search"):
             rollouts = RolloutData.from_trajectories(trajectories, self.policy.reward_scale,
                                                      c.search.discount, c.train.gae_lambda)
-        self._before = (self.policy.get_weights(), copy.deepcopy(self.trainer.state_dict()),
+        self._before = (self.policy.get_weights(), copy.deepcopy(self.update.state_dict()),
                         self.version, list(self.datasets))
-        lr = self.trainer.set_progress(iteration, c.algo.iterations)
-        stats = self.trainer.train(data, rollouts, current)
+        lr = self.update.set_progress(iteration, c.algo.iterations)
+        stats = self.update.train(data, rollouts, current)
         stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
                      segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
                      rollout_rows=len(rollouts) if rollouts is not None else 0)
@@ -84,22 +85,22 @@ class Learner:
     def revert(self) -> None:
         """Undo the last ``train``: the weights and optimizer state it started from (its
         iteration's data stays out of an aggregated dataset too)."""
-        weights, trainer_state, version, datasets = self._before
+        weights, update_state, version, datasets = self._before
         self.policy.set_weights(weights)
-        self.trainer.load_state_dict(trainer_state)
+        self.update.load_state_dict(update_state)
         self.version, self.datasets = version, datasets
 
     # ------------------------------------------------------------------ checkpoint state
     def state_files(self) -> dict[str, bytes]:
         files = {}
         with tempfile.TemporaryDirectory() as tmp:
-            path = self.policy.save_sb3(Path(tmp) / POLICY_FILE, self.trainer.optimizer)
+            path = self.policy.save_sb3(Path(tmp) / POLICY_FILE, self.update.optimizer)
             files[POLICY_FILE] = path.read_bytes()
             vn = vecnormalize_path(path)
             if vn.is_file():
                 files[vn.name] = vn.read_bytes()
         buf = io.BytesIO()
-        torch.save({"trainer": self.trainer.state_dict(), "version": self.version,
+        torch.save({"update": self.update.state_dict(), "version": self.version,
                     "weights": self.policy.get_weights()}, buf)
         files["learner.pt"] = buf.getvalue()
         if self.datasets:
@@ -118,7 +119,7 @@ class Learner:
         except Exception as exc:
             raise CheckpointError(f"learner state is unreadable: {exc}") from None
         self.policy.set_weights(state["weights"])
-        self.trainer.load_state_dict(state["trainer"])
+        self.update.load_state_dict(state.get("update", state.get("trainer")))
         self.version = int(state["version"])
         self.datasets = []
         if "datasets.npz" in files:

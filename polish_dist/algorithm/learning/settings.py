@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from polish_dist.errors import ConfigError
+from polish_dist.errors import need as check
 
 
 @dataclass(frozen=True)
-class TrainSettings:
+class TrainConfig:
     learning_rate: float = 3e-4
     adam_eps: float = 1e-5
     batch_size: int = 1024
@@ -51,8 +51,7 @@ class TrainSettings:
 
     def __post_init__(self):
         def need(ok, key, why):
-            if not ok:
-                raise ConfigError(f"train.{key} = {getattr(self, key)!r}: {why}")
+            check(ok, f"train.{key}", getattr(self, key), why)
 
         need(self.learning_rate > 0, "learning_rate", "must be > 0")
         need(self.adam_eps > 0, "adam_eps", "must be > 0")

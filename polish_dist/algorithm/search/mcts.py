@@ -21,12 +21,47 @@ acts with the most-visited action and keeps the chosen child's subtree for the n
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from polish_dist.algorithm.envs.snapshot_env import Children, SnapshotEnv, Snapshot
+from polish_dist.algorithm.envs.model import SnapshotModel
+from polish_dist.algorithm.envs.snapshot_env import Children, Snapshot
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
-from polish_dist.algorithm.search.settings import SearchSettings
+from polish_dist.algorithm.search.settings import SearchConfig
+
+
+def max_backup(q: np.ndarray, prior: np.ndarray) -> float:
+    """A new node's value: the best of its children's r + discount * V (the authors' max_q)."""
+    return float(q.max())
+
+
+def mean_backup(q: np.ndarray, prior: np.ndarray) -> float:
+    """A new node's value: the prior-weighted mean of its children's r + discount * V."""
+    return float(np.dot(prior, q))
+
+
+BACKUPS = {"max": max_backup, "mean": mean_backup}
+
+
+def normalized_q(q: np.ndarray, lo: float, hi: float) -> np.ndarray | float:
+    """Q mapped onto [0, 1] by the bounds (0 where they coincide: no information)."""
+    span = hi - lo
+    return (q - lo) * (1.0 / span) if span > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What one step's search leaves at the root: everything a target or a metric needs."""
+
+    obs: np.ndarray  # the root's observation
+    actions: np.ndarray  # (K, act_dim) the searched actions, as sampled
+    visits: np.ndarray  # (K,) simulations through each (the expansion's visit not counted)
+    q: np.ndarray  # (K,) mean return through each, in value units
+    root_value: float  # the visit-weighted Q: the search's value of the root
+    value: float  # the network's V of the root
+    chosen: int  # the action the expert takes
+    reward: float  # its raw reward
 
 
 class Node:
@@ -69,7 +104,7 @@ class Node:
 class MCTS:
     """One search tree, advanced step by step along the expert's own trajectory."""
 
-    def __init__(self, env: SnapshotEnv, policy: NumpyPolicy, settings: SearchSettings,
+    def __init__(self, env: SnapshotModel, policy: NumpyPolicy, settings: SearchConfig,
                  rng: np.random.Generator):
         self.env = env
         self.policy = policy
@@ -117,9 +152,7 @@ class MCTS:
         node.child_value = values
         node.nodes = [None] * len(actions)
         self._update_bounds(q0)
-        if s.backup == "max":
-            return float(q0.max())
-        return float(np.dot(prior, q0))
+        return BACKUPS[s.backup](q0, prior)
 
     def add_root_noise(self) -> None:
         s, root = self.s, self.root
@@ -139,15 +172,9 @@ class MCTS:
     def _select(self, node: Node) -> int:
         # UCT = (Q - q_min) / span + c * prior * sqrt(log n(s)) / sqrt(n(s,a)), with node.u
         # holding c * prior / sqrt(n(s,a)) so the hot loop does few array operations.
-        score = node.u * math.sqrt(math.log(node.n_total))
         q = node.q
-        if self._per_node:
-            lo, hi = q.min(), q.max()
-        else:
-            lo, hi = self.q_min, self.q_max
-        span = hi - lo
-        if span > 0:
-            score += (q - lo) * (1.0 / span)
+        lo, hi = (q.min(), q.max()) if self._per_node else (self.q_min, self.q_max)
+        score = node.u * math.sqrt(math.log(node.n_total)) + normalized_q(q, lo, hi)
         return int(score.argmax())
 
     def simulate(self) -> None:
@@ -183,6 +210,15 @@ class MCTS:
                 self.q_max = q
 
     # ------------------------------------------------------------------ acting
+    def step(self) -> SearchResult:
+        """One step of the expert: search at the root, choose its action (``advance`` then
+        moves the root there)."""
+        self.search()
+        root, k = self.root, self.best_action_index()
+        return SearchResult(root.obs, root.actions, root.n - 1.0, root.q.copy(),
+                            float(root.w.sum() / root.n.sum()), root.value, k,
+                            float(root.children.rewards[k]))
+
     def search(self) -> None:
         """Expand the root if needed, noise its prior, run the step's simulations."""
         if self.s.q_normalization == "step":  # bounds from this step's search only

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from polish_dist.errors import ConfigError
+from polish_dist.errors import need as check
 
 BACKUPS = ("max", "mean")
 Q_NORMALIZATIONS = ("tree", "step", "node")
@@ -12,7 +12,7 @@ ACTING = ("visits", "q")
 
 
 @dataclass(frozen=True)
-class SearchSettings:
+class SearchConfig:
     num_actions: int = 32  # K actions sampled from the policy at each node
     simulations: int = 8  # new simulations per step taken
     c_puct: float = 2.0  # weight of the prior-weighted exploration term
@@ -45,12 +45,8 @@ class SearchSettings:
     sample_std: float = 0.0
 
     def __post_init__(self):
-        self.validate()
-
-    def validate(self) -> None:
         def need(ok: bool, key: str, why: str):
-            if not ok:
-                raise ConfigError(f"search.{key} = {getattr(self, key)!r}: {why}")
+            check(ok, f"search.{key}", getattr(self, key), why)
 
         need(isinstance(self.num_actions, int) and self.num_actions >= 1, "num_actions",
              "must be an integer >= 1")

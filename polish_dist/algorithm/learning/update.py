@@ -1,5 +1,6 @@
-"""The training step: minibatch Adam on KL(pi || target) + entropy_coef * H(pi) (+ a trust
-region KL(pi_old || pi), + PPO on the policy's own rollouts) plus the clipped value loss."""
+"""The policy update: minibatch Adam on KL(pi || target) + entropy_coef * H(pi) (+ a trust
+region KL(pi_old || pi), + PPO on the policy's own rollouts) plus the clipped value loss.
+The learner (``learner.py``) decides what data it sees; this module only minimises the loss."""
 
 from __future__ import annotations
 
@@ -12,14 +13,14 @@ import torch
 from polish_dist.errors import NumericalError
 from polish_dist.algorithm.learning.dataset import Dataset, RolloutData
 from polish_dist.algorithm.learning.losses import clipped_value_loss, gaussian_entropy, gaussian_kl
-from polish_dist.algorithm.learning.settings import TrainSettings
+from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.policy import Policy
 
 
-class Trainer:
+class PolicyUpdate:
     """Owns the optimizer and the shuffling RNG; both go into checkpoints for an exact resume."""
 
-    def __init__(self, policy: Policy, settings: TrainSettings, seed: int = 0):
+    def __init__(self, policy: Policy, settings: TrainConfig, seed: int = 0):
         self.policy = policy
         self.s = settings
         self.optimizer = torch.optim.Adam(policy.torch.parameters(), lr=settings.learning_rate,
@@ -119,7 +120,7 @@ class Trainer:
         arrays["obs"] = self._normalised(data.obs)
         return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
 
-    def evaluate(self, data: Dataset) -> dict[str, float]:
+    def losses_on(self, data: Dataset) -> dict[str, float]:
         """The losses against the targets as the search computed them (absolute, so that a
         policy trained toward them shows its distance shrinking)."""
         with torch.no_grad():

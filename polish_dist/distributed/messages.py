@@ -1,0 +1,67 @@
+"""What travels between the roles, as types: a rollout's stream items and summary, a finished
+segment's summary (the segment's full data goes straight from its MCTS worker to the learner)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+
+from polish_dist.algorithm.envs.snapshot_env import Snapshot
+from polish_dist.algorithm.rollout import Trajectory
+from polish_dist.algorithm.segments import SegmentResult
+
+Key = tuple  # (iteration, trajectory, segment)
+
+
+@dataclass(frozen=True)
+class StartReached:
+    """A rollout reached the start state ``index`` (s_0, s_t, ...): its segment can start."""
+
+    index: int
+    snapshot: Snapshot
+
+
+@dataclass
+class RolloutSummary:
+    """A finished rollout: its numbers, and the trajectory without its start states (the
+    learner's value and PPO rows)."""
+
+    episode_return: float
+    length: int
+    terminated: bool
+    seconds: float
+    start_times: list[float] = field(default_factory=list)  # when each start was reached
+    data: Trajectory | None = None
+
+    @classmethod
+    def of(cls, traj: Trajectory) -> "RolloutSummary":
+        return cls(traj.episode_return, traj.length, traj.terminated, traj.seconds,
+                   list(traj.start_times), dataclasses.replace(traj, starts=[]))
+
+
+@dataclass(frozen=True)
+class SegmentSummary:
+    """What the driver reads of a finished segment: its numbers and timing."""
+
+    key: Key
+    steps: int
+    search_return: float
+    policy_return: float  # the sampled policy over the same steps from the same start
+    policy_mean_return: float  # its mean action likewise
+    kl: float
+    segment_advantage: float
+    env_steps: int
+    seconds: float  # the whole call on the worker
+    search_seconds: float
+    received: float  # wall-clock time the worker began the call
+    finished: float
+    pid: int
+
+    @classmethod
+    def of(cls, result: SegmentResult, key: Key, received: float) -> "SegmentSummary":
+        return cls(tuple(key), len(result), result.search_return, result.policy_return,
+                   result.policy_mean_return, result.kl, result.segment_advantage,
+                   result.env_steps, result.seconds, result.search_seconds, received,
+                   time.time(), os.getpid())

@@ -1,0 +1,184 @@
+"""The segment pipeline: rollouts stream start states, each start's segment goes to an MCTS
+worker the moment it exists, finished segments' data moves to the learner behind the search.
+One event loop over the rollout streams and the segment calls (``ray.wait``), for the driver's
+iterations and for the studies' search-only jobs alike.
+
+It reports progress as typed events (``RolloutsSubmitted``, ``Progress``) to whoever asks, and
+returns what it collected; the telemetry module turns that into the iteration's metrics.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import ray
+
+from polish_dist.config import Config
+from polish_dist.distributed.group import ActorGroup, raise_if_code_error
+from polish_dist.distributed.messages import RolloutSummary, StartReached
+from polish_dist.distributed.scheduler import (SchedulerStats, SegmentOutcome, SegmentScheduler,
+                                               SegmentTask)
+from polish_dist.errors import PolishError
+from polish_dist.seeds import derive_seed
+
+log = logging.getLogger("polish_dist")
+
+
+@dataclass(frozen=True)
+class RolloutsSubmitted:
+    iteration: int
+
+
+@dataclass(frozen=True)
+class Progress:
+    iteration: int
+    done: int  # segments finished
+    known: int  # segments whose start state exists so far
+    rollouts_done: int
+    rollouts: int
+    elapsed: float  # since the search began
+
+
+@dataclass
+class Collected:
+    """One iteration's rollouts and searched segments (in key order), with the phase's timing."""
+
+    trajectories: dict[int, RolloutSummary]
+    outcomes: list[SegmentOutcome]
+    stats: SchedulerStats
+    began: float
+    search_began: float
+    rollouts_done_at: float | None
+    search_done: float
+
+
+class SegmentPipeline:
+    def __init__(self, config: Config, mcts: ActorGroup, rollout: ActorGroup | None = None,
+                 learner=None):
+        self.config = config
+        self.mcts = mcts
+        self.rollout = rollout
+        self.learner = learner  # prefetch target (None: the data stays in the object store)
+        self.scheduler: SegmentScheduler | None = None  # the current job's
+
+    def _scheduler(self, weights_ref, t: int) -> SegmentScheduler:
+        c = self.config.run
+        self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
+                                          c.max_in_flight or 2 * len(self.mcts),
+                                          c.segment_timeout_s, c.max_retries,
+                                          restart_worker=self.mcts.restart)
+        return self.scheduler
+
+    # ------------------------------------------------------------------ a training iteration
+    def collect(self, weights_ref, iteration: int, on_event=None) -> Collected:
+        """Roll out ``algo.rollouts`` trajectories with ``weights_ref`` and search every start
+        state's segment; returns when the last segment is back."""
+        c = self.config
+        t, n = c.algo.segment_length, c.algo.rollouts
+        emit = on_event or (lambda event: None)
+        began = time.perf_counter()
+        sched = self._scheduler(weights_ref, t)
+        seeds = [derive_seed(c.run.seed, "rollout", iteration, j) for j in range(n)]
+        trajectories: dict[int, RolloutSummary] = {}
+        rollouts_done_at = None
+
+        def add_start(j: int, index: int, snap) -> None:
+            sched.add(SegmentTask((iteration, j, index), snap,
+                                  derive_seed(c.run.seed, "segment", iteration, j, index)))
+
+        streams: dict = {}  # streaming generator -> trajectory index
+        retries: dict[int, int] = {}
+
+        def stream(j: int, worker: int) -> None:
+            actor = self.rollout[worker % len(self.rollout)]
+            streams[actor.rollout_stream.remote(weights_ref, t, seeds[j])] = j
+
+        if c.run.pipeline:
+            for j in range(n):
+                stream(j, j)
+        else:
+            results = self.rollout.call_all("rollout", [(weights_ref, t, s) for s in seeds],
+                                            where=f"rollouts of iteration {iteration}")
+            for j, (starts, summary) in enumerate(results):
+                trajectories[j] = summary
+                for index, snap in enumerate(starts):
+                    add_start(j, index, snap)
+            rollouts_done_at = time.perf_counter()
+        emit(RolloutsSubmitted(iteration))
+        search_began = time.perf_counter()
+        to_prefetch, flushed_at = [], search_began
+        while streams or sched.pending:
+            wait_on = list(streams) + sched.refs()
+            if not wait_on:  # everything queued is backing off while a worker restarts
+                time.sleep(0.1)
+                sched.tick()
+                continue
+            ready, _ = ray.wait(wait_on, num_returns=1, timeout=1.0)
+            for ref in ready:
+                if ref not in streams:
+                    to_prefetch += [o.data_ref for o in sched.handle_ready([ref])]
+                    continue
+                j = streams[ref]
+                try:
+                    item = ray.get(next(ref), timeout=c.run.call_timeout_s)
+                except StopIteration:
+                    del streams[ref]
+                    continue
+                except ray.exceptions.RayError as exc:
+                    raise_if_code_error(exc, f"rollout {j} of iteration {iteration}")
+                    # The rollout worker died: roll out the same trajectory again (same seed,
+                    # same start states; segments already handed out are kept).
+                    retries[j] = retries.get(j, 0) + 1
+                    if retries[j] > c.run.max_retries:
+                        raise PolishError(f"rollout {j} of iteration {iteration} failed "
+                                          f"{retries[j]} times ({type(exc).__name__}); giving "
+                                          f"up (run.max_retries = {c.run.max_retries})") from None
+                    log.warning("rollout %d failed (%s); rolling it out again", j,
+                                type(exc).__name__)
+                    del streams[ref]
+                    stream(j, j + 1)
+                    continue
+                if isinstance(item, StartReached):
+                    add_start(j, item.index, item.snapshot)
+                else:
+                    trajectories[j] = item
+                    if len(trajectories) == n:
+                        rollouts_done_at = time.perf_counter()
+            # the finished segments' data moves to the learner now, behind the search, in
+            # batches (at t = 1 there are thousands of segments: one call each would cost more
+            # than it hides)
+            if self.learner is not None and to_prefetch and (
+                    len(to_prefetch) >= 32 or not sched.pending
+                    or time.perf_counter() - flushed_at > 0.05):
+                self.learner.prefetch.remote(to_prefetch)
+                to_prefetch, flushed_at = [], time.perf_counter()
+            sched.tick()
+            emit(Progress(iteration, len(sched.done), len(sched.expected), len(trajectories), n,
+                          time.perf_counter() - search_began))
+        outcomes = [sched.done[k] for k in sorted(sched.done)]
+        return Collected(trajectories, outcomes, sched.stats, began, search_began,
+                         rollouts_done_at, time.perf_counter())
+
+    # ------------------------------------------------------------------ search only
+    def search(self, weights_ref, tasks: list[SegmentTask], t: int, on_event=None
+               ) -> tuple[list[SegmentOutcome], float]:
+        """Every task's segment on the MCTS workers (Figure 3, benchmarks); the outcomes in
+        key order and the wall-clock from the first submission to the last result."""
+        emit = on_event or (lambda event: None)
+        sched = self._scheduler(weights_ref, t)
+        began = time.perf_counter()
+        for task in tasks:
+            sched.add(task)
+        while sched.pending:
+            refs = sched.refs()
+            if refs:
+                ready, _ = ray.wait(refs, num_returns=1, timeout=1.0)
+                sched.handle_ready(ready)
+            else:
+                time.sleep(0.1)  # queued tasks backing off while a worker restarts
+            sched.tick()
+            emit(Progress(0, len(sched.done), len(sched.expected), 0, 0,
+                          time.perf_counter() - began))
+        return [sched.done[k] for k in sorted(sched.done)], time.perf_counter() - began

@@ -1,0 +1,168 @@
+"""What an iteration reports: the metrics row (TensorBoard and ``metrics.jsonl``), the ideal
+schedule Ray's overhead is measured against, and the lines the driver prints.
+
+Ray's share of an iteration: what the rollout + search phase took beyond the best schedule of
+the measured compute (each segment released when its start state existed, on the first free
+worker: dispatch, transfers, waiting on results and stragglers), plus the hand-off of the data
+to the learner and the broadcast of the new weights.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # (a type only: this module reads numbers and imports no Ray)
+    from polish_dist.distributed.pipeline import Collected
+
+
+def release_schedule(releases, durations, workers: int) -> float:
+    """Makespan of greedy list scheduling with release times: tasks in release order (ties in
+    the given, i.e. submission, order), each on the first free worker."""
+    free = np.zeros(workers)
+    end = 0.0
+    order = sorted(range(len(durations)), key=lambda i: releases[i])
+    for release, duration in ((releases[i], durations[i]) for i in order):
+        w = int(free.argmin())
+        free[w] = max(free[w], release) + duration
+        end = max(end, free[w])
+    return float(end)
+
+
+def releases(collected: Collected, rollout_workers: int, pipeline: bool) -> list[float]:
+    """When each segment could start at the earliest, from the iteration's start: once its
+    start state exists (pipelined) or once the rollouts are done (not pipelined)."""
+    offsets, ready_at = {}, {}
+    for j in sorted(collected.trajectories):  # a rollout worker rolls its trajectories in turn
+        w = j % rollout_workers
+        offsets[j] = ready_at.get(w, 0.0)
+        ready_at[w] = offsets[j] + collected.trajectories[j].seconds
+    rollouts_done = max(ready_at.values(), default=0.0)
+    out = []
+    for o in collected.outcomes:
+        _, j, index = o.key
+        if pipeline:
+            times = collected.trajectories[j].start_times if j in collected.trajectories else []
+            times = times or [0.0]
+            out.append(offsets.get(j, 0.0) + times[min(index, len(times) - 1)])
+        else:
+            out.append(rollouts_done)
+    return out
+
+
+def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, float],
+                  tm: dict, workers: int, rollout_workers: int, pipeline: bool,
+                  previous: dict, wall_clock_s: float, run_clock_s: float) -> tuple[dict, dict]:
+    """(the scalars of iteration ``it``, the per-segment lists for ``metrics.jsonl``)."""
+    summaries = [o.summary for o in collected.outcomes]
+    trajectories = list(collected.trajectories.values())
+    seg_seconds = np.array([s.seconds for s in summaries])
+    search_ret = np.array([s.search_return for s in summaries])
+    pol_ret = np.array([s.policy_return for s in summaries])
+    pol_mean_ret = np.array([s.policy_mean_return for s in summaries])
+    search_done = tm["search_done"]
+    rollout_s = (collected.rollouts_done_at or search_done) - tm["began"]
+    search_s = search_done - collected.search_began
+    train_s = tm["train_done"] - tm["train_began"]
+    broadcast_s = tm["broadcast_done"] - tm["train_done"]
+    iteration_s = tm["eval_done"] - tm["began"]
+    release = releases(collected, rollout_workers, pipeline)
+    ideal = release_schedule(release, seg_seconds.tolist(), workers)
+    # (the training call's wall-clock beyond the learner's compute: the round trip, the fetch
+    # of data not yet prefetched, and any wait for the prefetches still queued)
+    handoff_s = max(0.0, train_s - stats.get("compute_s", train_s))
+    ray_overhead = max(0.0, (search_done - tm["began"]) - ideal) + handoff_s + broadcast_s
+    env_steps_search = int(sum(s.env_steps for s in summaries))
+    env_steps_rollout = int(sum(tr.length for tr in trajectories))
+    sched = collected.stats
+    row = {
+        "iteration": it,
+        "eval/return_mean": ev[0], "eval/return_std": ev[1],
+        "rollout/return_mean": float(np.mean([tr.episode_return for tr in trajectories])),
+        "rollout/length_mean": float(np.mean([tr.length for tr in trajectories])),
+        "search/return_mean": float(search_ret.mean()),
+        "search/policy_return_mean": float(pol_ret.mean()),
+        "search/policy_mean_action_return_mean": float(pol_mean_ret.mean()),
+        "search/improvement_mean": float((search_ret - pol_ret).mean()),
+        "search/improvement_std": float((search_ret - pol_ret).std()),
+        "search/improvement_over_mean_action": float((search_ret - pol_mean_ret).mean()),
+        "search/kl_mean": float(np.mean([s.kl for s in summaries])),
+        "search/segment_advantage_mean": float(np.mean([s.segment_advantage
+                                                         for s in summaries])),
+        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in summaries])),
+        "search/segments": len(summaries),
+        "search/retries": sched.retries,
+        "search/timeouts": sched.timeouts,
+        "search/worker_failures": sched.worker_failures,
+        **{f"train/{k}": stats.get(k) for k in TRAIN_STATS},
+        "train/kl_old": stats.get("kl_old_final"),
+        "train/dataset_size": stats["dataset_size"],
+        "train/new_rows": stats["new_rows"],
+        "validation/return_mean": stats.get("validation_return"),
+        "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
+        "time/broadcast_s": broadcast_s,
+        "time/validation_s": tm["validated"] - tm["broadcast_done"],
+        "time/eval_s": tm["eval_done"] - tm["validated"],
+        "time/iteration_s": iteration_s,
+        "time/ideal_rollout_search_s": ideal,
+        "time/ray_overhead_s": ray_overhead,
+        "time/ray_overhead_share": ray_overhead / iteration_s if iteration_s > 0 else None,
+        "time/segment_mean_s": float(seg_seconds.mean()),
+        "time/segment_max_s": float(seg_seconds.max()),
+        "time/segment_p50_s": float(np.median(seg_seconds)),
+        "time/segment_total_s": float(seg_seconds.sum()),
+        # training wall-clock so far (evaluations excluded); run_clock: everything
+        "time/wall_clock_s": wall_clock_s,
+        "time/run_clock_s": run_clock_s,
+        "env_steps/search": env_steps_search,
+        "env_steps/rollout": env_steps_rollout,
+        "env_steps/total": previous.get("env_steps/total", 0) + env_steps_search
+        + env_steps_rollout,
+        "env_steps/search_total": previous.get("env_steps/search_total", 0) + env_steps_search,
+    }
+    extra = {"segments/seconds": [round(float(x), 6) for x in seg_seconds],
+             "segments/release": [round(float(x), 6) for x in release],
+             "segments/worker": [o.worker for o in collected.outcomes]}
+    return row, extra
+
+
+# the learner's statistics reported as train/<name>
+TRAIN_STATS = ("loss", "policy_loss", "kl", "entropy", "value_loss", "grad_norm", "updates",
+               "mean_shift_std", "target_shift_std", "policy_std", "learning_rate", "accepted")
+
+
+def best_iteration(history: list[dict]) -> int | None:
+    """The iteration (>= 1: one with a checkpoint) with the highest evaluation return."""
+    scored = [(r["eval/return_mean"], r["iteration"]) for r in history
+              if r.get("iteration", 0) >= 1 and r.get("eval/return_mean") is not None
+              and math.isfinite(r["eval/return_mean"])]
+    return max(scored)[1] if scored else None
+
+
+def progress_line(it: int, iterations: int, rollouts_done: int, rollouts: int, done: int,
+                  known: int, elapsed: float) -> str:
+    """The search phase, live: segments searched of those known so far (more appear while
+    rollouts run), and an ETA from the rate so far once every segment is known."""
+    if rollouts_done < rollouts:
+        total, eta = f"{known}+ (rollouts {rollouts_done}/{rollouts} running)", ""
+    else:
+        total, eta = str(known), ""
+        if 0 < done < known and elapsed > 0:
+            eta = f"  ETA {(known - done) * elapsed / done:.0f}s"
+    return f"iter {it}/{iterations}  searching: {done}/{total} segments  {elapsed:.0f}s{eta}"
+
+
+def summary_line(row: dict, total: int, horizon: int) -> str:
+    ev = row.get("eval/return_mean")
+    ev_txt = f"eval {ev:.1f} ± {row['eval/return_std']:.1f} (T={horizon})" if ev is not None \
+        and not math.isnan(ev) else "eval -"
+    kept = "" if row.get("train/accepted") is None else \
+        ("  kept" if row["train/accepted"] else "  undone (validation)")
+    return (f"iter {row['iteration']}/{total}  {ev_txt}{kept}  rollout "
+            f"{row['rollout/return_mean']:.1f}  search-policy {row['search/improvement_mean']:+.2f}"
+            f"  KL {row['search/kl_mean']:.3f}  segments {row['search/segments']}"
+            f"  {row['time/iteration_s']:.1f}s (rollout {row['time/rollout_s']:.1f}"
+            f" search {row['time/search_s']:.1f} train {row['time/train_s']:.1f}"
+            f" broadcast {row['time/broadcast_s']:.2f} eval {row['time/eval_s']:.1f})")

@@ -1,0 +1,86 @@
+"""A run's directory and what may be done with it: start a new run, resume one, or refuse.
+
+``plan_run`` resolves the config once (the file, then the overrides; for a resume, the run's own
+saved config with what a resume may change) and checks the log directory read-only, before any
+Ray process starts: a directory holding a run is never overwritten without ``overwrite``, and a
+resume needs a complete checkpoint. What it returns is all the driver needs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from polish_dist.checkpoint import latest_checkpoint, read_checkpoint
+from polish_dist.config import Config, from_dict, load_config, resume_config, with_overrides
+from polish_dist.errors import CheckpointError, PolishError
+
+RUN_FILE = "run.json"
+CHECKPOINTS = "checkpoints"
+
+
+@dataclass
+class RunPlan:
+    config: Config
+    logdir: Path
+    overwrite: bool  # remove the run already there once every check has passed
+    resume_from: Path | None = None  # the checkpoint a resume starts from
+    files: dict | None = None  # its files (verified)
+    state: dict | None = None  # its state.json
+
+    @property
+    def start_iteration(self) -> int:
+        return int(self.state["iteration"]) + 1 if self.state else 1
+
+
+def holds_run(logdir: Path) -> bool:
+    return (logdir / RUN_FILE).is_file() or (logdir / CHECKPOINTS).is_dir()
+
+
+def checkpoint_state(ckpt: Path) -> tuple[dict, dict]:
+    files = read_checkpoint(ckpt)
+    try:
+        state = json.loads(files["state.json"])
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {ckpt} has no readable state.json: {exc}") from None
+    return files, state
+
+
+def plan_run(config: Config | str | os.PathLike | None = None, overrides=(), *,
+             resume: bool = False, overwrite: bool = False) -> RunPlan:
+    """``config``: a ``Config``, a YAML file, or None (the defaults; for a resume, the run's
+    own config). ``overrides`` as ``config.from_dict`` takes them."""
+    if isinstance(config, Config):
+        given = with_overrides(config, overrides)
+    elif config is None and resume:
+        # the run's own config, found from the log directory the overrides name
+        logdir = Path(load_config(None, overrides).run.logdir)
+        given = with_overrides(_saved_config(logdir), overrides)
+    else:
+        given = load_config(config, overrides)
+    logdir = Path(given.run.logdir)
+    if resume:
+        if not holds_run(logdir):
+            raise PolishError(f"--resume: {logdir} holds no run to resume")
+        ckpt = latest_checkpoint(logdir / CHECKPOINTS)
+        if ckpt is None:
+            raise CheckpointError(f"--resume: {logdir} has no complete checkpoint")
+        files, state = checkpoint_state(ckpt)
+        return RunPlan(resume_config(from_dict(state["config"]), given), logdir, False, ckpt,
+                       files, state)
+    if holds_run(logdir) and not overwrite:
+        raise PolishError(f"log directory {logdir} already holds a run; continue it "
+                          "(--resume, or train(..., resume=True)), replace it (--overwrite, "
+                          "or overwrite=True), or choose another (--logdir, or run.logdir)")
+    return RunPlan(given, logdir, overwrite)
+
+
+def _saved_config(logdir: Path) -> Config:
+    ckpt = latest_checkpoint(logdir / CHECKPOINTS)
+    if ckpt is not None:
+        return from_dict(checkpoint_state(ckpt)[1]["config"])
+    if not holds_run(logdir):
+        raise PolishError(f"--resume: {logdir} holds no run to resume")
+    raise CheckpointError(f"--resume: {logdir} has no complete checkpoint")
