@@ -337,6 +337,25 @@ def cmd_bench_faults(args) -> int:
     return 0
 
 
+def cmd_bench_soak(args) -> int:
+    import json
+
+    from polish_dist.studies.soak import SoakSpec, format_soak, run_soak
+
+    result = run_soak(SoakSpec(workers=args.workers, nodes=args.nodes, minutes=args.minutes,
+                               seed=args.seed, kills=args.kills, hangs=args.hangs,
+                               node_removals=args.node_removals, iterations=args.iterations))
+    table = format_soak(result)
+    print(table)
+    if args.out:
+        Path(args.out).write_text(table)
+        Path(args.out).with_suffix(".json").write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.out}")
+    ok = result["finished"] and result["same_weights"] and \
+        result["same_segments_every_iteration"]
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="polish-dist",
@@ -552,6 +571,25 @@ def build_parser() -> argparse.ArgumentParser:
                               "figures beside the undisturbed run")
     bf.add_argument("--out", help="write the markdown table here")
     bf.set_defaults(func=cmd_bench_faults)
+
+    so = bench_sub.add_parser(
+        "soak", help="a long emulated 32-worker run with faults of every kind together",
+        description="An emulated cluster (ray.cluster_utils) runs POLISH undisturbed, then again "
+        "with MCTS workers killed, a segment hung and a node removed on a schedule drawn from "
+        "--seed; the faulty run must end with the same weights and the same segments. Takes "
+        "about 2 x --minutes plus a minute; exits 1 if the faulty run differs.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    so.add_argument("--workers", type=int, default=32, help="MCTS workers")
+    so.add_argument("--nodes", type=int, default=4, help="emulated worker nodes")
+    so.add_argument("--minutes", type=float, default=10.0,
+                    help="length of the undisturbed run (the number of iterations follows)")
+    so.add_argument("--iterations", type=int, help="instead of --minutes")
+    so.add_argument("--seed", type=int, default=0, help="seed of the fault schedule")
+    so.add_argument("--kills", type=int, default=3, help="MCTS workers killed")
+    so.add_argument("--hangs", type=int, default=1, help="segments hung (worker SIGSTOPped)")
+    so.add_argument("--node-removals", type=int, default=1, help="nodes removed")
+    so.add_argument("--out", help="write the markdown table (and a .json) here")
+    so.set_defaults(func=cmd_bench_soak)
     return parser
 
 

@@ -38,12 +38,13 @@ if "FaultyHopper-v0" not in gym.registry:
 
 # ---------------------------------------------------------------------- faults in a live run
 import os  # noqa: E402
+import time  # noqa: E402
 import signal  # noqa: E402
 
 from polish_dist.distributed.callbacks import Callback  # noqa: E402
 
 
-def _busy_worker(driver) -> int | None:
+def _busy_worker(driver, exclude=()) -> int | None:
     """An MCTS worker with a call whose result isn't back yet (so a fault there loses it)."""
     import ray
 
@@ -52,7 +53,7 @@ def _busy_worker(driver) -> int | None:
         return None
     _, pending = ray.wait([c.summary_ref for c in calls], num_returns=len(calls), timeout=0)
     pending = set(pending)
-    busy = sorted({c.worker for c in calls if c.summary_ref in pending})
+    busy = sorted({c.worker for c in calls if c.summary_ref in pending} - set(exclude))
     return busy[0] if busy else None
 
 
@@ -136,3 +137,73 @@ class RemoveBusyNode(_KnowsWorkers):
         (node,) = [n for n in self.cluster_nodes if n.node_id == node_id]
         self.cluster.remove_node(node)
         self.removed = node_id
+
+
+# ---------------------------------------------------------------------- faults on a schedule
+class FaultSchedule(_KnowsWorkers):
+    """Faults of several kinds, together, at times drawn from ``seed``: in iteration i, once
+    a drawn number of its segments are done, one of
+
+    - ``kill``: an MCTS worker with calls in flight is killed (``ray.kill``; Ray restarts it);
+    - ``hang``: an MCTS worker with calls in flight stops (SIGSTOP; the segment deadline must
+      find it, kill it and run its segment again elsewhere);
+    - ``node``: the node of a busy MCTS worker is removed from the ``Cluster`` (its actors die
+      and restart elsewhere), and a fresh node of the same size joins, as an autoscaler would.
+
+    ``fired`` lists what happened: (iteration, segments done, kind, worker index, seconds
+    since the run started)."""
+
+    KINDS = ("kill", "hang", "node")
+
+    def __init__(self, seed: int, iterations: int, kills: int = 3, hangs: int = 1,
+                 nodes: int = 1, cluster=None, cluster_nodes=None, node_cpus: int = 0,
+                 segments_per_iteration: int = 10):
+        rng = np.random.default_rng(seed)
+        kinds = ["kill"] * kills + ["hang"] * hangs + ["node"] * (nodes if cluster else 0)
+        # distinct iterations (from the second on, so iteration 1 shows the undisturbed pace)
+        its = sorted(rng.choice(range(2, iterations + 1), size=len(kinds), replace=False))
+        order = rng.permutation(len(kinds))
+        self.plan = [(int(it), int(rng.integers(1, max(2, segments_per_iteration // 2))),
+                      kinds[k]) for it, k in zip(its, order)]
+        self.cluster, self.cluster_nodes, self.node_cpus = cluster, list(cluster_nodes or []), \
+            node_cpus
+        self.fired: list[tuple] = []
+        self.stopped: set[int] = set()  # workers SIGSTOPped (their old pid is gone after)
+        self.killed: set[int] = set()  # workers restarted (their pid at start is stale)
+        self.began = time.time()
+
+    def on_start(self, driver):
+        super().on_start(driver)
+        self.began = time.time()
+
+    def on_search_progress(self, driver, iteration, done, total):
+        for i, (it, after, kind) in enumerate(self.plan):
+            if it != iteration or done < after:
+                continue
+            # (a hang needs the pid from the start: not a worker restarted since)
+            index = _busy_worker(driver, self.killed if kind == "hang" else ())
+            if index is None:
+                return
+            self._fire(driver, kind, index)
+            self.fired.append((iteration, done, kind, index, time.time() - self.began))
+            del self.plan[i]
+            return
+
+    def _fire(self, driver, kind: str, index: int) -> None:
+        import ray
+
+        if kind == "kill":
+            ray.kill(driver.workers[index], no_restart=False)
+            self.killed.add(index)
+        elif kind == "hang":
+            os.kill(self.pids[index], signal.SIGSTOP)
+            self.stopped.add(index)
+            self.killed.add(index)  # the deadline restarts it with a new pid
+        else:
+            node_id = self.nodes[index]
+            (node,) = [n for n in self.cluster_nodes if n.node_id == node_id]
+            self.cluster.remove_node(node)
+            self.cluster_nodes.remove(node)
+            self.cluster_nodes.append(self.cluster.add_node(num_cpus=self.node_cpus))
+            # every worker that lived there restarts elsewhere, with a new pid
+            self.killed |= {i for i, n in enumerate(self.nodes) if n == node_id}

@@ -30,7 +30,7 @@ def ray_local():
     import ray
 
     if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
+        ray.init(address="local", num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
                  configure_logging=False)
     yield ray
     ray.shutdown()

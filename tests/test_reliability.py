@@ -122,7 +122,7 @@ def three_node_cluster(ray_local):
     finally:
         ray.shutdown()
         cluster.shutdown()
-        ray.init(num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
+        ray.init(address="local", num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
                  configure_logging=False)
 
 
@@ -336,7 +336,7 @@ def test_address_of_a_missing_cluster_fails_within_seconds(tmp_path, capsys):
                                "--out", str(tmp_path / "bench")], "127.0.0.1:9")
         assert took < 15
     finally:
-        ray.init(num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
+        ray.init(address="local", num_cpus=2, include_dashboard=False, namespace="polish-dist-tests",
                  configure_logging=False)
 
 

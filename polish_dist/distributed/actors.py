@@ -186,14 +186,24 @@ def mcts_actors(config: Config, workers: int, cpus: float | None = None) -> list
     return [MCTSActor.options(num_cpus=cpus, **RESTARTS).remote(config) for _ in range(workers)]
 
 
+def _on_driver_node():
+    """Place an actor beside the driver (the head node of a cluster, which holds the run's
+    state and is not preemptible), wherever the MCTS workers come and go."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    return NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
+
+
 def rollout_actors(config: Config, workers: int) -> list:
     # Rollouts run while the MCTS workers wait for them (or briefly beside them, when
     # pipelined), so they don't reserve CPUs of their own; nor does the learner.
-    return [RolloutActor.options(num_cpus=0, **RESTARTS).remote(config) for _ in range(workers)]
+    return [RolloutActor.options(num_cpus=0, scheduling_strategy=_on_driver_node(),
+                                 **RESTARTS).remote(config) for _ in range(workers)]
 
 
 def learner_actor(config: Config, files: dict | None = None):
-    return LearnerActor.options(num_cpus=0, max_restarts=-1).remote(config, files)
+    return LearnerActor.options(num_cpus=0, max_restarts=-1,
+                                scheduling_strategy=_on_driver_node()).remote(config, files)
 
 
 def wait_until_up(actors: list, timeout: float) -> None:

@@ -16,6 +16,7 @@ metrics row), ``actors`` (the roles).
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 
@@ -24,6 +25,7 @@ import numpy as np
 from polish_dist.algorithm.envs import make_env
 from polish_dist.checkpoint import latest_checkpoint, prune_checkpoints, write_checkpoint
 from polish_dist.config import Config, dump_config
+from polish_dist.errors import PolishError
 from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
@@ -31,6 +33,7 @@ from polish_dist.metrics import Display, MetricsLog
 from polish_dist.run_dir import CHECKPOINTS, RUN_FILE, RunPlan, checkpoint_state, holds_run, plan_run
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
+log = logging.getLogger("polish_dist")
 release_schedule = telemetry.release_schedule
 
 
@@ -227,40 +230,20 @@ class Driver:
 
     # ------------------------------------------------------------------ one iteration
     def iteration(self, it: int) -> dict:
-        import ray
 
         c = self.config
         tm = {"began": time.perf_counter()}
         collected = self.pipeline.collect(self.weights_ref, it, self._on_pipeline)
         tm["search_done"] = collected.search_done
 
-        # -- training (Line 15) ---------------------------------------------------------------
+        # -- training (Line 15), publishing, keeping or undoing, the checkpoint's state --------
         self.display.status(f"iter {it}/{c.algo.iterations}  training on "
                             f"{len(collected.outcomes)} segments", force=True)
         tm["train_began"] = time.perf_counter()
         self._emit("on_train_start", it)
-        rollout_data = None
-        if c.train.ppo_coef > 0 or c.train.value_data != "search":
-            rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
-        stats = self._train([o.data_ref for o in collected.outcomes], it, rollout_data)
-        tm["train_done"] = time.perf_counter()
-        candidate = self.learner.get_weights.remote()
-        ray.wait([candidate], timeout=c.run.call_timeout_s)
-        tm["broadcast_done"] = time.perf_counter()
-
-        # -- keep the update, or undo it -----------------------------------------------------
-        if c.algo.validation_episodes:
-            self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
-            score = self._episodes(candidate, c.algo.validation_episodes,
-                                   c.algo.validation_seed, True)[0]
-            stats["validation_return"] = score
-            stats["accepted"] = float(score >= self.accepted_validation)
-            if score >= self.accepted_validation:
-                self.accepted_validation, self.weights_ref = score, candidate
-            else:
-                self.learners.call("revert", where=f"undoing iteration {it}")
-        else:
-            self.weights_ref = candidate
+        stats, self.weights_ref, accepted, self._state_files = self._learn(it, collected, tm)
+        if accepted is not None:
+            self.accepted_validation = accepted
         tm["validated"] = time.perf_counter()
 
         # -- evaluation ----------------------------------------------------------------------
@@ -278,20 +261,57 @@ class Driver:
         self.metrics.log(it, row, segment_seconds=extra["segments/seconds"], extra=extra)
         return row
 
-    def _train(self, data_refs: list, it: int, rollout_data=None) -> dict:
-        def restore(learner) -> None:
-            # A restarted learner is the initial state: put back the last checkpoint (the
-            # state this iteration started from) before training again on the same data.
-            ckpt = latest_checkpoint(self.logdir / CHECKPOINTS)
-            if ckpt is not None:
-                self.learners.get(learner.restore.remote(checkpoint_state(ckpt)[0]))
+    def _learn(self, it: int, collected, tm: dict):
+        """The learner's part of an iteration: train on the segments, publish the candidate
+        weights, keep them or undo them (validation), and hand over the state to checkpoint.
+        If the learner dies anywhere in it, it restarts, the last checkpoint (the state this
+        iteration started from) is put back, and the whole part runs again on the same data:
+        every step is a pure function of that state and data, so the result is the same.
+        Returns (stats, weights in use, validation return of a kept update or None, files)."""
+        import ray
 
-        return self.learners.call("train", data_refs, it, rollout_data,
-                                  where=f"training in iteration {it}", on_restart=restore)
+        c = self.config
+        data_refs = [o.data_ref for o in collected.outcomes]
+        rollout_data = None
+        if c.train.ppo_coef > 0 or c.train.value_data != "search":
+            rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
+        where = f"training in iteration {it}"
+        for attempt in range(c.run.max_retries + 1):
+            try:
+                stats = self.learners.get(self.learner.train.remote(data_refs, it, rollout_data),
+                                          where)
+                tm["train_done"] = time.perf_counter()
+                candidate = self.learner.get_weights.remote()
+                self.learners.get(candidate, where)
+                tm["broadcast_done"] = time.perf_counter()
+                weights, accepted = candidate, None
+                if c.algo.validation_episodes:
+                    self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
+                    score = self._episodes(candidate, c.algo.validation_episodes,
+                                           c.algo.validation_seed, True)[0]
+                    stats["validation_return"] = score
+                    stats["accepted"] = float(score >= self.accepted_validation)
+                    if score >= self.accepted_validation:
+                        accepted = score
+                    else:  # keep the weights in use; the learner goes back to them too
+                        weights = self.weights_ref
+                        self.learners.get(self.learner.revert.remote(), where)
+                files = self.learners.get(self.learner.state_files.remote(), where)
+                return stats, weights, accepted, files
+            except ray.exceptions.RayActorError:
+                if attempt == c.run.max_retries:
+                    raise PolishError(f"{where}: the learner died {attempt + 1} times; giving "
+                                      f"up (run.max_retries = {c.run.max_retries})") from None
+                log.warning("the learner died during iteration %d; restoring it from the last "
+                            "checkpoint and training again", it)
+                self.learners.until_alive(0)
+                ckpt = latest_checkpoint(self.logdir / CHECKPOINTS)
+                if ckpt is not None:  # (without one, the restarted actor is the initial state)
+                    self.learners.get(self.learner.restore.remote(checkpoint_state(ckpt)[0]))
 
     def _checkpoint(self, it: int) -> object:
         began = time.perf_counter()
-        files = dict(self.learners.call("state_files", where="a checkpoint"))
+        files = dict(self._state_files)
         state = {"iteration": it, "config": self.config.to_dict(),
                  "history": self.history, "elapsed_s": self.elapsed(),
                  "train_clock_s": self.training_elapsed(),

@@ -67,7 +67,7 @@ def run_faults(display: Display | None = None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
         try:
             def pair(name, callback, **overrides):
                 ref = train(_config(tmp / f"{name}-ref", **overrides), display=False)
