@@ -344,7 +344,9 @@ def cmd_bench_soak(args) -> int:
 
     result = run_soak(SoakSpec(workers=args.workers, nodes=args.nodes, minutes=args.minutes,
                                seed=args.seed, kills=args.kills, hangs=args.hangs,
-                               node_removals=args.node_removals, iterations=args.iterations))
+                               node_removals=args.node_removals, iterations=args.iterations,
+                               episode_steps=args.episode_steps, rollouts=args.rollouts,
+                               segment_timeout_s=args.segment_timeout))
     table = format_soak(result)
     print(table)
     if args.out:
@@ -588,6 +590,10 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--kills", type=int, default=3, help="MCTS workers killed")
     so.add_argument("--hangs", type=int, default=1, help="segments hung (worker SIGSTOPped)")
     so.add_argument("--node-removals", type=int, default=1, help="nodes removed")
+    so.add_argument("--episode-steps", type=int, default=200, help="T")
+    so.add_argument("--rollouts", type=int, default=4, help="trajectories per iteration")
+    so.add_argument("--segment-timeout", type=float, default=20.0,
+                    help="run.segment_timeout_s: how soon the hung segment is found")
     so.add_argument("--out", help="write the markdown table (and a .json) here")
     so.set_defaults(func=cmd_bench_soak)
     return parser

@@ -30,13 +30,15 @@ class SoakSpec:
     emulate_step_s: float = 0.002  # the emulated physics step
     segment_timeout_s: float = 20.0  # how soon a hung segment is found
     iterations: int | None = None  # default: enough for ``minutes``, from a timed iteration
+    episode_steps: int = 200  # T (episodes never terminate: every iteration has its segments)
+    rollouts: int = 4
 
 
 def soak_config(spec: SoakSpec, logdir: Path, iterations: int, address: str) -> Config:
     return from_dict({
-        "env": {"id": "Hopper-v5", "max_episode_steps": 200,
+        "env": {"id": "Hopper-v5", "max_episode_steps": spec.episode_steps,
                 "kwargs": {"terminate_when_unhealthy": False}},
-        "algo": {"iterations": iterations, "segment_length": 8, "rollouts": 4,
+        "algo": {"iterations": iterations, "segment_length": 8, "rollouts": spec.rollouts,
                  "validation_episodes": 4},
         "search": {"num_actions": 16, "simulations": 8},
         "train": {"epochs": 2, "batch_size": 256},
