@@ -104,20 +104,38 @@ class KillRolloutWorker(Callback):
 
 
 class KillLearner(Callback):
-    """SIGKILLs the learner as the iteration's training starts."""
+    """SIGKILLs the learner in iteration ``iteration``: as its training starts (``during =
+    "train"``), or while the search runs and the learner has nothing to do (``"search"``: Ray
+    restarts it before the training call arrives, which then meets a fresh incarnation)."""
 
-    def __init__(self, iteration: int = 2):
-        self.iteration, self.fired = iteration, False
+    def __init__(self, iteration: int = 2, during: str = "train"):
+        self.iteration, self.during, self.fired = iteration, during, False
 
     def on_start(self, driver):
         import ray
 
         self.pid = ray.get(driver.learner.pid.remote(), timeout=30)
 
-    def on_train_start(self, driver, iteration):
+    def _kill(self, iteration):
         if iteration == self.iteration and not self.fired:
             os.kill(self.pid, signal.SIGKILL)
             self.fired = True
+
+    def on_search_progress(self, driver, iteration, done, total):
+        if self.during == "search" and done >= 1 and not self.fired:
+            import ray
+
+            self._kill(iteration)
+            while self.fired:  # until Ray has it back, so the next call meets the new one
+                try:
+                    if ray.get(driver.learner.pid.remote(), timeout=30) != self.pid:
+                        return
+                except ray.exceptions.RayActorError:
+                    time.sleep(0.2)
+
+    def on_train_start(self, driver, iteration):
+        if self.during == "train":
+            self._kill(iteration)
 
 
 class RemoveBusyNode(_KnowsWorkers):

@@ -94,8 +94,12 @@ def test_rollout_worker_killed_during_the_rollout(ray_local, reference, tmp_path
 
 
 @pytest.mark.slow
-def test_learner_killed_is_restored_from_the_last_checkpoint(ray_local, reference, tmp_path):
-    killer = KillLearner(iteration=2)
+@pytest.mark.parametrize("during", ["train", "search"])
+def test_learner_killed_is_restored_from_the_last_checkpoint(ray_local, reference, tmp_path,
+                                                             during):
+    # "search": the learner is idle when it dies and Ray has it back before the training call;
+    # that call must not train the freshly constructed (initial) policy.
+    killer = KillLearner(iteration=2, during=during)
     run = train(tiny_config(tmp_path / "run", **{"algo.iterations": 3}), display=False,
                 callbacks=[killer])
     assert killer.fired and run.final["iteration"] == 3

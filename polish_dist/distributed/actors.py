@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import time
+import uuid
 
 import ray
 
@@ -28,7 +29,8 @@ from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.weights import PolicyWeights
 from polish_dist.config import Config
-from polish_dist.distributed.messages import RolloutSummary, SegmentSummary, StartReached
+from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentSummary,
+                                              StartReached)
 from polish_dist.runtime import one_torch_thread
 
 
@@ -116,15 +118,28 @@ class LearnerActor:
         if files is not None:
             self.learner.restore(files)
         self._prefetched: dict[str, object] = {}  # data ref id -> segment, until training
+        # A learner Ray restarted between two calls answers the next one from the state it
+        # was constructed with, not the run's: calls that depend on the state carry the
+        # incarnation the driver knows, and a stranger answers LearnerRestarted instead.
+        self._incarnation = uuid.uuid4().hex
 
     def pid(self) -> int:
         return os.getpid()
 
-    def restore(self, files: dict) -> int:
-        self.learner.restore(files)
-        return self.learner.version
+    def incarnation(self) -> str:
+        return self._incarnation
 
-    def get_weights(self) -> PolicyWeights:
+    def restore(self, files: dict) -> str:
+        """Put a checkpoint's state back; returns the incarnation that now holds it."""
+        self.learner.restore(files)
+        return self._incarnation
+
+    def _stranger(self, incarnation: str | None) -> bool:
+        return incarnation is not None and incarnation != self._incarnation
+
+    def get_weights(self, incarnation: str | None = None) -> PolicyWeights | LearnerRestarted:
+        if self._stranger(incarnation):
+            return LearnerRestarted()
         return self.learner.get_weights()
 
     def prefetch(self, data_refs: list) -> None:
@@ -142,7 +157,10 @@ class LearnerActor:
                 except ray.exceptions.RayError:
                     pass
 
-    def train(self, data_refs: list, iteration: int, trajectories=None) -> dict:
+    def train(self, data_refs: list, iteration: int, trajectories=None,
+              incarnation: str | None = None) -> dict | LearnerRestarted:
+        if self._stranger(incarnation):
+            return LearnerRestarted()
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
         try:
@@ -158,10 +176,15 @@ class LearnerActor:
         stats["compute_s"] = time.perf_counter() - began
         return stats
 
-    def revert(self) -> None:
+    def revert(self, incarnation: str | None = None) -> LearnerRestarted | None:
+        if self._stranger(incarnation):
+            return LearnerRestarted()
         self.learner.revert()
+        return None
 
-    def state_files(self) -> dict:
+    def state_files(self, incarnation: str | None = None) -> dict | LearnerRestarted:
+        if self._stranger(incarnation):
+            return LearnerRestarted()
         return self.learner.state_files()
 
 
@@ -188,10 +211,12 @@ def mcts_actors(config: Config, workers: int, cpus: float | None = None) -> list
 
 def _on_driver_node():
     """Place an actor beside the driver (the head node of a cluster, which holds the run's
-    state and is not preemptible), wherever the MCTS workers come and go."""
+    state and is not preemptible), wherever the MCTS workers come and go. Not a soft
+    preference: a head with no CPUs to spare spills soft-placed actors onto worker nodes,
+    which are the ones that go away."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    return NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
+    return NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
 
 
 def rollout_actors(config: Config, workers: int) -> list:

@@ -28,12 +28,17 @@ from polish_dist.config import Config, dump_config
 from polish_dist.errors import PolishError
 from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
+from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
 from polish_dist.metrics import Display, MetricsLog
 from polish_dist.run_dir import CHECKPOINTS, RUN_FILE, RunPlan, checkpoint_state, holds_run, plan_run
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
 log = logging.getLogger("polish_dist")
+
+
+class _LearnerLost(Exception):
+    """The learner answered as a restarted incarnation: its state is not the run's."""
 release_schedule = telemetry.release_schedule
 
 
@@ -156,6 +161,7 @@ class Driver:
         self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
         actors.wait_until_up(self.workers + self.rollout_workers + [self.learner],
                              c.call_timeout_s)
+        self.learner_incarnation = self.learners.get(self.learner.incarnation.remote())
         self._banner_cluster()
         self._warm_up()
 
@@ -264,7 +270,8 @@ class Driver:
     def _learn(self, it: int, collected, tm: dict):
         """The learner's part of an iteration: train on the segments, publish the candidate
         weights, keep them or undo them (validation), and hand over the state to checkpoint.
-        If the learner dies anywhere in it, it restarts, the last checkpoint (the state this
+        If the learner dies anywhere in it, or died since the last iteration (a restarted
+        learner answers LearnerRestarted), it restarts, the last checkpoint (the state this
         iteration started from) is put back, and the whole part runs again on the same data:
         every step is a pure function of that state and data, so the result is the same.
         Returns (stats, weights in use, validation return of a kept update or None, files)."""
@@ -278,36 +285,56 @@ class Driver:
         where = f"training in iteration {it}"
         for attempt in range(c.run.max_retries + 1):
             try:
-                stats = self.learners.get(self.learner.train.remote(data_refs, it, rollout_data),
-                                          where)
-                tm["train_done"] = time.perf_counter()
-                candidate = self.learner.get_weights.remote()
-                self.learners.get(candidate, where)
-                tm["broadcast_done"] = time.perf_counter()
-                weights, accepted = candidate, None
-                if c.algo.validation_episodes:
-                    self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
-                    score = self._episodes(candidate, c.algo.validation_episodes,
-                                           c.algo.validation_seed, True)[0]
-                    stats["validation_return"] = score
-                    stats["accepted"] = float(score >= self.accepted_validation)
-                    if score >= self.accepted_validation:
-                        accepted = score
-                    else:  # keep the weights in use; the learner goes back to them too
-                        weights = self.weights_ref
-                        self.learners.get(self.learner.revert.remote(), where)
-                files = self.learners.get(self.learner.state_files.remote(), where)
-                return stats, weights, accepted, files
-            except ray.exceptions.RayActorError:
+                if attempt:
+                    self._restore_learner()
+                return self._learn_once(it, data_refs, rollout_data, tm, where)
+            except (ray.exceptions.RayActorError, _LearnerLost):
                 if attempt == c.run.max_retries:
                     raise PolishError(f"{where}: the learner died {attempt + 1} times; giving "
                                       f"up (run.max_retries = {c.run.max_retries})") from None
                 log.warning("the learner died during iteration %d; restoring it from the last "
                             "checkpoint and training again", it)
-                self.learners.until_alive(0)
-                ckpt = latest_checkpoint(self.logdir / CHECKPOINTS)
-                if ckpt is not None:  # (without one, the restarted actor is the initial state)
-                    self.learners.get(self.learner.restore.remote(checkpoint_state(ckpt)[0]))
+
+    def _learn_once(self, it: int, data_refs, rollout_data, tm: dict, where: str):
+        c = self.config
+        token = self.learner_incarnation
+
+        def answer(ref):
+            value = self.learners.get(ref, where)
+            if isinstance(value, LearnerRestarted):  # restarted since the last call
+                raise _LearnerLost
+            return value
+
+        stats = answer(self.learner.train.remote(data_refs, it, rollout_data, token))
+        tm["train_done"] = time.perf_counter()
+        candidate = self.learner.get_weights.remote(token)
+        answer(candidate)
+        tm["broadcast_done"] = time.perf_counter()
+        weights, accepted = candidate, None
+        if c.algo.validation_episodes:
+            self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
+            score = self._episodes(candidate, c.algo.validation_episodes,
+                                   c.algo.validation_seed, True)[0]
+            stats["validation_return"] = score
+            stats["accepted"] = float(score >= self.accepted_validation)
+            if score >= self.accepted_validation:
+                accepted = score
+            else:  # keep the weights in use; the learner goes back to them too
+                weights = self.weights_ref
+                answer(self.learner.revert.remote(token))
+        files = answer(self.learner.state_files.remote(token))
+        return stats, weights, accepted, files
+
+    def _restore_learner(self) -> None:
+        """A restarted learner gets the last checkpoint's state (the state this iteration
+        started from); without a checkpoint, the state it was constructed with is that."""
+        self.learners.until_alive(0)
+        ckpt = latest_checkpoint(self.logdir / CHECKPOINTS)
+        if ckpt is not None:
+            self.learner_incarnation = self.learners.get(
+                self.learner.restore.remote(checkpoint_state(ckpt)[0]), "restoring the learner")
+        else:
+            self.learner_incarnation = self.learners.get(self.learner.incarnation.remote())
 
     def _checkpoint(self, it: int) -> object:
         began = time.perf_counter()

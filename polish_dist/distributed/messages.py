@@ -42,6 +42,12 @@ class RolloutSummary:
 
 
 @dataclass(frozen=True)
+class LearnerRestarted:
+    """The learner's answer to a call meant for an earlier incarnation of it: Ray restarted it
+    in between, and its state is the one it was constructed with, not the run's."""
+
+
+@dataclass(frozen=True)
 class SegmentSummary:
     """What the driver reads of a finished segment: its numbers and timing."""
 
