@@ -105,6 +105,9 @@ class RunConfig:
     address: str | None = None  # Ray cluster address; None starts a local instance
     num_cpus: int | None = None  # CPUs of the local instance (None: the machine's)
     max_in_flight: int | None = None  # segment calls in flight (None: 2 x workers)
+    # Segments per call: null sizes batches from the measured segment time so Ray's per-call
+    # cost stays a few percent of the search (short segments); 1: one call per segment.
+    segment_batch: int | None = None
     pipeline: bool = True  # start a segment's search as soon as the rollout reaches its start
     segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
     call_timeout_s: float = 900.0  # the longest any other remote call may take
@@ -123,6 +126,8 @@ class RunConfig:
              "must be >= 1 or null")
         need(self.max_in_flight is None or self.max_in_flight >= 1, "run.max_in_flight",
              self.max_in_flight, "must be >= 1 or null")
+        need(self.segment_batch is None or self.segment_batch >= 1, "run.segment_batch",
+             self.segment_batch, "must be >= 1 or null")
         need(self.segment_timeout_s > 0, "run.segment_timeout_s", self.segment_timeout_s,
              "must be > 0")
         need(self.call_timeout_s > 0, "run.call_timeout_s", self.call_timeout_s, "must be > 0")

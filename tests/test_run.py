@@ -109,6 +109,25 @@ def test_pipelining_does_not_change_the_result(ray_local, tiny):
 
 
 @pytest.mark.slow
+def test_segments_batched_into_calls_give_the_same_result(ray_local, tiny):
+    # t = 2: short segments, many per iteration; the pipeline is off so the queue is full
+    # when segments are dispatched and batches really form.
+    short = {"algo.segment_length": 2, "run.pipeline": False}
+    one = train(tiny("one", **short, **{"run.segment_batch": 1}), display=False)
+    four = train(tiny("four", **short, **{"run.segment_batch": 4}), display=False)
+    auto = train(tiny("auto", **short), display=False)
+    segments = one.final["search/segments"]
+    assert one.final["search/calls"] == segments
+    assert four.final["search/calls"] < segments and auto.final["search/calls"] <= segments
+    for run in (four, auto):
+        assert run.final["search/segments"] == segments
+        assert run.final["train/dataset_size"] == one.final["train/dataset_size"]
+        wa, wb = _weights(one.logdir), _weights(run.logdir)
+        for key in wa:
+            np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
+
+
+@pytest.mark.slow
 def test_resume_ends_with_the_weights_of_an_uninterrupted_run(ray_local, tiny):
     straight = train(tiny("straight", **{"algo.iterations": 3}), display=False)
     first = train(tiny("split", **{"algo.iterations": 2}), display=False)

@@ -73,6 +73,19 @@ class MCTSActor(_EnvActor):
         result.key = tuple(key)
         return SegmentSummary.of(result, key, received), result
 
+    def run_segments(self, starts: list, weights: PolicyWeights, t: int,
+                     settings: SearchConfig, seeds: list[int], keys: list[tuple]):
+        """Several segments in one call (short segments: one call each would cost Ray more
+        than the search). Called with ``num_returns = 1 + len(starts)``: the list of
+        summaries, then each segment's data as its own object, so the learner fetches each
+        one as it would an unbatched segment's. Same results as one call per segment."""
+        summaries, results = [], []
+        for start, seed, key in zip(starts, seeds, keys):
+            summary, result = self.run_segment(start, weights, t, settings, seed, key)
+            summaries.append(summary)
+            results.append(result)
+        return (summaries, *results)
+
 
 @ray.remote
 class RolloutActor(_EnvActor):

@@ -68,7 +68,8 @@ class SegmentPipeline:
         self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
                                           c.max_in_flight or 2 * len(self.mcts),
                                           c.segment_timeout_s, c.max_retries,
-                                          restart_worker=self.mcts.restart)
+                                          restart_worker=self.mcts.restart,
+                                          batch=c.segment_batch)
         return self.scheduler
 
     # ------------------------------------------------------------------ a training iteration

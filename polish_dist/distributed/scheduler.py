@@ -4,11 +4,18 @@ with ``ray.wait``, failed or hung calls re-run elsewhere.
 Calls are idempotent (a segment's result depends only on its inputs and seed), so re-running one
 is always safe; the first result for a key is kept and any later duplicate is dropped, which
 makes every segment's data land in the dataset exactly once.
+
+Short segments travel in batches: a call carries several queued segments when each is short
+enough that Ray's per-call cost (the driver's dispatch and collection, ~1.6 ms a call measured
+here, paid serially for every worker) would be a noticeable share of the search. A batch only
+takes segments already waiting (it never holds one back), and its deadline is the sum of its
+segments'. A failed batch's segments are re-run one by one, like any failed call's.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -33,12 +40,18 @@ class SegmentTask:
     not_before: float = 0.0  # retry backoff: don't dispatch before this time
 
 
+# Ray's cost per call, paid serially by the driver (docs/speedup.md), and the share of the
+# search time it may take across all workers when batches are sized automatically.
+CALL_COST_S = 0.0016
+CALL_SHARE = 0.02
+
+
 @dataclass
 class _Call:
-    task: SegmentTask
+    tasks: list[SegmentTask]
     worker: int
-    summary_ref: object
-    data_ref: object
+    summary_ref: object  # the list of the batch's summaries
+    data_refs: list  # each segment's data, its own object
     started: float | None  # when the worker began it: None while queued behind another call
 
 
@@ -55,11 +68,13 @@ class SchedulerStats:
     retries: int = 0
     timeouts: int = 0
     worker_failures: int = 0
+    calls: int = 0  # segment calls made (fewer than segments when they travel in batches)
 
 
 class SegmentScheduler:
     def __init__(self, workers: list, weights_ref, t: int, settings, max_in_flight: int,
-                 segment_timeout_s: float, max_retries: int, restart_worker=None):
+                 segment_timeout_s: float, max_retries: int, restart_worker=None,
+                 batch: int | None = None):
         self.workers = workers
         self.weights_ref = weights_ref
         self.t = t
@@ -77,6 +92,8 @@ class SegmentScheduler:
         self.stats = SchedulerStats()
         self.expected: set[tuple] = set()
         self._last_deadline_check = time.time()
+        self.batch = batch  # segments per call; None: sized from the measured segment time
+        self._segment_s: float | None = None  # running mean of a segment's time on a worker
 
     # ------------------------------------------------------------------ submitting
     def add(self, task: SegmentTask) -> None:
@@ -87,22 +104,40 @@ class SegmentScheduler:
         self.queue.append(task)
         self._dispatch()
 
+    def batch_size(self) -> int:
+        """Segments per call now: the fixed ``batch``, else as many as keep the driver's
+        per-call cost, over all workers, under CALL_SHARE of a segment's time (1 until a
+        segment time is known), and no more than spreads the queue over the free slots."""
+        if self.batch is not None:
+            wanted = self.batch
+        elif self._segment_s is None:
+            wanted = 1
+        else:
+            wanted = math.ceil(len(self.workers) * CALL_COST_S / (CALL_SHARE * self._segment_s))
+        free = max(1, self.max_in_flight - len(self.calls))
+        return max(1, min(wanted, math.ceil(len(self.queue) / free)))
+
     def _dispatch(self) -> None:
         while self.queue and len(self.calls) < self.max_in_flight:
             now = time.time()
             if self.queue[0].not_before > now:
                 break  # backing off (a worker is restarting); check_deadlines dispatches later
-            task = self.queue.popleft()
+            size = self.batch_size()
+            tasks = [self.queue.popleft()]
+            while self.queue and len(tasks) < size and self.queue[0].not_before <= now:
+                tasks.append(self.queue.popleft())
             worker = min(range(len(self.workers)),
                          key=lambda i: (self.suspect_until[i] > now, self.load[i], i))
             actor = self.workers[worker]
-            summary_ref, data_ref = actor.run_segment.options(num_returns=2).remote(
-                task.start, self.weights_ref, self.t, self.settings, task.seed, task.key)
+            refs = actor.run_segments.options(num_returns=1 + len(tasks)).remote(
+                [task.start for task in tasks], self.weights_ref, self.t, self.settings,
+                [task.seed for task in tasks], [task.key for task in tasks])
+            self.stats.calls += 1
             # An actor runs its calls one after another: a call's clock starts when it reaches
             # the head of its worker's queue.
             started = now if not self.queued[worker] else None
-            call = _Call(task, worker, summary_ref, data_ref, started)
-            self.calls[summary_ref] = call
+            call = _Call(tasks, worker, refs[0], list(refs[1:]), started)
+            self.calls[refs[0]] = call
             self.queued[worker].append(call)
             self.load[worker] += 1
 
@@ -125,15 +160,18 @@ class SegmentScheduler:
             now = time.time()
             self._dequeue(call, now)
             try:
-                summary = ray.get(ref, timeout=60)
+                summaries = ray.get(ref, timeout=60)
             except RayError as exc:  # a lost worker or node (retried), or the code raised
                 self._retry(call, exc)
                 continue
-            if call.task.key in self.done:
-                continue  # a re-run whose first result came back after all
-            outcome = SegmentOutcome(call.task.key, summary, call.data_ref, call.worker)
-            self.done[call.task.key] = outcome
-            out.append(outcome)
+            for task, summary, data_ref in zip(call.tasks, summaries, call.data_refs):
+                self._segment_s = summary.seconds if self._segment_s is None else (
+                    0.8 * self._segment_s + 0.2 * summary.seconds)
+                if task.key in self.done:
+                    continue  # a re-run whose first result came back after all
+                outcome = SegmentOutcome(task.key, summary, data_ref, call.worker)
+                self.done[task.key] = outcome
+                out.append(outcome)
         self._dispatch()
         return out
 
@@ -156,11 +194,11 @@ class SegmentScheduler:
         """A call running past ``segment_timeout_s`` gets its worker restarted and runs again."""
         now = time.time()
         for ref, call in list(self.calls.items()):
-            if call.started is not None and now - call.started > self.segment_timeout_s:
+            limit = self.segment_timeout_s * len(call.tasks)
+            if call.started is not None and now - call.started > limit:
                 self.stats.timeouts += 1
                 log.warning("segment %s exceeded %.0f s on worker %d: restarting the worker and "
-                            "running the segment again", call.task.key, self.segment_timeout_s,
-                            call.worker)
+                            "running the segment again", _keys(call), limit, call.worker)
                 if self.restart_worker is not None:
                     self.restart_worker(call.worker)
                 # Its result, if it ever comes, is dropped as a duplicate or ignored.
@@ -171,9 +209,21 @@ class SegmentScheduler:
         self._dispatch()
 
     def _retry(self, call: _Call, exc: BaseException) -> None:
-        task = call.task
-        raise_if_code_error(exc, f"segment {task.key}")
+        raise_if_code_error(exc, f"segment {_keys(call)}")
         now = time.time()
+        if isinstance(exc, (RayActorError, TimeoutError)) and not (
+                isinstance(exc, ActorUnavailableError) and self._restarting(call, now)):
+            self.stats.worker_failures += isinstance(exc, RayActorError)
+            self.suspect_until[call.worker] = now + 30.0
+        for task in reversed(call.tasks):  # back at the head of the queue, in their order
+            self._retry_task(task, call.worker, exc, now)
+
+    def _restarting(self, call: _Call, now: float) -> bool:
+        return all(t.attempts > 0 and now - t.submitted < self.segment_timeout_s *
+                   (self.max_retries + 1) for t in call.tasks)
+
+    def _retry_task(self, task: SegmentTask, worker: int, exc: BaseException,
+                    now: float) -> None:
         waited = now - task.submitted
         if (isinstance(exc, ActorUnavailableError) and task.attempts > 0
                 and waited < self.segment_timeout_s * (self.max_retries + 1)):
@@ -183,9 +233,6 @@ class SegmentScheduler:
             self.queue.appendleft(task)
             self.stats.retries += 1
             return
-        if isinstance(exc, (RayActorError, TimeoutError)):
-            self.stats.worker_failures += isinstance(exc, RayActorError)
-            self.suspect_until[call.worker] = now + 30.0
         task.attempts += 1
         if task.attempts > self.max_retries:
             raise PolishError(f"segment {task.key} failed {task.attempts} times "
@@ -193,5 +240,10 @@ class SegmentScheduler:
                               f"{self.max_retries})")
         self.stats.retries += 1
         log.warning("segment %s: %s on worker %d; running it again (attempt %d)", task.key,
-                    type(exc).__name__, call.worker, task.attempts + 1)
+                    type(exc).__name__, worker, task.attempts + 1)
         self.queue.appendleft(task)
+
+
+def _keys(call: _Call) -> str:
+    keys = [t.key for t in call.tasks]
+    return str(keys[0]) if len(keys) == 1 else f"{keys[0]} (and {len(keys) - 1} more in its batch)"

@@ -93,6 +93,7 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
                                                          for s in summaries])),
         "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in summaries])),
         "search/segments": len(summaries),
+        "search/calls": sched.calls,
         "search/retries": sched.retries,
         "search/timeouts": sched.timeouts,
         "search/worker_failures": sched.worker_failures,
