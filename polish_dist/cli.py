@@ -300,7 +300,8 @@ def cmd_bench_speedup(args) -> int:
                        else [args.pipeline == "on"], modes=args.mode,
                        emulated_workers=args.emulated_workers, emulated_nodes=args.emulated_nodes,
                        emulate_scale=args.emulate_scale, model_workers=args.model_workers,
-                       out=Path(args.out), address=args.address)
+                       out=Path(args.out), address=args.address,
+                       segment_batch=args.segment_batch)
     result = run_speedup(spec)
     print(result["table"])
     if args.json:
@@ -313,6 +314,15 @@ def cmd_bench_speedup(args) -> int:
         print(f"wrote {args.json}")
     print(f"wrote {result['png']} and {Path(args.out) / 'speedup.md'}")
     return 0
+
+
+def _segment_batch(text: str) -> int | None:
+    if text == "auto":
+        return None
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"--segment-batch {text!r}: expected auto or an "
+                                         "integer >= 1")
+    return int(text)
 
 
 def _full_length_kwargs(env_id: str) -> dict:
@@ -558,6 +568,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ray.cluster_utils.Cluster nodes the emulated workers spread over")
     sp.add_argument("--emulate-scale", type=float, default=10.0,
                     help="emulated physics sleeps this many times the measured step time")
+    sp.add_argument("--segment-batch", nargs="+", default=["auto"], type=_segment_batch,
+                    help="run.segment_batch values measured side by side for each t and W in "
+                         "real and emulated mode (auto: sized from the segment time; 1: one "
+                         "call per segment)")
     sp.add_argument("--model-workers", type=int, nargs="+", default=[8, 32, 128],
                     help="worker counts the model predicts")
     sp.add_argument("--address", help="real mode on a running Ray cluster ('auto' on a ray up "

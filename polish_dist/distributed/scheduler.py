@@ -5,11 +5,13 @@ Calls are idempotent (a segment's result depends only on its inputs and seed), s
 is always safe; the first result for a key is kept and any later duplicate is dropped, which
 makes every segment's data land in the dataset exactly once.
 
-Short segments travel in batches: a call carries several queued segments when each is short
-enough that Ray's per-call cost (the driver's dispatch and collection, ~1.6 ms a call measured
-here, paid serially for every worker) would be a noticeable share of the search. A batch only
-takes segments already waiting (it never holds one back), and its deadline is the sum of its
-segments'. A failed batch's segments are re-run one by one, like any failed call's.
+Short segments travel in batches. Each call costs the driver ~1.6 ms (dispatch and collection,
+measured here), paid serially: with W workers and segments of s seconds the driver is busy
+W x 1.6 ms / s of the time, and once that nears 1 the workers wait on it. A call then carries
+several queued segments, as many as keep the driver at most half busy. A batch only takes
+segments already waiting (it never holds one back), and no more than an even share of the
+queue over the workers (a big batch at the end would leave the others idle); its deadline is
+the sum of its segments'. A failed batch's segments are re-run one by one, like any call's.
 """
 
 from __future__ import annotations
@@ -40,10 +42,10 @@ class SegmentTask:
     not_before: float = 0.0  # retry backoff: don't dispatch before this time
 
 
-# Ray's cost per call, paid serially by the driver (docs/speedup.md), and the share of the
-# search time it may take across all workers when batches are sized automatically.
+# Ray's cost per call, paid serially by the driver (docs/speedup.md), and how busy automatic
+# batch sizes let that make the driver.
 CALL_COST_S = 0.0016
-CALL_SHARE = 0.02
+DRIVER_BUSY = 0.5
 
 
 @dataclass
@@ -106,28 +108,30 @@ class SegmentScheduler:
 
     def batch_size(self) -> int:
         """Segments per call now: the fixed ``batch``, else as many as keep the driver's
-        per-call cost, over all workers, under CALL_SHARE of a segment's time (1 until a
-        segment time is known), and no more than spreads the queue over the free slots."""
+        per-call work for all workers under DRIVER_BUSY of a segment's time (1 until a segment
+        time is known); never more than an even share of the queue over the workers."""
         if self.batch is not None:
             wanted = self.batch
         elif self._segment_s is None:
             wanted = 1
         else:
-            wanted = math.ceil(len(self.workers) * CALL_COST_S / (CALL_SHARE * self._segment_s))
-        free = max(1, self.max_in_flight - len(self.calls))
-        return max(1, min(wanted, math.ceil(len(self.queue) / free)))
+            wanted = math.ceil(len(self.workers) * CALL_COST_S /
+                               (DRIVER_BUSY * self._segment_s))
+        return max(1, min(wanted, math.ceil(len(self.queue) / len(self.workers))))
 
     def _dispatch(self) -> None:
         while self.queue and len(self.calls) < self.max_in_flight:
             now = time.time()
             if self.queue[0].not_before > now:
                 break  # backing off (a worker is restarting); check_deadlines dispatches later
-            size = self.batch_size()
+            worker = min(range(len(self.workers)),
+                         key=lambda i: (self.suspect_until[i] > now, self.load[i], i))
+            # a batch only to an idle worker: queued behind another call on a busy one, its
+            # segments would wait while other workers free up
+            size = self.batch_size() if self.load[worker] == 0 else 1
             tasks = [self.queue.popleft()]
             while self.queue and len(tasks) < size and self.queue[0].not_before <= now:
                 tasks.append(self.queue.popleft())
-            worker = min(range(len(self.workers)),
-                         key=lambda i: (self.suspect_until[i] > now, self.load[i], i))
             actor = self.workers[worker]
             refs = actor.run_segments.options(num_returns=1 + len(tasks)).remote(
                 [task.start for task in tasks], self.weights_ref, self.t, self.settings,

@@ -19,6 +19,7 @@ broadcast; evaluation off), with the same seed, so the trajectory and start stat
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import tempfile
@@ -35,7 +36,7 @@ from polish_dist.metrics import Display, read_metrics
 FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "iteration_s",
           "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "segment_slowdown",
           "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores",
-          "machine_cpu_cores"]
+          "machine_cpu_cores", "segment_batch", "calls"]
 
 
 @dataclass
@@ -58,9 +59,12 @@ class SpeedupSpec:
     out: Path = Path("runs/bench_speedup")
     env_kwargs: dict = field(default_factory=dict)
     address: str | None = None  # real mode: a running Ray cluster ("auto" on a ray up cluster)
+    # run.segment_batch values measured side by side for every (t, W) (None: sized
+    # automatically; 1: one call per segment)
+    segment_batch: list = field(default_factory=lambda: [None])
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
-               emulate_step_s: float | None = None) -> Config:
+               emulate_step_s: float | None = None, batch: int | None = None) -> Config:
         return from_dict({
             "env": {"id": self.env, "max_episode_steps": self.episode_steps,
                     "kwargs": self.env_kwargs},
@@ -69,7 +73,8 @@ class SpeedupSpec:
             "search": {"num_actions": self.num_actions, "simulations": self.simulations},
             "eval": {"episodes": 0},
             "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
-                    "pipeline": pipeline, "emulate_step_s": emulate_step_s},
+                    "pipeline": pipeline, "emulate_step_s": emulate_step_s,
+                    "segment_batch": batch},
         })
 
 
@@ -93,14 +98,14 @@ def _machine_busy_seconds() -> float:
 
 
 def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pipeline: bool,
-            emulate_step_s: float | None = None) -> dict:
+            emulate_step_s: float | None = None, batch: int | None = None) -> dict:
     """One POLISH iteration with ``len(workers)`` MCTS workers; its timings."""
     import ray
 
     from polish_dist.distributed.driver import Driver
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = spec.config(t, len(workers), pipeline, tmp, emulate_step_s)
+        cfg = spec.config(t, len(workers), pipeline, tmp, emulate_step_s, batch)
         driver = Driver(cfg, overwrite=True, display=Display(enabled=False), workers=workers,
                         rollout_workers=rollout_workers)
         pids = ray.get([w.pid.remote() for w in workers])
@@ -122,6 +127,7 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         "broadcast_s": row["time/broadcast_s"], "ray_overhead_s": row["time/ray_overhead_s"],
         "search_env_steps": row["env_steps/search"],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
+        "segment_batch": "auto" if batch is None else batch, "calls": row.get("search/calls"),
     }
 
 
@@ -133,7 +139,8 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
         base = next((g for g in runs if g["t"] == T and g["workers"] == 1
                      and g["pipeline"] == r["pipeline"]), None)
         one = next((g for g in runs if g["t"] == r["t"] and g["workers"] == 1
-                    and g["pipeline"] == r["pipeline"]), None)
+                    and g["pipeline"] == r["pipeline"]
+                    and g.get("segment_batch") == r.get("segment_batch")), None)
         # T1: the same segments on one worker, measured where that run exists, else their
         # total compute time
         sequential = one["datagen_s"] if one else sum(r["segment_seconds"])
@@ -157,6 +164,7 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
             "search_env_steps": r["search_env_steps"],
             "cpu_cores": r.get("worker_cpu_cores"),
             "machine_cpu_cores": r.get("machine_cpu_cores"),
+            "segment_batch": r.get("segment_batch", "auto"), "calls": r.get("calls"),
         })
     return rows
 
@@ -256,12 +264,13 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
         # minutes of a shared machine's drift
         for t in spec.t_values:
             for W in sorted(set(spec.workers) | {1}):
-                for pipeline in spec.pipeline:
-                    r = measure(spec, t, pool[:W], rollout, pipeline)
+                for pipeline, batch in itertools.product(spec.pipeline, spec.segment_batch):
+                    r = measure(spec, t, pool[:W], rollout, pipeline, batch=batch)
                     runs.append(r)
-                    display.line(f"[real] t={t} W={W} pipeline={pipeline}: datagen "
-                                 f"{r['datagen_s']:.2f}s (ideal {r['ideal_s']:.2f}s), iteration "
-                                 f"{r['iteration_s']:.2f}s, {r['segments']} segments")
+                    display.line(f"[real] t={t} W={W} pipeline={pipeline} batch="
+                                 f"{r['segment_batch']}: datagen {r['datagen_s']:.2f}s (ideal "
+                                 f"{r['ideal_s']:.2f}s), iteration {r['iteration_s']:.2f}s, "
+                                 f"{r['segments']} segments in {r['calls']} calls")
         after = machine("after the runs")
     finally:
         if started:
@@ -302,11 +311,15 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
                     # W = 1 only for the global sequential search (t = T; slow when emulated),
                     # and t = T only there (one segment can't use a second worker)
                     continue
-                r = measure(spec, t, pool[:W], rollout, True, emulate)
-                runs.append(r)
-                display.line(f"[emulated] t={t} W={W}: datagen {r['datagen_s']:.2f}s (ideal "
-                             f"{r['ideal_s']:.2f}s), workers used {r['worker_cpu_cores']:.2f} "
-                             f"cores, machine {r['machine_cpu_cores']:.2f} cores")
+                for batch in spec.segment_batch:
+                    r = measure(spec, t, pool[:W], rollout, True, emulate, batch)
+                    runs.append(r)
+                    display.line(f"[emulated] t={t} W={W} batch={r['segment_batch']}: datagen "
+                                 f"{r['datagen_s']:.2f}s (ideal {r['ideal_s']:.2f}s), "
+                                 f"{r['segments']} segments in {r['calls']} calls, Ray "
+                                 f"{r['ray_overhead_s']:.2f}s, workers used "
+                                 f"{r['worker_cpu_cores']:.2f} cores, machine "
+                                 f"{r['machine_cpu_cores']:.2f} cores")
     finally:
         ray.shutdown()
         cluster.shutdown()
@@ -456,6 +469,13 @@ def run_speedup(spec: SpeedupSpec, display: Display | None = None) -> dict:
     return write_report(spec, rows, check, notes)
 
 
+def _per_call(r: dict) -> str:
+    calls = r.get("calls")
+    if not calls:
+        return "-"
+    return f"{r['segments'] / calls:.1f} ({r.get('segment_batch', 'auto')})"
+
+
 def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: dict) -> dict:
     import matplotlib
 
@@ -471,9 +491,9 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                                                        indent=1))
     lines = ["| mode | t | W | pipelined | segments | data-gen (s) | ideal (s) | "
              "iteration (s) | speedup data-gen | speedup iteration | efficiency | "
-             "segment time vs W=1 | Ray overhead share |",
+             "segment time vs W=1 | Ray overhead share | segments per call |",
              "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-             "| ---: |"]
+             "| ---: | ---: |"]
 
     def fmt(v, spec_=".2f"):
         return "-" if v is None else format(v, spec_)
@@ -483,7 +503,8 @@ def write_report(spec: SpeedupSpec, rows: list[dict], check: list[dict], notes: 
                      f" | {r['segments']} | {fmt(r['datagen_s'])} | {fmt(r['ideal_s'])} | "
                      f"{fmt(r['iteration_s'])} | {fmt(r['speedup_datagen'], '.1f')} | "
                      f"{fmt(r['speedup_iteration'], '.1f')} | {fmt(r['efficiency'])} | "
-                     f"{fmt(r['segment_slowdown'])} | {fmt(r['ray_overhead_share'], '.1%')} |")
+                     f"{fmt(r['segment_slowdown'])} | {fmt(r['ray_overhead_share'], '.1%')} | "
+                     f"{_per_call(r)} |")
     if check:
         lines += ["", "Model against the emulated cluster (its segment times, real overheads; "
                   "emulated seconds):", "",
