@@ -568,7 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ray.cluster_utils.Cluster nodes the emulated workers spread over")
     sp.add_argument("--emulate-scale", type=float, default=10.0,
                     help="emulated physics sleeps this many times the measured step time")
-    sp.add_argument("--segment-batch", nargs="+", default=["auto"], type=_segment_batch,
+    sp.add_argument("--segment-batch", nargs="+", default=[None], type=_segment_batch,
                     help="run.segment_batch values measured side by side for each t and W in "
                          "real and emulated mode (auto: sized from the segment time; 1: one "
                          "call per segment)")

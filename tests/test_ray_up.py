@@ -169,6 +169,7 @@ def loopback_config(ssh: dict, workers: list[str], ports: dict, head_cpus: int =
         f"ray start --head --port={ports['gcs']} --num-cpus={head_cpus} --node-ip-address=127.0.0.1 "
         f"--autoscaling-config=~/ray_bootstrap_config.yaml --dashboard-host=127.0.0.1 "
         f"--dashboard-port={ports['dashboard']} --ray-client-server-port={ports['client']} "
+        f"--dashboard-agent-listen-port={ports['agent']} "
         f"--temp-dir={temp}"]
     # the shipped worker command, less `ray stop`, on the worker's loopback address
     shipped = cfg["worker_start_ray_commands"][-1]
@@ -183,7 +184,9 @@ def loopback_config(ssh: dict, workers: list[str], ports: dict, head_cpus: int =
 def test_ray_up_of_the_shipped_local_config_runs_polish_dist(loopback_sshd, tmp_path):
     ssh = loopback_sshd
     bindir = Path(sys.executable).parent
-    ports = {"gcs": _free_port(), "dashboard": _free_port(), "client": _free_port()}
+    # ports of its own: the session's Ray instance holds Ray's defaults (the dashboard
+    # agent's 52365 among them, without which a head takes no jobs)
+    ports = {k: _free_port() for k in ("gcs", "dashboard", "client", "agent")}
     cfg = loopback_config(ssh, [], ports, head_cpus=2)
     path = tmp_path / "loopback.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -194,6 +197,10 @@ def test_ray_up_of_the_shipped_local_config_runs_polish_dist(loopback_sshd, tmp_
     try:
         assert up.returncode == 0, (up.stdout + up.stderr)[-3000:]
         address = f"http://127.0.0.1:{ports['dashboard']}"
+        deadline = time.time() + 90  # `ray up` returns before the head's job agent is up
+        while _sh([ray, "job", "list", "--address", address], env=env, cwd=ROOT).returncode:
+            assert time.time() < deadline, "the head's job server did not come up"
+            time.sleep(2)
         logdir = f"/home/{USER}/runs/smoke-{os.getpid()}"
         # the job's working directory: what the repository ships, in a copy nothing writes to
         # while it is packaged (the package's hash is taken twice)

@@ -126,9 +126,12 @@ class SegmentScheduler:
                 break  # backing off (a worker is restarting); check_deadlines dispatches later
             worker = min(range(len(self.workers)),
                          key=lambda i: (self.suspect_until[i] > now, self.load[i], i))
-            # a batch only to an idle worker: queued behind another call on a busy one, its
-            # segments would wait while other workers free up
-            size = self.batch_size() if self.load[worker] == 0 else 1
+            size = self.batch_size()
+            if size > 1 and self.load[worker] > 0:
+                # While the queue is long enough to batch, calls go only to idle workers: a
+                # batch queued behind a busy worker's call would hold its segments back while
+                # other workers free up. (A short queue keeps one call ahead on each worker.)
+                break
             tasks = [self.queue.popleft()]
             while self.queue and len(tasks) < size and self.queue[0].not_before <= now:
                 tasks.append(self.queue.popleft())
