@@ -271,6 +271,7 @@ def test_wrong_type(existing_run, capsys):
     ("algo.segment_length=5000", "algo.segment_length = 5000"),
     ("run.workers=0", "run.workers = 0"),
     ("search.simulations=-1", "search.simulations = -1"),
+    ("run.segment_batch=0", "run.segment_batch = 0"),
 ])
 def test_impossible_values(existing_run, capsys, override, needle):
     _fails(capsys, ["run", "--set", override, "--logdir", str(existing_run)], needle)
