@@ -87,7 +87,6 @@ class SegmentScheduler:
         self.restart_worker = restart_worker  # callable(index) -> None, kills a hung actor
         self.queue: deque[SegmentTask] = deque()
         self.calls: dict = {}  # summary_ref -> _Call
-        self.load = [0] * len(workers)
         self.queued: list[list] = [[] for _ in workers]  # each worker's calls, in its order
         self.suspect_until = [0.0] * len(workers)  # prefer other workers while one restarts
         self.done: dict[tuple, SegmentOutcome] = {}
@@ -95,7 +94,7 @@ class SegmentScheduler:
         self.expected: set[tuple] = set()
         self._last_deadline_check = time.time()
         self.batch = batch  # segments per call; None: sized from the measured segment time
-        self._segment_s: float | None = None  # running mean of a segment's time on a worker
+        self._segment_s: float | None = None  # moving average of a segment's time on a worker
 
     # ------------------------------------------------------------------ submitting
     def add(self, task: SegmentTask) -> None:
@@ -125,9 +124,9 @@ class SegmentScheduler:
             if self.queue[0].not_before > now:
                 break  # backing off (a worker is restarting); check_deadlines dispatches later
             worker = min(range(len(self.workers)),
-                         key=lambda i: (self.suspect_until[i] > now, self.load[i], i))
+                         key=lambda i: (self.suspect_until[i] > now, len(self.queued[i]), i))
             size = self.batch_size()
-            if size > 1 and self.load[worker] > 0:
+            if size > 1 and self.queued[worker]:
                 # While the queue is long enough to batch, calls go only to idle workers: a
                 # batch queued behind a busy worker's call would hold its segments back while
                 # other workers free up. (A short queue keeps one call ahead on each worker.)
@@ -146,7 +145,6 @@ class SegmentScheduler:
             call = _Call(tasks, worker, refs[0], list(refs[1:]), started)
             self.calls[refs[0]] = call
             self.queued[worker].append(call)
-            self.load[worker] += 1
 
     # ------------------------------------------------------------------ collecting
     @property
@@ -163,7 +161,6 @@ class SegmentScheduler:
             call = self.calls.pop(ref, None)
             if call is None:
                 continue
-            self.load[call.worker] -= 1
             now = time.time()
             self._dequeue(call, now)
             try:
@@ -210,7 +207,6 @@ class SegmentScheduler:
                     self.restart_worker(call.worker)
                 # Its result, if it ever comes, is dropped as a duplicate or ignored.
                 self.calls.pop(ref)
-                self.load[call.worker] -= 1
                 self._dequeue(call, now)
                 self._retry(call, TimeoutError("segment timeout"))
         self._dispatch()
@@ -218,24 +214,23 @@ class SegmentScheduler:
     def _retry(self, call: _Call, exc: BaseException) -> None:
         raise_if_code_error(exc, f"segment {_keys(call)}")
         now = time.time()
-        if isinstance(exc, (RayActorError, TimeoutError)) and not (
-                isinstance(exc, ActorUnavailableError) and self._restarting(call, now)):
+        restarting = all(self._waits_on_restart(t, exc, now) for t in call.tasks)
+        if isinstance(exc, (RayActorError, TimeoutError)) and not restarting:
             self.stats.worker_failures += isinstance(exc, RayActorError)
             self.suspect_until[call.worker] = now + 30.0
         for task in reversed(call.tasks):  # back at the head of the queue, in their order
             self._retry_task(task, call.worker, exc, now)
 
-    def _restarting(self, call: _Call, now: float) -> bool:
-        return all(t.attempts > 0 and now - t.submitted < self.segment_timeout_s *
-                   (self.max_retries + 1) for t in call.tasks)
+    def _waits_on_restart(self, task: SegmentTask, exc: BaseException, now: float) -> bool:
+        """The worker it went to is still restarting after an earlier failure: not a new
+        failure."""
+        return (isinstance(exc, ActorUnavailableError) and task.attempts > 0
+                and now - task.submitted < self.segment_timeout_s * (self.max_retries + 1))
 
     def _retry_task(self, task: SegmentTask, worker: int, exc: BaseException,
                     now: float) -> None:
-        waited = now - task.submitted
-        if (isinstance(exc, ActorUnavailableError) and task.attempts > 0
-                and waited < self.segment_timeout_s * (self.max_retries + 1)):
-            # The worker it went to is still restarting after an earlier failure: not a new
-            # failure. Wait a little and send it again (to whichever worker is free then).
+        if self._waits_on_restart(task, exc, now):
+            # Wait a little and send it again (to whichever worker is free then).
             task.not_before = now + 0.5
             self.queue.appendleft(task)
             self.stats.retries += 1
