@@ -264,7 +264,7 @@ def cmd_bench_search(args) -> int:
     for env_id in args.env:
         r = bench_search(env_id, policy, settings, segment_length=args.segment_length,
                          segments=args.segments, rounds=args.rounds, seed=args.seed,
-                         fast_path=not args.generic)
+                         fast_path=not args.generic, use_native=not args.python)
         print(format_result(r), flush=True)
         results.append(r)
     if args.json:
@@ -536,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--seed", type=int, default=0, help="seed of the start states and search")
     bs.add_argument("--generic", action="store_true",
                     help="use gymnasium's step per child instead of the batched fast path")
+    bs.add_argument("--python", action="store_true",
+                    help="run the search's Python loops even where its C kernel is built "
+                         "(the same results, slower)")
     bs.add_argument("--json", help="write the figures as JSON here")
     bs.set_defaults(func=cmd_bench_search)
 

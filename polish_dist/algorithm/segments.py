@@ -21,7 +21,7 @@ from polish_dist.algorithm.envs.snapshot_env import Snapshot, SnapshotEnv
 from polish_dist.errors import ConfigError
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.rollout import policy_steps
-from polish_dist.algorithm.search.mcts import MCTS
+from polish_dist.algorithm.search.mcts import search_tree
 from polish_dist.algorithm.search.settings import SearchConfig
 
 
@@ -154,7 +154,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
         raise ConfigError(f"start state is from {start.env_id!r} but the env is {env.env_id!r}")
     began, began_cpu = time.perf_counter(), time.process_time()
     rng = np.random.default_rng(seed)
-    tree = MCTS(env, policy, settings, rng)
+    tree = search_tree(env, policy, settings, rng)
     tree.set_root(start)
     rows = {k: [] for k in ("obs", "actions", "visits", "q", "policy_mean", "mean", "std",
                             "root_value", "value", "taken", "taken_index", "rewards")}

@@ -1,10 +1,10 @@
 """Search throughput against the physics-only ceiling, measured side by side in one run.
 
 The search's rate counts every env step it takes (all K children of every expansion). The
-ceiling replays exactly the same (parent state, action) pairs the search stepped, as raw
-``mj_setState`` + ``mj_step(nstep=frame_skip)`` calls and nothing else, so the ratio is the share
-of the search's time that is physics: 1.0 would mean the tree, sampling, networks, observations
-and rewards cost nothing. Both are timed in this process's CPU time (per core), and each
+ceiling replays exactly the same (parent state, action) pairs the search stepped, as
+``mj_setState`` + ``frame_skip`` x ``mj_step`` and nothing else (in C when the search's kernel
+is built, from Python when it isn't), so the ratio is the share of the search's time that is
+physics: 1.0 would mean the tree, sampling, networks, observations and rewards cost nothing. Both are timed in this process's CPU time (per core), and each
 expansion's replay runs right after the expansion itself, so the two see the same machine: on a
 shared VM, timing them seconds apart gave ratios from 0.7 to 1.1 for the same code.
 """
@@ -12,14 +12,15 @@ shared VM, timing them seconds apart gave ratios from 0.7 to 1.1 for the same co
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
-from polish_dist.algorithm.envs.snapshot_env import STATE_SPEC, SnapshotEnv
+from polish_dist.algorithm import native
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
@@ -34,10 +35,12 @@ class SearchBenchResult:
     rounds: int
     env_steps: int
     fast_path: bool
+    native: bool  # the search's C kernel (else its Python loops)
 
     def to_json(self) -> dict:
         return {"env": self.env, "search_env_steps_per_s": self.search_env_steps_per_s,
-                "physics_env_steps_per_s": self.physics_env_steps_per_s, "ratio": self.ratio}
+                "physics_env_steps_per_s": self.physics_env_steps_per_s, "ratio": self.ratio,
+                "fast_path": self.fast_path, "native": self.native}
 
 
 class _InterleavedReplay:
@@ -66,13 +69,9 @@ class _InterleavedReplay:
 
 
 def replay_physics(env: SnapshotEnv, physics: np.ndarray, actions: np.ndarray) -> int:
-    """Raw ``mj_setState`` + ``mj_step(nstep=frame_skip)`` for each action; returns env steps."""
-    m, d, fs = env.model, env.data, env.frame_skip
-    ctrl = d.ctrl
-    for a in actions:
-        mujoco.mj_setState(m, d, physics, STATE_SPEC)
-        ctrl[:] = a
-        mujoco.mj_step(m, d, nstep=fs)
+    """The expansion's physics alone (``mj_setState`` + ``frame_skip`` x ``mj_step`` per action,
+    in C when the search's kernel is built); returns env steps."""
+    env.step_physics_only(physics, actions)
     return len(actions)
 
 
@@ -98,7 +97,21 @@ def start_states(env: SnapshotEnv, policy, n: int, spacing: int, seed: int):
 
 def bench_search(env_id: str, policy: Policy | None = None, settings: SearchConfig | None = None,
                  segment_length: int = 32, segments: int = 2, rounds: int = 3, seed: int = 0,
-                 fast_path: bool = True) -> SearchBenchResult:
+                 fast_path: bool = True, use_native: bool = True) -> SearchBenchResult:
+    """``use_native=False`` measures the search's Python loops even where the kernel is built."""
+    saved = os.environ.get("POLISH_DIST_NATIVE")
+    os.environ["POLISH_DIST_NATIVE"] = "1" if use_native else "0"
+    try:
+        return _bench_search(env_id, policy, settings, segment_length, segments, rounds, seed,
+                             fast_path)
+    finally:
+        if saved is None:
+            del os.environ["POLISH_DIST_NATIVE"]
+        else:
+            os.environ["POLISH_DIST_NATIVE"] = saved
+
+
+def _bench_search(env_id, policy, settings, segment_length, segments, rounds, seed, fast_path):
     settings = settings or SearchConfig()
     env = SnapshotEnv(env_id, fast_path=fast_path)
     if policy is None:
@@ -129,11 +142,13 @@ def bench_search(env_id: str, policy: Policy | None = None, settings: SearchConf
         total += steps
     return SearchBenchResult(env_id, statistics.median(search_rates),
                              statistics.median(physics_rates), statistics.median(ratios),
-                             rounds, total, env.fast_model is not None)
+                             rounds, total, env.fast_model is not None,
+                             env.native and native.enabled())
 
 
 def format_result(r: SearchBenchResult) -> str:
     path = "batched fast path" if r.fast_path else "generic gymnasium step"
+    path += ", C kernel" if r.native else ", Python loops"
     return (f"{r.env}: search {r.search_env_steps_per_s:,.0f} env steps/s, physics-only ceiling "
             f"{r.physics_env_steps_per_s:,.0f} env steps/s, ratio {r.ratio:.2f} "
             f"({path}, median of {r.rounds} rounds, {r.env_steps:,} env steps)")

@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
+from polish_dist.algorithm import native
 from polish_dist.algorithm.envs.fast_step import fast_model_for
 from polish_dist.errors import EnvError, NumericalError
 
@@ -106,6 +107,12 @@ class SnapshotEnv:
         self.n_physics = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self.n_derived = 6 * self.model.nbody
         self.fast_model = fast_model_for(env_id, self.unwrapped) if fast_path else None
+        # The fast path's loop over the K children runs in C when the kernel is built.
+        self._stepper = None
+        if self.fast_model is not None and native.enabled():
+            self._stepper = native.make_stepper(self.model, self.data, self.frame_skip,
+                                                STATE_SPEC,
+                                                self.fast_model.needs_contact_forces)
         self.steps = 0
         self._obs: np.ndarray | None = None
         self._check_round_trip()
@@ -208,7 +215,7 @@ class SnapshotEnv:
         return out
 
     def _expand_fast(self, parent: Snapshot, actions: np.ndarray) -> Children:
-        # One lean loop of C calls per child (no gymnasium Python per step), then observations,
+        # One lean loop of MuJoCo calls per child (no gymnasium Python per step), then observations,
         # rewards and terminations for the whole batch in numpy; tests prove it equal to env.step.
         m, d, fm = self.model, self.data, self.fast_model
         k = len(actions)
@@ -217,19 +224,12 @@ class SnapshotEnv:
         physics = np.empty((k, self.n_physics))
         derived = np.empty((k, self.n_derived))
         cfrc = np.empty((k, m.nbody, 6)) if fm.needs_contact_forces else None
-        xpos, xipos, ctrl = d.xpos, d.xipos, d.ctrl  # views into mjData, fetched once
         nb3 = 3 * m.nbody
-        fs = self.frame_skip
-        for i in range(k):
-            mujoco.mj_setState(m, d, parent.physics, STATE_SPEC)
-            ctrl[:] = actions[i]
-            mujoco.mj_step(m, d, nstep=fs)
-            if cfrc is not None:
-                mujoco.mj_rnePostConstraint(m, d)
-                cfrc[i] = d.cfrc_ext
-            mujoco.mj_getState(m, d, physics[i], STATE_SPEC)
-            derived[i, :nb3] = xpos.ravel()
-            derived[i, nb3:] = xipos.ravel()
+        if self._stepper is not None:
+            native.kernel().step_children(self._stepper, parent.physics, actions, physics,
+                                          derived, cfrc, False)
+        else:
+            self._step_children(parent.physics, actions, physics, derived, cfrc)
         # The state vector starts with time, qpos, qvel (mjtState bit order).
         qpos = physics[:, 1 : 1 + m.nq]
         qvel = physics[:, 1 + m.nq : 1 + m.nq + m.nv]
@@ -238,6 +238,43 @@ class SnapshotEnv:
         self._check_finite(obs, rewards, terminated, steps)
         truncated = (~terminated) & (steps >= self.max_episode_steps)
         return Children(self.env_id, obs, rewards, terminated, truncated, physics, derived, steps)
+
+    def _step_children(self, parent_physics, actions, physics, derived, cfrc) -> None:
+        """The K children's physics, one lean loop of MuJoCo calls (``_native.c`` does the same
+        loop in C)."""
+        m, d = self.model, self.data
+        xpos, xipos, ctrl = d.xpos, d.xipos, d.ctrl  # views into mjData, fetched once
+        nb3 = 3 * m.nbody
+        fs = self.frame_skip
+        for i in range(len(actions)):
+            mujoco.mj_setState(m, d, parent_physics, STATE_SPEC)
+            ctrl[:] = actions[i]
+            mujoco.mj_step(m, d, nstep=fs)
+            if cfrc is not None:
+                mujoco.mj_rnePostConstraint(m, d)
+                cfrc[i] = d.cfrc_ext
+            mujoco.mj_getState(m, d, physics[i], STATE_SPEC)
+            derived[i, :nb3] = xpos.ravel()
+            derived[i, nb3:] = xipos.ravel()
+
+    @property
+    def native(self) -> bool:
+        """Whether expansions step their children in the C kernel."""
+        return self._stepper is not None
+
+    def step_physics_only(self, parent_physics: np.ndarray, actions: np.ndarray) -> None:
+        """Each action's physics from the parent and nothing else (no states kept, no
+        observations): the ceiling ``polish-dist bench search`` holds expansions against. In C
+        when expansions are; else raw MuJoCo calls from Python."""
+        if self._stepper is not None:
+            native.kernel().step_children(self._stepper, parent_physics, actions, None, None,
+                                          None, True)
+            return
+        m, d, ctrl, fs = self.model, self.data, self.data.ctrl, self.frame_skip
+        for a in actions:
+            mujoco.mj_setState(m, d, parent_physics, STATE_SPEC)
+            ctrl[:] = a
+            mujoco.mj_step(m, d, nstep=fs)
 
     # ------------------------------------------------------------------ start-up check
     def _check_round_trip(self) -> None:

@@ -123,8 +123,9 @@ class MCTS:
         value = float(self.policy.value(snapshot.obs))
         self.root = Node(snapshot, value, False, False)
 
-    def expand(self, node: Node) -> float:
-        """Sample K actions at ``node``, step and value all K children; return the node's value."""
+    def _expansion(self, node) -> tuple:
+        """Sample K actions at ``node``, step and value all K children: (actions, prior,
+        children, values, q0), with q0 = r + discount * V(child) the children's first visit."""
         s = self.s
         mean = self.policy.mean(node.obs)
         n_sampled = s.num_actions - 1 if s.include_policy_action else s.num_actions
@@ -140,19 +141,23 @@ class MCTS:
         values = self.policy.value(children.obs)
         values = np.where(children.terminated, 0.0, values)
         q0 = children.rewards * self.policy.reward_scale + s.discount * values
+        return actions, prior, children, values, q0
 
+    def expand(self, node: Node) -> float:
+        """Sample K actions at ``node``, step and value all K children; return the node's value."""
+        actions, prior, children, values, q0 = self._expansion(node)
         node.actions = actions
         node.prior_clean = prior
         node.n = np.ones(len(actions))
         node.n_total = float(len(actions))
         node.w = q0.copy()
         node.q = q0  # w / n, kept up to date by the backups
-        node.set_prior(prior, s.c_puct)  # u = c * prior / sqrt(n), likewise
+        node.set_prior(prior, self.s.c_puct)  # u = c * prior / sqrt(n), likewise
         node.children = children
         node.child_value = values
         node.nodes = [None] * len(actions)
         self._update_bounds(q0)
-        return BACKUPS[s.backup](q0, prior)
+        return BACKUPS[self.s.backup](q0, prior)
 
     def add_root_noise(self) -> None:
         s, root = self.s, self.root
@@ -246,3 +251,16 @@ class MCTS:
         """Make child ``k`` the root (its subtree is kept); the rest of the tree is dropped."""
         self.root = self.root.child(k)
         return self.root
+
+
+def search_tree(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConfig,
+                rng: np.random.Generator) -> MCTS:
+    """The search for one segment: the tree in arrays walked in C when the kernel is built
+    (the same search, bit for bit), else this module's Python tree."""
+    from polish_dist.algorithm import native
+
+    if native.enabled():
+        from polish_dist.algorithm.search.native_tree import NativeMCTS
+
+        return NativeMCTS(env, policy, settings, rng)
+    return MCTS(env, policy, settings, rng)
