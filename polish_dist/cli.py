@@ -300,8 +300,13 @@ def cmd_bench_speedup(args) -> int:
                        else [args.pipeline == "on"], modes=args.mode,
                        emulated_workers=args.emulated_workers, emulated_nodes=args.emulated_nodes,
                        emulate_scale=args.emulate_scale, model_workers=args.model_workers,
+                       physics_step_s=args.physics_step_us * 1e-6 if args.physics_step_us
+                       else None,
                        out=Path(args.out), address=args.address,
-                       segment_batch=args.segment_batch)
+                       segment_batch=args.segment_batch,
+                       validation_episodes=args.validation_episodes,
+                       q_normalization=args.q_normalization,
+                       stream_interval_s=args.stream_interval_ms * 1e-3)
     result = run_speedup(spec)
     print(result["table"])
     if args.json:
@@ -555,6 +560,19 @@ def build_parser() -> argparse.ArgumentParser:
                     "'{terminate_when_unhealthy: false}' where the env takes it, so trajectories "
                     "run their full length; '{}' for the env as it is)")
     sp.add_argument("--trajectories", type=int, default=1, help="trajectories per iteration")
+    sp.add_argument("--stream-interval-ms", type=float, default=5.0,
+                    help="run.stream_interval_s in ms: how often a rollout streams its start "
+                         "states (0: each its own stream item)")
+    sp.add_argument("--physics-step-us", type=float, default=None,
+                    help="emulated mode: the physics step (us) to scale instead of measuring it "
+                         "here, so that runs compared side by side sleep the same")
+    sp.add_argument("--q-normalization", choices=["tree", "step", "node"], default="tree",
+                    help="the search's Q bounds (tree: the authors', so the global search and "
+                         "the segments do the same work per step; node: polish-dist's default, "
+                         "whose global search ends most simulations at the time limit)")
+    sp.add_argument("--validation-episodes", type=int, default=0,
+                    help="validation episodes after each update (0: the paper's iteration, "
+                         "rollout + search + training; their time is reported apart)")
     sp.add_argument("--num-actions", type=int, default=32, help="K")
     sp.add_argument("--simulations", type=int, default=8, help="simulations per step")
     sp.add_argument("--seed", type=int, default=0, help="seed of the rollouts and searches")

@@ -109,6 +109,10 @@ class RunConfig:
     # cost stays a few percent of the search (short segments); 1: one call per segment.
     segment_batch: int | None = None
     pipeline: bool = True  # start a segment's search as soon as the rollout reaches its start
+    # A rollout streams its start states at most this often, several per item when they come
+    # faster (t = 1 reaches one every step, and each stream item costs Ray ~0.5 ms); 0: each
+    # start state its own item.
+    stream_interval_s: float = 0.005
     segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
     call_timeout_s: float = 900.0  # the longest any other remote call may take
     max_retries: int = 3  # re-runs of a failed or timed-out call before the run stops
@@ -128,6 +132,8 @@ class RunConfig:
              self.max_in_flight, "must be >= 1 or null")
         need(self.segment_batch is None or self.segment_batch >= 1, "run.segment_batch",
              self.segment_batch, "must be >= 1 or null")
+        need(self.stream_interval_s >= 0, "run.stream_interval_s", self.stream_interval_s,
+             "must be >= 0")
         need(self.segment_timeout_s > 0, "run.segment_timeout_s", self.segment_timeout_s,
              "must be > 0")
         need(self.call_timeout_s > 0, "run.call_timeout_s", self.call_timeout_s, "must be > 0")

@@ -17,6 +17,7 @@ process); only the learner does. Every actor restarts when it dies (``max_restar
 
 from __future__ import annotations
 
+import math
 import os
 import time
 import uuid
@@ -30,7 +31,7 @@ from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.weights import PolicyWeights
 from polish_dist.config import Config
 from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentSummary,
-                                              StartReached)
+                                              StartReached, StartsReached)
 from polish_dist.runtime import one_torch_thread
 
 
@@ -58,6 +59,12 @@ class _EnvActor:
 
     def pid(self) -> int:
         return os.getpid()
+
+    def native(self) -> bool:
+        """Whether this worker's search runs its C kernel (else its Python loops)."""
+        from polish_dist.algorithm import native
+
+        return native.enabled()
 
     def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()
@@ -89,17 +96,28 @@ class MCTSActor(_EnvActor):
 
 @ray.remote
 class RolloutActor(_EnvActor):
-    def rollout_stream(self, weights: PolicyWeights, t: int, seed: int):
-        """A streaming generator: a ``StartReached`` as the rollout reaches each start state,
-        then the ``RolloutSummary``."""
+    def rollout_stream(self, weights: PolicyWeights, t: int, seed: int,
+                       interval_s: float = 0.0):
+        """A streaming generator: ``StartsReached`` as the rollout reaches start states, then
+        the ``RolloutSummary``. A start state goes out at once unless the last item went out
+        less than ``interval_s`` ago; then it waits for the next start state, or the end
+        (short segments' start states come every step or few, faster than Ray streams items:
+        ~0.5 ms an item here; one every 5 ms keeps that to a tenth of the rollout)."""
         gen = iter_rollout(self.env, self.policies.get(weights), t, seed)
+        pending, flushed = [], -math.inf
         while True:
             try:
                 index, snap = next(gen)
             except StopIteration as stop:
+                if pending:
+                    yield StartsReached(tuple(pending))
                 yield RolloutSummary.of(stop.value)
                 return
-            yield StartReached(index, snap)
+            pending.append(StartReached(index, snap))
+            now = time.perf_counter()
+            if now - flushed >= interval_s:
+                yield StartsReached(tuple(pending))
+                pending, flushed = [], now
 
     def rollout(self, weights: PolicyWeights, t: int, seed: int):
         """The whole rollout at once (the non-pipelined driver): (start states, summary)."""

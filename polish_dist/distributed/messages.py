@@ -23,6 +23,14 @@ class StartReached:
     snapshot: Snapshot
 
 
+@dataclass(frozen=True)
+class StartsReached:
+    """Start states reached in quick succession, sent as one stream item (at t = 1 the rollout
+    reaches one per step, and a stream item costs Ray ~0.5 ms: more than the step)."""
+
+    starts: tuple[StartReached, ...]
+
+
 @dataclass
 class RolloutSummary:
     """A finished rollout: its numbers, and the trajectory without its start states (the

@@ -17,7 +17,7 @@ import ray
 
 from polish_dist.config import Config
 from polish_dist.distributed.group import ActorGroup, raise_if_code_error
-from polish_dist.distributed.messages import RolloutSummary, StartReached
+from polish_dist.distributed.messages import RolloutSummary, StartsReached
 from polish_dist.distributed.scheduler import (SchedulerStats, SegmentOutcome, SegmentScheduler,
                                                SegmentTask)
 from polish_dist.errors import PolishError
@@ -85,16 +85,17 @@ class SegmentPipeline:
         trajectories: dict[int, RolloutSummary] = {}
         rollouts_done_at = None
 
-        def add_start(j: int, index: int, snap) -> None:
-            sched.add(SegmentTask((iteration, j, index), snap,
-                                  derive_seed(c.run.seed, "segment", iteration, j, index)))
+        def task(j: int, index: int, snap) -> SegmentTask:
+            return SegmentTask((iteration, j, index), snap,
+                               derive_seed(c.run.seed, "segment", iteration, j, index))
 
         streams: dict = {}  # streaming generator -> trajectory index
         retries: dict[int, int] = {}
 
         def stream(j: int, worker: int) -> None:
             actor = self.rollout[worker % len(self.rollout)]
-            streams[actor.rollout_stream.remote(weights_ref, t, seeds[j])] = j
+            streams[actor.rollout_stream.remote(weights_ref, t, seeds[j],
+                                                c.run.stream_interval_s)] = j
 
         if c.run.pipeline:
             for j in range(n):
@@ -104,8 +105,7 @@ class SegmentPipeline:
                                             where=f"rollouts of iteration {iteration}")
             for j, (starts, summary) in enumerate(results):
                 trajectories[j] = summary
-                for index, snap in enumerate(starts):
-                    add_start(j, index, snap)
+                sched.add(*(task(j, index, snap) for index, snap in enumerate(starts)))
             rollouts_done_at = time.perf_counter()
         emit(RolloutsSubmitted(iteration))
         search_began = time.perf_counter()
@@ -141,8 +141,8 @@ class SegmentPipeline:
                     del streams[ref]
                     stream(j, j + 1)
                     continue
-                if isinstance(item, StartReached):
-                    add_start(j, item.index, item.snapshot)
+                if isinstance(item, StartsReached):
+                    sched.add(*(task(j, s.index, s.snapshot) for s in item.starts))
                 else:
                     trajectories[j] = item
                     if len(trajectories) == n:
@@ -170,8 +170,7 @@ class SegmentPipeline:
         emit = on_event or (lambda event: None)
         sched = self._scheduler(weights_ref, t)
         began = time.perf_counter()
-        for task in tasks:
-            sched.add(task)
+        sched.add(*tasks)
         while sched.pending:
             refs = sched.refs()
             if refs:

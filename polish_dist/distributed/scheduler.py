@@ -97,12 +97,15 @@ class SegmentScheduler:
         self._segment_s: float | None = None  # moving average of a segment's time on a worker
 
     # ------------------------------------------------------------------ submitting
-    def add(self, task: SegmentTask) -> None:
-        if task.key in self.expected:
-            return  # a re-run rollout re-yields starts we already have
-        self.expected.add(task.key)
-        task.submitted = time.time()
-        self.queue.append(task)
+    def add(self, *tasks: SegmentTask) -> None:
+        """Queue segments and hand out what the workers can take (several at once: batches
+        can form from them)."""
+        for task in tasks:
+            if task.key in self.expected:
+                continue  # a re-run rollout re-yields starts we already have
+            self.expected.add(task.key)
+            task.submitted = time.time()
+            self.queue.append(task)
         self._dispatch()
 
     def batch_size(self) -> int:

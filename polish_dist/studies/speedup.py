@@ -55,6 +55,9 @@ class SpeedupSpec:
     emulated_workers: list[int] = field(default_factory=lambda: [2, 8, 32])
     emulated_nodes: int = 4
     emulate_scale: float = 10.0  # emulated physics sleeps this many times the measured step
+    # the physics step to scale instead of measuring it (runs compared side by side then sleep
+    # the same; this shared machine's measured step drifts by up to 1.5x between runs)
+    physics_step_s: float | None = None
     model_workers: list[int] = field(default_factory=lambda: [8, 32, 128])
     out: Path = Path("runs/bench_speedup")
     env_kwargs: dict = field(default_factory=dict)
@@ -62,6 +65,15 @@ class SpeedupSpec:
     # run.segment_batch values measured side by side for every (t, W) (None: sized
     # automatically; 1: one call per segment)
     segment_batch: list = field(default_factory=lambda: [None])
+    # Validation episodes after the update (algo.validation_episodes): 0 times the paper's
+    # iteration (rollout, search, training); polish-dist's validation is timed apart when on.
+    validation_episodes: int = 0
+    # The authors' tree-wide Q bounds, so that the global search and the segments do the same
+    # work per step. With bounds per node (polish-dist's default) a node's best child dominates
+    # UCT and the tree grows along one line: a global search reaches the time limit early and
+    # most of its later simulations end there without expanding (docs/speedup.md).
+    q_normalization: str = "tree"
+    stream_interval_s: float = 0.005  # run.stream_interval_s
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
                emulate_step_s: float | None = None, batch: int | None = None) -> Config:
@@ -69,11 +81,14 @@ class SpeedupSpec:
             "env": {"id": self.env, "max_episode_steps": self.episode_steps,
                     "kwargs": self.env_kwargs},
             "policy": {"init": self.policy},
-            "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts},
-            "search": {"num_actions": self.num_actions, "simulations": self.simulations},
+            "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts,
+                     "validation_episodes": self.validation_episodes},
+            "search": {"num_actions": self.num_actions, "simulations": self.simulations,
+                       "q_normalization": self.q_normalization},
             "eval": {"episodes": 0},
             "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
                     "pipeline": pipeline, "emulate_step_s": emulate_step_s,
+                    "stream_interval_s": self.stream_interval_s,
                     "segment_batch": batch},
         })
 
@@ -109,6 +124,7 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         driver = Driver(cfg, overwrite=True, display=Display(enabled=False), workers=workers,
                         rollout_workers=rollout_workers)
         pids = ray.get([w.pid.remote() for w in workers])
+        native = all(ray.get([w.native.remote() for w in workers]))
         cpu0, busy0, wall0 = _proc_cpu_seconds(pids), _machine_busy_seconds(), time.perf_counter()
         driver.run()
         wall = time.perf_counter() - wall0
@@ -117,17 +133,22 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         row = read_metrics(tmp)[-1]
     seconds = np.asarray(row["segments/seconds"])
     W = len(workers)
-    iteration_s = row["time/iteration_s"] - row["time/eval_s"]
+    # the paper's iteration: rollout, search, training, broadcast (evaluation and validation,
+    # which the paper's iteration doesn't have, are reported apart)
+    validation_s = row["time/validation_s"]
+    iteration_s = row["time/iteration_s"] - row["time/eval_s"] - validation_s
     return {
         "t": t, "workers": W, "pipeline": pipeline, "segments": len(seconds),
         "datagen_s": row["time/search_s"], "iteration_s": iteration_s,
         "segment_seconds": seconds.tolist(), "segment_release": row["segments/release"],
         "ideal_s": float(max(seconds.max(), seconds.sum() / W)),
         "rollout_s": row["time/rollout_s"], "train_s": row["time/train_s"],
+        "validation_s": validation_s,
         "broadcast_s": row["time/broadcast_s"], "ray_overhead_s": row["time/ray_overhead_s"],
         "search_env_steps": row["env_steps/search"],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
         "segment_batch": "auto" if batch is None else batch, "calls": row.get("search/calls"),
+        "native": native,  # the search's C kernel on every worker
     }
 
 
@@ -286,11 +307,12 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
     from polish_dist.distributed import actors
     from polish_dist.algorithm.envs.emulated import calibrate_step_seconds
 
-    step = calibrate_step_seconds(spec.env)
+    step = spec.physics_step_s or calibrate_step_seconds(spec.env)
     emulate = step * spec.emulate_scale
     W_max = max(spec.emulated_workers)
     per_node = int(np.ceil(W_max / spec.emulated_nodes))
-    display.line(f"[emulated] {spec.env}: physics {step * 1e6:.0f} us per env step here; "
+    display.line(f"[emulated] {spec.env}: physics {step * 1e6:.0f} us per env step "
+                 f"{'(given)' if spec.physics_step_s else 'here'}; "
                  f"emulated step sleeps {emulate * 1e6:.0f} us (x{spec.emulate_scale:g}); "
                  f"{spec.emulated_nodes} nodes x {per_node} worker CPUs")
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
@@ -319,7 +341,8 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
                                  f"{r['segments']} segments in {r['calls']} calls, Ray "
                                  f"{r['ray_overhead_s']:.2f}s, workers used "
                                  f"{r['worker_cpu_cores']:.2f} cores, machine "
-                                 f"{r['machine_cpu_cores']:.2f} cores")
+                                 f"{r['machine_cpu_cores']:.2f} cores, search loops "
+                                 f"{'C' if r['native'] else 'Python'}")
     finally:
         ray.shutdown()
         cluster.shutdown()
