@@ -374,6 +374,9 @@ def cmd_bench_soak(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from polish_dist.algorithm.search.settings import Q_NORMALIZATIONS
+    from polish_dist.config import RunConfig
+
     parser = argparse.ArgumentParser(
         prog="polish-dist",
         description="POLISH (Policy Optimization by Local Improvement through Search) on Ray.")
@@ -560,13 +563,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "'{terminate_when_unhealthy: false}' where the env takes it, so trajectories "
                     "run their full length; '{}' for the env as it is)")
     sp.add_argument("--trajectories", type=int, default=1, help="trajectories per iteration")
-    sp.add_argument("--stream-interval-ms", type=float, default=5.0,
+    sp.add_argument("--stream-interval-ms", type=float,
+                    default=RunConfig.stream_interval_s * 1e3,
                     help="run.stream_interval_s in ms: how often a rollout streams its start "
                          "states (0: each its own stream item)")
     sp.add_argument("--physics-step-us", type=float, default=None,
                     help="emulated mode: the physics step (us) to scale instead of measuring it "
                          "here, so that runs compared side by side sleep the same")
-    sp.add_argument("--q-normalization", choices=["tree", "step", "node"], default="tree",
+    sp.add_argument("--q-normalization", choices=Q_NORMALIZATIONS, default="tree",
                     help="the search's Q bounds (tree: the authors', so the global search and "
                          "the segments do the same work per step; node: polish-dist's default, "
                          "whose global search ends most simulations at the time limit)")

@@ -212,19 +212,13 @@ static Py_ssize_t select_child(const Tree *t, Py_ssize_t node, int per_node) {
     }
     double scale = sqrt(log(t->n_total[node]));
     double span = hi - lo;
+    double inv = span > 0 ? 1.0 / span : 0.0;
     Py_ssize_t best = 0;
     double best_score = 0.0;
-    if (span > 0) {
-        double inv = 1.0 / span;
-        for (Py_ssize_t j = 0; j < t->k; j++) {
-            double score = u[j] * scale + (q[j] - lo) * inv;
-            if (j == 0 || score > best_score) { best = j; best_score = score; }
-        }
-    } else {
-        for (Py_ssize_t j = 0; j < t->k; j++) {
-            double score = u[j] * scale + 0.0;
-            if (j == 0 || score > best_score) { best = j; best_score = score; }
-        }
+    for (Py_ssize_t j = 0; j < t->k; j++) {
+        /* coinciding bounds carry no information: the Q term is 0 (normalized_q) */
+        double score = u[j] * scale + (span > 0 ? (q[j] - lo) * inv : 0.0);
+        if (j == 0 || score > best_score) { best = j; best_score = score; }
     }
     return best;
 }

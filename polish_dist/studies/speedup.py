@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from polish_dist.config import Config, from_dict
+from polish_dist.config import Config, RunConfig, from_dict
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
 
@@ -73,7 +73,7 @@ class SpeedupSpec:
     # UCT and the tree grows along one line: a global search reaches the time limit early and
     # most of its later simulations end there without expanding (docs/speedup.md).
     q_normalization: str = "tree"
-    stream_interval_s: float = 0.005  # run.stream_interval_s
+    stream_interval_s: float = RunConfig.stream_interval_s
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
                emulate_step_s: float | None = None, batch: int | None = None) -> Config:

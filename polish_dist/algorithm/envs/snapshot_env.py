@@ -239,9 +239,10 @@ class SnapshotEnv:
         truncated = (~terminated) & (steps >= self.max_episode_steps)
         return Children(self.env_id, obs, rewards, terminated, truncated, physics, derived, steps)
 
-    def _step_children(self, parent_physics, actions, physics, derived, cfrc) -> None:
+    def _step_children(self, parent_physics, actions, physics=None, derived=None,
+                       cfrc=None) -> None:
         """The K children's physics, one lean loop of MuJoCo calls (``_native.c`` does the same
-        loop in C)."""
+        loop in C); with no ``physics`` to fill, the physics alone."""
         m, d = self.model, self.data
         xpos, xipos, ctrl = d.xpos, d.xipos, d.ctrl  # views into mjData, fetched once
         nb3 = 3 * m.nbody
@@ -250,6 +251,8 @@ class SnapshotEnv:
             mujoco.mj_setState(m, d, parent_physics, STATE_SPEC)
             ctrl[:] = actions[i]
             mujoco.mj_step(m, d, nstep=fs)
+            if physics is None:
+                continue
             if cfrc is not None:
                 mujoco.mj_rnePostConstraint(m, d)
                 cfrc[i] = d.cfrc_ext
@@ -269,12 +272,8 @@ class SnapshotEnv:
         if self._stepper is not None:
             native.kernel().step_children(self._stepper, parent_physics, actions, None, None,
                                           None, True)
-            return
-        m, d, ctrl, fs = self.model, self.data, self.data.ctrl, self.frame_skip
-        for a in actions:
-            mujoco.mj_setState(m, d, parent_physics, STATE_SPEC)
-            ctrl[:] = a
-            mujoco.mj_step(m, d, nstep=fs)
+        else:
+            self._step_children(parent_physics, actions)
 
     # ------------------------------------------------------------------ start-up check
     def _check_round_trip(self) -> None:

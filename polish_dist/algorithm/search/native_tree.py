@@ -155,9 +155,13 @@ class NativeMCTS(MCTS):
             a(self.n_total), a(self.value), a(self.flags), a(self.bounds), a(self.counts),
             a(self.path_node), a(self.path_k))
 
-    def _new_node(self, value: float, flags: int) -> int:
+    def _ensure_room(self) -> None:
+        """Room for one more node (a descent makes at most one)."""
         if self.counts[0] >= self.capacity:
             self._allocate(2 * self.capacity)
+
+    def _new_node(self, value: float, flags: int) -> int:
+        self._ensure_room()
         i = int(self.counts[0])
         self.counts[0] = i + 1
         self.value[i] = value
@@ -200,16 +204,15 @@ class NativeMCTS(MCTS):
 
     # ------------------------------------------------------------------ one simulation
     def simulate(self) -> None:
-        if self.counts[0] >= self.capacity:  # a descent makes at most one node
-            self._allocate(2 * self.capacity)
+        self._ensure_room()
         status, depth, leaf = self._kernel.descend(self._tree, self.root.id, self._per_node)
         if status == 0:  # terminated
             value = 0.0
         elif status == 1:  # at the time limit: its network value
             value = float(self.value[leaf])
         else:
-            parent, k = int(self.path_node[depth - 1]), int(self.path_k[depth - 1])
-            self.snapshots[leaf] = self.children[parent].snapshot(k)
+            # the leaf's node exists (the descent made it); this gives it its state
+            leaf = self._child_id(int(self.path_node[depth - 1]), int(self.path_k[depth - 1]))
             value = self.expand(NodeView(self, leaf))
         self._kernel.backup(self._tree, depth, value, self.policy.reward_scale,
                             self.s.discount)
