@@ -103,7 +103,7 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "train/new_rows": stats["new_rows"],
         "validation/return_mean": stats.get("validation_return"),
         "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
-        "time/broadcast_s": broadcast_s,
+        "time/broadcast_s": broadcast_s, "time/handoff_s": handoff_s,
         "time/validation_s": tm["validated"] - tm["broadcast_done"],
         "time/eval_s": tm["eval_done"] - tm["validated"],
         "time/iteration_s": iteration_s,

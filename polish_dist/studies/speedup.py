@@ -35,7 +35,8 @@ from polish_dist.metrics import Display, read_metrics
 
 FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "iteration_s",
           "ideal_s", "speedup_datagen", "speedup_iteration", "efficiency", "segment_slowdown",
-          "ray_overhead_s", "ray_overhead_share", "search_env_steps", "cpu_cores",
+          "ray_overhead_s", "ray_overhead_share", "search_overhead_s", "handoff_s",
+          "search_env_steps", "cpu_cores",
           "machine_cpu_cores", "segment_batch", "calls"]
 
 
@@ -144,7 +145,12 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         "ideal_s": float(max(seconds.max(), seconds.sum() / W)),
         "rollout_s": row["time/rollout_s"], "train_s": row["time/train_s"],
         "validation_s": validation_s,
-        "broadcast_s": row["time/broadcast_s"], "ray_overhead_s": row["time/ray_overhead_s"],
+        "broadcast_s": row["time/broadcast_s"], "handoff_s": row["time/handoff_s"],
+        # the part of Ray's overhead spent in the rollout + search phase (dispatch, results,
+        # waits), beyond the best schedule of the measured compute
+        "search_overhead_s": row["time/ray_overhead_s"] - row["time/handoff_s"]
+        - row["time/broadcast_s"],
+        "ray_overhead_s": row["time/ray_overhead_s"],
         "search_env_steps": row["env_steps/search"],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
         "segment_batch": "auto" if batch is None else batch, "calls": row.get("search/calls"),
@@ -182,6 +188,8 @@ def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> l
             # scale with the emulated physics: its share is taken of the scaled-back iteration.
             "ray_overhead_s": r["ray_overhead_s"],
             "ray_overhead_share": r["ray_overhead_s"] / (r["iteration_s"] / scale),
+            # its two main parts (measured runs only)
+            "search_overhead_s": r.get("search_overhead_s"), "handoff_s": r.get("handoff_s"),
             "search_env_steps": r["search_env_steps"],
             "cpu_cores": r.get("worker_cpu_cores"),
             "machine_cpu_cores": r.get("machine_cpu_cores"),
