@@ -127,6 +127,33 @@ def test_segments_batched_into_calls_give_the_same_result(ray_local, tiny):
             np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
 
 
+def test_a_call_puts_all_its_segments_data_in_one_object(ray_local, tiny):
+    # At t = 1 an object per segment cost Ray more than the search: a call carrying several
+    # segments returns their summaries and one object with their results, item by item.
+    import ray
+
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learning.learner import initial_policy
+    from polish_dist.algorithm.rollout import rollout
+    from polish_dist.distributed.pool import SearchPool, SegmentTask
+
+    cfg = tiny("pool", **{"run.segment_batch": 4})
+    env = make_env(cfg.env)
+    policy = initial_policy(cfg, env)
+    starts = rollout(env, policy.numpy(), 1, seed=0).starts[:12]
+    tasks = [SegmentTask((0, 0, i), s, seed=i) for i, s in enumerate(starts)]
+    with SearchPool(cfg) as pool:
+        outcomes, _ = pool.search(pool.put(policy.to_weights(0)), tasks, 2)
+        calls = pool.pipeline.scheduler.stats.calls
+        assert [o.key for o in outcomes] == [t.key for t in tasks]
+        assert calls < len(tasks)
+        assert len({o.data.ref for o in outcomes}) == calls
+        for o in outcomes:
+            segment = ray.get(o.data.ref)[o.data.index]
+            assert segment.key == o.key and len(segment) == o.summary.steps == 2
+            assert segment.search_return == o.summary.search_return
+
+
 @pytest.mark.slow
 def test_resume_ends_with_the_weights_of_an_uninterrupted_run(ray_local, tiny):
     straight = train(tiny("straight", **{"algo.iterations": 3}), display=False)

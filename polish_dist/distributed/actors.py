@@ -7,8 +7,8 @@
 - ``RolloutActor`` (a rollout worker): rolls out the current policy, streaming each start state
   back the moment the rollout reaches it (a Ray streaming generator), and runs episodes
   (evaluation, validation).
-- ``LearnerActor`` (the learner): the algorithm's ``Learner`` behind a Ray handle; fetches each
-  finished segment's data while the search goes on.
+- ``LearnerActor`` (the learner): the algorithm's ``Learner`` behind a Ray handle; fetches the
+  finished segments' data while the search goes on.
 
 MCTS and rollout actors import numpy, MuJoCo and gymnasium, not torch (less memory per worker
 process); only the learner does. Every actor restarts when it dies (``max_restarts=-1``);
@@ -30,8 +30,8 @@ from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.weights import PolicyWeights
 from polish_dist.config import Config
-from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentSummary,
-                                              StartReached, StartsReached)
+from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentData,
+                                              SegmentSummary, StartReached, StartsReached)
 from polish_dist.runtime import one_torch_thread
 
 
@@ -72,26 +72,21 @@ class _EnvActor:
 
 @ray.remote
 class MCTSActor(_EnvActor):
-    def run_segment(self, start, weights: PolicyWeights, t: int, settings: SearchConfig,
-                    seed: int, key: tuple):
-        """(summary, data): the driver reads the small summary, the learner the data."""
-        received = time.time()
-        result = run_segment(start, self.policies.get(weights), t, settings, seed, env=self.env)
-        result.key = tuple(key)
-        return SegmentSummary.of(result, key, received), result
-
     def run_segments(self, starts: list, weights: PolicyWeights, t: int,
                      settings: SearchConfig, seeds: list[int], keys: list[tuple]):
-        """Several segments in one call (short segments: one call each would cost Ray more
-        than the search). Called with ``num_returns = 1 + len(starts)``: the list of
-        summaries, then each segment's data as its own object, so the learner fetches each
-        one as it would an unbatched segment's. Same results as one call per segment."""
+        """One or several segments in one call (short segments: a call and an object each
+        would cost Ray more than the search). Called with ``num_returns = 2``: the list of
+        summaries, which the driver reads, and the list of full results, one object the
+        learner reads. Same results as one call per segment."""
         summaries, results = [], []
+        policy = self.policies.get(weights)
         for start, seed, key in zip(starts, seeds, keys):
-            summary, result = self.run_segment(start, weights, t, settings, seed, key)
-            summaries.append(summary)
+            received = time.time()
+            result = run_segment(start, policy, t, settings, seed, env=self.env)
+            result.key = tuple(key)
+            summaries.append(SegmentSummary.of(result, key, received))
             results.append(result)
-        return (summaries, *results)
+        return summaries, results
 
 
 @ray.remote
@@ -148,7 +143,7 @@ class LearnerActor:
         self.learner = Learner(config, policy)
         if files is not None:
             self.learner.restore(files)
-        self._prefetched: dict[str, object] = {}  # data ref id -> segment, until training
+        self._prefetched: dict[str, list] = {}  # data object id -> its segments, until training
         # A learner Ray restarted between two calls answers the next one from the state it
         # was constructed with, not the run's: calls that depend on the state carry the
         # incarnation the driver knows, and a stranger answers LearnerRestarted instead.
@@ -173,32 +168,32 @@ class LearnerActor:
             return LearnerRestarted()
         return self.learner.get_weights()
 
-    def prefetch(self, data_refs: list) -> None:
-        """Called as segments finish, so their data travels to the learner while the search
-        goes on rather than all at once after it. A ref that can't be fetched is left to
-        ``train``, which fetches it again and reports the error there."""
+    def prefetch(self, refs: list) -> None:
+        """Called as calls finish, with their data objects, so that the data travels to the
+        learner while the search goes on rather than all at once after it. An object that
+        can't be fetched is left to ``train``, which fetches it again and reports the error
+        there."""
         timeout = self.config.run.call_timeout_s
         try:
-            self._prefetched.update(zip((r.hex() for r in data_refs),
-                                        ray.get(data_refs, timeout=timeout)))
+            self._prefetched.update(zip((r.hex() for r in refs), ray.get(refs, timeout=timeout)))
         except ray.exceptions.RayError:
-            for ref in data_refs:  # keep what can be had
+            for ref in refs:  # keep what can be had
                 try:
                     self._prefetched[ref.hex()] = ray.get(ref, timeout=timeout)
                 except ray.exceptions.RayError:
                     pass
 
-    def train(self, data_refs: list, iteration: int, trajectories=None,
+    def train(self, data: list[SegmentData], iteration: int, trajectories=None,
               incarnation: str | None = None) -> dict | LearnerRestarted:
         if self._stranger(incarnation):
             return LearnerRestarted()
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
         try:
-            missing = [r for r in data_refs if r.hex() not in self._prefetched]
-            self._prefetched.update(zip((r.hex() for r in missing),
-                                        ray.get(missing, timeout=self.config.run.call_timeout_s)))
-            segments = [self._prefetched[r.hex()] for r in data_refs]
+            missing = {d.ref.hex(): d.ref for d in data if d.ref.hex() not in self._prefetched}
+            self._prefetched.update(zip(missing, ray.get(list(missing.values()),
+                                                         timeout=self.config.run.call_timeout_s)))
+            segments = [self._prefetched[d.ref.hex()][d.index] for d in data]
         finally:
             self._prefetched.clear()
         began = time.perf_counter()

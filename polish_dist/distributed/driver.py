@@ -170,8 +170,8 @@ class Driver:
         env = make_env(self.config.env, self.config.run.emulate_step_s)
         env.reset(seed=0)
         start, weights = env.snapshot(), self.learner.get_weights.remote()
-        self.mcts.get([w.run_segment.options(num_returns=2).remote(
-            start, weights, 1, self.config.search, 0, (0, 0, 0))[0] for w in self.workers])
+        self.mcts.get([w.run_segments.options(num_returns=2).remote(
+            [start], weights, 1, self.config.search, [0], [(0, 0, 0)])[0] for w in self.workers])
 
     def _emit(self, event: str, *args) -> None:
         for cb in self.callbacks:
@@ -278,7 +278,7 @@ class Driver:
         import ray
 
         c = self.config
-        data_refs = [o.data_ref for o in collected.outcomes]
+        data = [o.data for o in collected.outcomes]
         rollout_data = None
         if c.train.ppo_coef > 0 or c.train.value_data != "search":
             rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
@@ -287,7 +287,7 @@ class Driver:
             try:
                 if attempt:
                     self._restore_learner()
-                return self._learn_once(it, data_refs, rollout_data, tm, where)
+                return self._learn_once(it, data, rollout_data, tm, where)
             except (ray.exceptions.RayActorError, _LearnerLost):
                 if attempt == c.run.max_retries:
                     raise PolishError(f"{where}: the learner died {attempt + 1} times; giving "
@@ -295,7 +295,7 @@ class Driver:
                 log.warning("the learner died during iteration %d; restoring it from the last "
                             "checkpoint and training again", it)
 
-    def _learn_once(self, it: int, data_refs, rollout_data, tm: dict, where: str):
+    def _learn_once(self, it: int, data, rollout_data, tm: dict, where: str):
         c = self.config
         token = self.learner_incarnation
 
@@ -305,7 +305,7 @@ class Driver:
                 raise _LearnerLost
             return value
 
-        stats = answer(self.learner.train.remote(data_refs, it, rollout_data, token))
+        stats = answer(self.learner.train.remote(data, it, rollout_data, token))
         tm["train_done"] = time.perf_counter()
         candidate = self.learner.get_weights.remote(token)
         answer(candidate)

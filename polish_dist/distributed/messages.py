@@ -1,5 +1,6 @@
 """What travels between the roles, as types: a rollout's stream items and summary, a finished
-segment's summary (the segment's full data goes straight from its MCTS worker to the learner)."""
+segment's summary and where its full data is (that goes straight from its MCTS worker to the
+learner)."""
 
 from __future__ import annotations
 
@@ -53,6 +54,16 @@ class RolloutSummary:
 class LearnerRestarted:
     """The learner's answer to a call meant for an earlier incarnation of it: Ray restarted it
     in between, and its state is the one it was constructed with, not the run's."""
+
+
+@dataclass(frozen=True)
+class SegmentData:
+    """Where a finished segment's full data is: item ``index`` of the list of results that its
+    call put in the object store (one object per call, however many segments the call
+    carried: at t = 1 an object per segment cost Ray more than the search)."""
+
+    ref: object  # ray.ObjectRef of list[SegmentResult]
+    index: int
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ class Collected:
     search_began: float
     rollouts_done_at: float | None
     search_done: float
+    driver_busy_s: float  # the search phase less the driver's waits on Ray
 
 
 class SegmentPipeline:
@@ -109,17 +110,21 @@ class SegmentPipeline:
             rollouts_done_at = time.perf_counter()
         emit(RolloutsSubmitted(iteration))
         search_began = time.perf_counter()
-        to_prefetch, flushed_at = [], search_began
+        waited = 0.0  # in ray.wait: the rest of the search phase the driver was busy
+        to_prefetch, flushed_at = {}, search_began  # data objects not yet sent to the learner
         while streams or sched.pending:
             wait_on = list(streams) + sched.refs()
             if not wait_on:  # everything queued is backing off while a worker restarts
                 time.sleep(0.1)
                 sched.tick()
                 continue
+            wait_began = time.perf_counter()
             ready, _ = ray.wait(wait_on, num_returns=1, timeout=1.0)
+            waited += time.perf_counter() - wait_began
             for ref in ready:
                 if ref not in streams:
-                    to_prefetch += [o.data_ref for o in sched.handle_ready([ref])]
+                    for o in sched.handle_ready([ref]):  # one data object per call
+                        to_prefetch.setdefault(o.data.ref.hex(), o.data.ref)
                     continue
                 j = streams[ref]
                 try:
@@ -147,20 +152,21 @@ class SegmentPipeline:
                     trajectories[j] = item
                     if len(trajectories) == n:
                         rollouts_done_at = time.perf_counter()
-            # the finished segments' data moves to the learner now, behind the search, in
-            # batches (at t = 1 there are thousands of segments: one call each would cost more
-            # than it hides)
+            # the finished calls' data moves to the learner now, behind the search, several
+            # objects a call (at t = 1 there are thousands of segments: a call each would cost
+            # more than it hides)
             if self.learner is not None and to_prefetch and (
                     len(to_prefetch) >= 32 or not sched.pending
                     or time.perf_counter() - flushed_at > 0.05):
-                self.learner.prefetch.remote(to_prefetch)
-                to_prefetch, flushed_at = [], time.perf_counter()
+                self.learner.prefetch.remote(list(to_prefetch.values()))
+                to_prefetch, flushed_at = {}, time.perf_counter()
             sched.tick()
             emit(Progress(iteration, len(sched.done), len(sched.expected), len(trajectories), n,
                           time.perf_counter() - search_began))
         outcomes = [sched.done[k] for k in sorted(sched.done)]
+        search_done = time.perf_counter()
         return Collected(trajectories, outcomes, sched.stats, began, search_began,
-                         rollouts_done_at, time.perf_counter())
+                         rollouts_done_at, search_done, search_done - search_began - waited)
 
     # ------------------------------------------------------------------ search only
     def search(self, weights_ref, tasks: list[SegmentTask], t: int, on_event=None

@@ -5,13 +5,17 @@ Calls are idempotent (a segment's result depends only on its inputs and seed), s
 is always safe; the first result for a key is kept and any later duplicate is dropped, which
 makes every segment's data land in the dataset exactly once.
 
-Short segments travel in batches. Each call costs the driver ~1.6 ms (dispatch and collection,
-measured here), paid serially: with W workers and segments of s seconds the driver is busy
-W x 1.6 ms / s of the time, and once that nears 1 the workers wait on it. A call then carries
-several queued segments, as many as keep the driver at most half busy. A batch only takes
+Short segments travel in batches. Each call costs Ray on both ends: the driver ~1.6 ms
+(submission and collection, paid serially: with W workers and segments of s seconds the driver
+is busy W x 1.6 ms / s of the time), and each worker a wait between one call and the next one
+queued behind it, which the scheduler measures from the workers' own clocks (18 ms on 32
+emulated workers sharing 2 cores). A call then carries several queued segments, as many as
+keep the driver at most half busy and a worker's wait under 1% of a call. A batch only takes
 segments already waiting (it never holds one back), and no more than an even share of the
-queue over the workers (a big batch at the end would leave the others idle); its deadline is
-the sum of its segments'. A failed batch's segments are re-run one by one, like any call's.
+queue over the workers, rounded down (a big batch at the end would leave the others idle); its
+deadline is the sum of its segments'. A failed batch's segments are re-run one by one, like
+any call's. A call returns two objects whatever it carries: its summaries, which the driver
+reads, and its results, which the learner reads (docs/speedup.md, "Short segments").
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import ray
 from ray.exceptions import ActorUnavailableError, RayActorError, RayError
 
 from polish_dist.distributed.group import raise_if_code_error
-from polish_dist.distributed.messages import Key, SegmentSummary
+from polish_dist.distributed.messages import Key, SegmentData, SegmentSummary
 from polish_dist.errors import PolishError
 
 log = logging.getLogger("polish_dist")
@@ -46,22 +50,28 @@ class SegmentTask:
 # batch sizes let that make the driver.
 CALL_COST_S = 0.0016
 DRIVER_BUSY = 0.5
+# A worker's wait between two calls queued one behind the other is measured (18 ms on 32
+# emulated workers sharing 2 cores, against 0.27 s segments at t = 1); automatic batch sizes
+# keep it under this share of a call.
+WORKER_WAIT = 0.01
 
 
 @dataclass
 class _Call:
     tasks: list[SegmentTask]
     worker: int
-    summary_ref: object  # the list of the batch's summaries
-    data_refs: list  # each segment's data, its own object
+    summary_ref: object  # the list of the call's summaries (the driver reads it)
+    data_ref: object  # the list of its full results, one object (the learner reads it)
     started: float | None  # when the worker began it: None while queued behind another call
+    behind: "_Call | None" = None  # the call it was queued behind on its worker
+    finished: float | None = None  # when its last segment ended (the worker's clock)
 
 
 @dataclass
 class SegmentOutcome:
     key: Key
     summary: SegmentSummary
-    data_ref: object  # the full SegmentResult, in the object store (the learner fetches it)
+    data: SegmentData  # where the full SegmentResult is (the learner fetches it)
     worker: int
 
 
@@ -71,6 +81,7 @@ class SchedulerStats:
     timeouts: int = 0
     worker_failures: int = 0
     calls: int = 0  # segment calls made (fewer than segments when they travel in batches)
+    driver_s: float = 0.0  # the driver's time submitting calls and reading their summaries
 
 
 class SegmentScheduler:
@@ -95,6 +106,7 @@ class SegmentScheduler:
         self._last_deadline_check = time.time()
         self.batch = batch  # segments per call; None: sized from the measured segment time
         self._segment_s: float | None = None  # moving average of a segment's time on a worker
+        self._gap_s: float | None = None  # moving average of a worker's wait between calls
 
     # ------------------------------------------------------------------ submitting
     def add(self, *tasks: SegmentTask) -> None:
@@ -110,16 +122,19 @@ class SegmentScheduler:
 
     def batch_size(self) -> int:
         """Segments per call now: the fixed ``batch``, else as many as keep the driver's
-        per-call work for all workers under DRIVER_BUSY of a segment's time (1 until a segment
-        time is known); never more than an even share of the queue over the workers."""
+        per-call work for all workers under DRIVER_BUSY of a segment's time and a worker's
+        measured wait between calls under WORKER_WAIT of a call (1 until a segment time is
+        known); never more than an even share of the queue over the workers, rounded down: no
+        batch forms while fewer segments wait than there are workers."""
         if self.batch is not None:
             wanted = self.batch
         elif self._segment_s is None:
             wanted = 1
         else:
-            wanted = math.ceil(len(self.workers) * CALL_COST_S /
-                               (DRIVER_BUSY * self._segment_s))
-        return max(1, min(wanted, math.ceil(len(self.queue) / len(self.workers))))
+            per_call = max(len(self.workers) * CALL_COST_S / DRIVER_BUSY,
+                           (self._gap_s or 0.0) / WORKER_WAIT)
+            wanted = math.ceil(per_call / self._segment_s)
+        return max(1, min(wanted, len(self.queue) // len(self.workers)))
 
     def _dispatch(self) -> None:
         while self.queue and len(self.calls) < self.max_in_flight:
@@ -138,15 +153,17 @@ class SegmentScheduler:
             while self.queue and len(tasks) < size and self.queue[0].not_before <= now:
                 tasks.append(self.queue.popleft())
             actor = self.workers[worker]
-            refs = actor.run_segments.options(num_returns=1 + len(tasks)).remote(
+            submit_began = time.perf_counter()
+            summary_ref, data_ref = actor.run_segments.options(num_returns=2).remote(
                 [task.start for task in tasks], self.weights_ref, self.t, self.settings,
                 [task.seed for task in tasks], [task.key for task in tasks])
             self.stats.calls += 1
+            self.stats.driver_s += time.perf_counter() - submit_began
             # An actor runs its calls one after another: a call's clock starts when it reaches
             # the head of its worker's queue.
-            started = now if not self.queued[worker] else None
-            call = _Call(tasks, worker, refs[0], list(refs[1:]), started)
-            self.calls[refs[0]] = call
+            behind = self.queued[worker][-1] if self.queued[worker] else None
+            call = _Call(tasks, worker, summary_ref, data_ref, None if behind else now, behind)
+            self.calls[summary_ref] = call
             self.queued[worker].append(call)
 
     # ------------------------------------------------------------------ collecting
@@ -166,21 +183,36 @@ class SegmentScheduler:
                 continue
             now = time.time()
             self._dequeue(call, now)
+            read_began = time.perf_counter()
             try:
                 summaries = ray.get(ref, timeout=60)
             except RayError as exc:  # a lost worker or node (retried), or the code raised
                 self._retry(call, exc)
                 continue
-            for task, summary, data_ref in zip(call.tasks, summaries, call.data_refs):
+            finally:
+                self.stats.driver_s += time.perf_counter() - read_began
+            self._measure_gap(call, summaries)
+            for index, (task, summary) in enumerate(zip(call.tasks, summaries)):
                 self._segment_s = summary.seconds if self._segment_s is None else (
                     0.8 * self._segment_s + 0.2 * summary.seconds)
                 if task.key in self.done:
                     continue  # a re-run whose first result came back after all
-                outcome = SegmentOutcome(task.key, summary, data_ref, call.worker)
+                outcome = SegmentOutcome(task.key, summary, SegmentData(call.data_ref, index),
+                                         call.worker)
                 self.done[task.key] = outcome
                 out.append(outcome)
         self._dispatch()
         return out
+
+    def _measure_gap(self, call: _Call, summaries: list[SegmentSummary]) -> None:
+        """A call queued behind another one on its worker: the worker's wait between the two
+        (its own clock), which is Ray's per-call cost on the worker side."""
+        call.finished = summaries[-1].finished
+        previous, call.behind = call.behind, None  # (no chain of finished calls kept)
+        if previous is None or previous.finished is None:
+            return
+        gap = max(0.0, summaries[0].received - previous.finished)
+        self._gap_s = gap if self._gap_s is None else 0.8 * self._gap_s + 0.2 * gap
 
     def tick(self) -> None:
         """Call between waits: dispatches tasks whose backoff ended, checks deadlines (1/s)."""

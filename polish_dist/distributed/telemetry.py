@@ -94,6 +94,10 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in summaries])),
         "search/segments": len(summaries),
         "search/calls": sched.calls,
+        # the driver's serial work: its busy share of the search phase, and of that the time
+        # spent submitting calls and reading their summaries
+        "search/driver_busy_share": collected.driver_busy_s / search_s if search_s > 0 else None,
+        "search/driver_call_s": sched.driver_s,
         "search/retries": sched.retries,
         "search/timeouts": sched.timeouts,
         "search/worker_failures": sched.worker_failures,
@@ -125,7 +129,11 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
     }
     extra = {"segments/seconds": [round(float(x), 6) for x in seg_seconds],
              "segments/release": [round(float(x), 6) for x in release],
-             "segments/worker": [o.worker for o in collected.outcomes]}
+             "segments/worker": [o.worker for o in collected.outcomes],
+             # when each segment's search began and ended on its worker (Unix time): where a
+             # worker waited between its segments
+             "segments/received": [round(s.received, 6) for s in summaries],
+             "segments/finished": [round(s.finished, 6) for s in summaries]}
     return row, extra
 
 

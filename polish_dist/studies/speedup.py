@@ -134,6 +134,7 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         row = read_metrics(tmp)[-1]
     seconds = np.asarray(row["segments/seconds"])
     W = len(workers)
+    gaps = worker_gaps(row["segments/worker"], row["segments/received"], row["segments/finished"])
     # the paper's iteration: rollout, search, training, broadcast (evaluation and validation,
     # which the paper's iteration doesn't have, are reported apart)
     validation_s = row["time/validation_s"]
@@ -154,8 +155,21 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         "search_env_steps": row["env_steps/search"],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
         "segment_batch": "auto" if batch is None else batch, "calls": row.get("search/calls"),
+        "driver_busy_share": row.get("search/driver_busy_share"),
+        # a worker's mean wait from the end of one segment to the start of its next one
+        "worker_gap_s": float(np.mean(gaps)) if gaps else None,
+        "driver_call_s": row.get("search/driver_call_s"),
         "native": native,  # the search's C kernel on every worker
     }
+
+
+def worker_gaps(worker: list[int], received: list[float], finished: list[float]) -> list[float]:
+    """Each worker's waits between one segment's end and its next segment's start."""
+    gaps = []
+    for w in set(worker):
+        spans = sorted((r, f) for i, r, f in zip(worker, received, finished) if i == w)
+        gaps += [b[0] - a[1] for a, b in zip(spans, spans[1:])]
+    return gaps
 
 
 def _finish_rows(mode: str, env: str, runs: list[dict], scale: float = 1.0) -> list[dict]:

@@ -1,0 +1,60 @@
+"""How the segment scheduler sizes its calls (no Ray: the rule alone, fed measured times)."""
+
+from dataclasses import replace
+
+from polish_dist.distributed.messages import SegmentSummary
+from polish_dist.distributed.scheduler import (WORKER_WAIT, SegmentScheduler, SegmentTask,
+                                               _Call)
+
+
+def _scheduler(workers=4, queued=40, batch=None):
+    s = SegmentScheduler([object()] * workers, None, 1, None, max_in_flight=0,
+                         segment_timeout_s=60, max_retries=1, batch=batch)
+    s.queue.extend(SegmentTask((0, 0, i), None, i) for i in range(queued))
+    return s
+
+
+SUMMARY = SegmentSummary((0, 0, 0), 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1, 0.1, 0.1, 0.0, 0.0, 1)
+
+
+def _measured(s, first_end, second_start):
+    """Two calls on one worker, the second queued behind the first."""
+    first = _Call([], 0, None, None, 0.0)
+    second = _Call([], 0, None, None, None, behind=first)
+    s._measure_gap(first, [replace(SUMMARY, received=first_end - 0.1, finished=first_end)])
+    s._measure_gap(second, [replace(SUMMARY, received=second_start,
+                                    finished=second_start + 0.1)])
+
+
+def test_no_batches_until_a_segment_time_is_known_or_while_the_queue_is_short():
+    assert _scheduler().batch_size() == 1
+    s = _scheduler(workers=4, queued=7)
+    s._segment_s, s._gap_s = 0.01, 0.01
+    assert s.batch_size() == 1  # 7 // 4: a batch would hold a segment an idle worker could run
+
+
+def test_a_long_wait_between_calls_makes_batches_that_keep_it_a_small_share():
+    s = _scheduler(workers=4, queued=400)
+    s._segment_s = 0.25
+    _measured(s, first_end=10.0, second_start=10.02)  # the worker waited 20 ms
+    assert abs(s._gap_s - 0.02) < 1e-9
+    size = s.batch_size()
+    assert size == 8  # 20 ms under 1% of a call: 2 s of search, 8 segments of 0.25 s
+    assert s._gap_s / (size * s._segment_s) <= WORKER_WAIT
+    s._segment_s = 5.0  # long segments: one per call
+    assert s.batch_size() == 1
+
+
+def test_batches_never_take_more_than_an_even_share_of_the_queue():
+    s = _scheduler(workers=4, queued=12)
+    s._segment_s, s._gap_s = 0.001, 0.1
+    assert s.batch_size() == 3
+    assert _scheduler(workers=4, queued=12, batch=8).batch_size() == 3
+    assert _scheduler(workers=4, queued=400, batch=8).batch_size() == 8
+
+
+def test_a_call_not_queued_behind_another_measures_no_wait():
+    s = _scheduler()
+    alone = _Call([], 0, None, None, 0.0)
+    s._measure_gap(alone, [replace(SUMMARY, received=5.0, finished=5.1)])
+    assert s._gap_s is None
