@@ -63,7 +63,7 @@ class _Call:
     summary_ref: object  # the list of the call's summaries (the driver reads it)
     data_ref: object  # the list of its full results, one object (the learner reads it)
     started: float | None  # when the worker began it: None while queued behind another call
-    behind: "_Call | None" = None  # the call it was queued behind on its worker
+    behind: _Call | None = None  # the call it was queued behind on its worker
     finished: float | None = None  # when its last segment ended (the worker's clock)
 
 
