@@ -36,10 +36,10 @@ def test_no_batches_until_a_segment_time_is_known_or_while_the_queue_is_short():
 def test_a_long_wait_between_calls_makes_batches_that_keep_it_a_small_share():
     s = _scheduler(workers=4, queued=400)
     s._segment_s = 0.25
-    _measured(s, first_end=10.0, second_start=10.02)  # the worker waited 20 ms
-    assert abs(s._gap_s - 0.02) < 1e-9
+    _measured(s, first_end=10.0, second_start=10.004)  # the worker waited 4 ms
+    assert abs(s._gap_s - 0.004) < 1e-9
     size = s.batch_size()
-    assert size == 8  # 20 ms under 1% of a call: 2 s of search, 8 segments of 0.25 s
+    assert size == 8  # 4 ms under 0.2% of a call: 2 s of search, 8 segments of 0.25 s
     assert s._gap_s / (size * s._segment_s) <= WORKER_WAIT
     s._segment_s = 5.0  # long segments: one per call
     assert s.batch_size() == 1

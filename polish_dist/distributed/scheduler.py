@@ -10,7 +10,7 @@ Short segments travel in batches. Each call costs Ray on both ends: the driver ~
 is busy W x 1.6 ms / s of the time), and each worker a wait between one call and the next one
 queued behind it, which the scheduler measures from the workers' own clocks (18 ms on 32
 emulated workers sharing 2 cores). A call then carries several queued segments, as many as
-keep the driver at most half busy and a worker's wait under 1% of a call. A batch only takes
+keep the driver at most half busy and a worker's wait under 0.2% of a call. A batch only takes
 segments already waiting (it never holds one back), and no more than an even share of the
 queue over the workers, rounded down (a big batch at the end would leave the others idle); its
 deadline is the sum of its segments'. A failed batch's segments are re-run one by one, like
@@ -52,8 +52,8 @@ CALL_COST_S = 0.0016
 DRIVER_BUSY = 0.5
 # A worker's wait between two calls queued one behind the other is measured (18 ms on 32
 # emulated workers sharing 2 cores, against 0.27 s segments at t = 1); automatic batch sizes
-# keep it under this share of a call.
-WORKER_WAIT = 0.01
+# keep it under this share of a call (0.2% measured better than 1% at t = 4: docs/speedup.md).
+WORKER_WAIT = 0.002
 
 
 @dataclass
