@@ -164,3 +164,11 @@ def test_speedup_defaults_to_full_length_trajectories():
     counts = check_start_states(SpeedupSpec(t_values=[32, 1000], workers=[1, 2],
                                             env_kwargs=kwargs))
     assert counts == {32: 32, 1000: 1}
+
+
+def test_worker_gaps_are_each_workers_waits_between_its_segments():
+    from polish_dist.studies.speedup import worker_gaps
+
+    # worker 0 ran [0, 1], [1, 1.5], [2, 3]; worker 1 ran [0, 4], [5, 6] (listed out of order)
+    gaps = worker_gaps([0, 0, 1, 1, 0], [0.0, 2.0, 0.0, 5.0, 1.0], [1.0, 3.0, 4.0, 6.0, 1.5])
+    assert sorted(gaps) == [0.0, 0.5, 1.0]
