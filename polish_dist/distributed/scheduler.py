@@ -193,8 +193,7 @@ class SegmentScheduler:
                 self.stats.driver_s += time.perf_counter() - read_began
             self._measure_gap(call, summaries)
             for index, (task, summary) in enumerate(zip(call.tasks, summaries)):
-                self._segment_s = summary.seconds if self._segment_s is None else (
-                    0.8 * self._segment_s + 0.2 * summary.seconds)
+                self._segment_s = _moving_average(self._segment_s, summary.seconds)
                 if task.key in self.done:
                     continue  # a re-run whose first result came back after all
                 outcome = SegmentOutcome(task.key, summary, SegmentData(call.data_ref, index),
@@ -211,8 +210,8 @@ class SegmentScheduler:
         previous, call.behind = call.behind, None  # (no chain of finished calls kept)
         if previous is None or previous.finished is None:
             return
-        gap = max(0.0, summaries[0].received - previous.finished)
-        self._gap_s = gap if self._gap_s is None else 0.8 * self._gap_s + 0.2 * gap
+        self._gap_s = _moving_average(self._gap_s,
+                                      max(0.0, summaries[0].received - previous.finished))
 
     def tick(self) -> None:
         """Call between waits: dispatches tasks whose backoff ended, checks deadlines (1/s)."""
@@ -279,6 +278,10 @@ class SegmentScheduler:
         log.warning("segment %s: %s on worker %d; running it again (attempt %d)", task.key,
                     type(exc).__name__, worker, task.attempts + 1)
         self.queue.appendleft(task)
+
+
+def _moving_average(average: float | None, value: float) -> float:
+    return value if average is None else 0.8 * average + 0.2 * value
 
 
 def _keys(call: _Call) -> str:

@@ -73,7 +73,8 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
     # (the training call's wall-clock beyond the learner's compute: the round trip, the fetch
     # of data not yet prefetched, and any wait for the prefetches still queued)
     handoff_s = max(0.0, train_s - stats.get("compute_s", train_s))
-    ray_overhead = max(0.0, (search_done - tm["began"]) - ideal) + handoff_s + broadcast_s
+    search_overhead = max(0.0, (search_done - tm["began"]) - ideal)
+    ray_overhead = search_overhead + handoff_s + broadcast_s
     env_steps_search = int(sum(s.env_steps for s in summaries))
     env_steps_rollout = int(sum(tr.length for tr in trajectories))
     sched = collected.stats
@@ -113,6 +114,7 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "time/iteration_s": iteration_s,
         "time/ideal_rollout_search_s": ideal,
         "time/ray_overhead_s": ray_overhead,
+        "time/search_overhead_s": search_overhead,  # its part in the rollout + search phase
         "time/ray_overhead_share": ray_overhead / iteration_s if iteration_s > 0 else None,
         "time/segment_mean_s": float(seg_seconds.mean()),
         "time/segment_max_s": float(seg_seconds.max()),

@@ -149,8 +149,7 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         "broadcast_s": row["time/broadcast_s"], "handoff_s": row["time/handoff_s"],
         # the part of Ray's overhead spent in the rollout + search phase (dispatch, results,
         # waits), beyond the best schedule of the measured compute
-        "search_overhead_s": row["time/ray_overhead_s"] - row["time/handoff_s"]
-        - row["time/broadcast_s"],
+        "search_overhead_s": row["time/search_overhead_s"],
         "ray_overhead_s": row["time/ray_overhead_s"],
         "search_env_steps": row["env_steps/search"],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
