@@ -259,17 +259,44 @@ def cmd_bench_search(args) -> int:
     from polish_dist.algorithm.search.settings import SearchConfig
 
     policy = Policy.load_sb3(args.policy) if args.policy else None
-    settings = SearchConfig(num_actions=args.num_actions, simulations=args.simulations)
+    settings = SearchConfig(num_actions=args.num_actions, simulations=args.simulations,
+                            rollout_steps=args.rollout_steps)
     results = []
     for env_id in args.env:
         r = bench_search(env_id, policy, settings, segment_length=args.segment_length,
                          segments=args.segments, rounds=args.rounds, seed=args.seed,
-                         fast_path=not args.generic, use_native=not args.python)
+                         fast_path=not args.generic, use_native=not args.python,
+                         plain_rollouts=args.plain_rollouts)
         print(format_result(r), flush=True)
         results.append(r)
     if args.json:
         write_json(results, args.json)
         print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_bench_expert(args) -> int:
+    from polish_dist.config import load_config
+    from polish_dist.studies.bench_expert import bench_expert
+
+    if args.config is None and args.env is None:
+        raise PolishError("bench expert: give --config or --env")
+    overrides = list(args.set or []) + ([("env.id", args.env)] if args.env else [])
+    config = load_config(args.config or _default_config(args.env), overrides)
+    init = args.init or config.policy.init
+    if not init:
+        raise PolishError("bench expert: no policy: give --init or set policy.init")
+    if args.segment_length is not None:
+        config = config.replace(**{"algo.segment_length": args.segment_length})
+    for flag in ("episodes", "starts", "rollouts", "jobs"):
+        if getattr(args, flag) < (1 if flag in ("rollouts", "jobs") else 0):
+            raise PolishError(f"bench expert: --{flag} = {getattr(args, flag)}: must be >= "
+                              f"{1 if flag in ('rollouts', 'jobs') else 0}")
+    result = bench_expert(config, init, Path(args.out), episodes=args.episodes,
+                          starts=args.starts, t_values=args.t, rollouts=args.rollouts,
+                          jobs=args.jobs)
+    print(result["table"])
+    print(f"wrote {result['out']}/expert.json, expert.md and the CSVs")
     return 0
 
 
@@ -541,6 +568,11 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--rounds", type=int, default=3, help="rounds (the median is reported)")
     bs.add_argument("--num-actions", type=int, default=32, help="K")
     bs.add_argument("--simulations", type=int, default=8, help="simulations per step")
+    bs.add_argument("--rollout-steps", type=int, default=0,
+                    help="h: value each child by h steps of the mean action plus V (0: V alone)")
+    bs.add_argument("--plain-rollouts", action="store_true",
+                    help="run the rollout leaves one by one through env.step (the reference "
+                         "loop) instead of in lockstep")
     bs.add_argument("--seed", type=int, default=0, help="seed of the start states and search")
     bs.add_argument("--generic", action="store_true",
                     help="use gymnasium's step per child instead of the batched fast path")
@@ -549,6 +581,26 @@ def build_parser() -> argparse.ArgumentParser:
                          "(the same results, slower)")
     bs.add_argument("--json", help="write the figures as JSON here")
     bs.set_defaults(func=cmd_bench_search)
+
+    be = bench_sub.add_parser("expert", help="the search expert against the policy's mean action",
+        description="The search expert against the policy's mean action from the same states: whole episodes from reset seeds 3000000+ (return, falls, time and simulator steps per step), and segments from the policy's rollouts (seeds 4000000+) by return-to-go (the segment, then the mean action to T) and by segment reward, with 95%% confidence intervals. About 25 s per Hopper-v5 episode per job with the default rollout expert.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    be.add_argument("--config", help="the run's config (default: configs/<env>.yaml)")
+    be.add_argument("--env", help="gymnasium MuJoCo env id (sets env.id)")
+    be.add_argument("--init", help="the policy (.zip; default: the config's policy.init)")
+    be.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                    help="config override (repeatable), e.g. search.rollout_steps=0")
+    be.add_argument("--segment-length", type=int,
+                    help="t of the whole-episode expert (default: algo.segment_length)")
+    be.add_argument("--episodes", type=int, default=10, help="whole episodes")
+    be.add_argument("--starts", type=int, default=50, help="segment start states per t")
+    be.add_argument("--t", type=int, nargs="+",
+                    help="segment lengths of the segment comparison (default: the config's t)")
+    be.add_argument("--rollouts", type=int, default=8,
+                    help="policy rollouts the start states are drawn from")
+    be.add_argument("--jobs", type=int, default=1, help="processes")
+    be.add_argument("--out", required=True, help="directory for expert.json, expert.md, CSVs")
+    be.set_defaults(func=cmd_bench_expert)
 
     sp = bench_sub.add_parser("speedup", help="parallel segment search vs one global search",
         description='Figure 3c: parallel segment search against one global search. Real mode on 2 cores: about 10 min for Hopper-v5 with the defaults; emulated 32-worker cluster: about 15 min; model: seconds.',

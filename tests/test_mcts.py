@@ -105,7 +105,7 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
         assert node is None or not node.expanded
 
 
-@pytest.mark.parametrize("key,value", [("num_actions", 0), ("simulations", 0),
+@pytest.mark.parametrize("key,value", [("num_actions", 0), ("rollout_steps", -1), ("guard", "always"),
                                        ("simulations", -1), ("discount", 0.0),
                                        ("dirichlet_weight", 1.5), ("backup", "median")])
 def test_bad_search_settings_name_the_value(key, value):

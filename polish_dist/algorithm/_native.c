@@ -93,7 +93,8 @@ static int get_doubles(PyObject *o, Py_buffer *view, Py_ssize_t count, int writa
  *               out_derived (K, 6 nbody), out_cfrc (K, nbody, 6) or None, physics_only)
  * For each action: restore the parent, set the control, mj_step frame_skip times, and (unless
  * physics_only, the benchmark's ceiling) keep the child's state, body positions and contact
- * forces: the loop of SnapshotEnv._expand_fast. */
+ * forces: the loop of SnapshotEnv._expand_fast. parent_physics is one state (a node's K
+ * children) or K states, row i stepped with action i (K rollouts advanced in lockstep). */
 static PyObject *step_children(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 7) {
         PyErr_SetString(PyExc_TypeError, "step_children takes 7 arguments");
@@ -103,16 +104,31 @@ static PyObject *step_children(PyObject *self, PyObject *const *args, Py_ssize_t
     if (!s) return NULL;
     int physics_only = PyObject_IsTrue(args[6]);
     Py_buffer parent, actions, physics = {0}, derived = {0}, cfrc = {0};
-    if (get_doubles(args[1], &parent, s->nphysics, 0, "parent_physics") < 0) return NULL;
-    if (PyObject_GetBuffer(args[2], &actions, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+    if (PyObject_GetBuffer(args[2], &actions, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return NULL;
+    Py_ssize_t k = actions.len / (8 * (s->nu > 0 ? s->nu : 1));
+    int ok = strcmp(actions.format, "d") == 0 && actions.len == k * s->nu * 8;
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "actions: expected (K, nu) contiguous float64");
+        PyBuffer_Release(&actions);
+        return NULL;
+    }
+    if (PyObject_GetBuffer(args[1], &parent, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyBuffer_Release(&actions);
+        return NULL;
+    }
+    /* one parent for all K, or one per action */
+    Py_ssize_t parent_stride = parent.len == k * s->nphysics * 8 && k > 1 ? s->nphysics : 0;
+    if (strcmp(parent.format, "d") != 0 ||
+        (parent.len != s->nphysics * 8 && parent.len != k * s->nphysics * 8)) {
+        PyErr_Format(PyExc_ValueError, "parent_physics: expected %zd or K * %zd contiguous "
+                     "float64 values", s->nphysics, s->nphysics);
+        PyBuffer_Release(&actions);
         PyBuffer_Release(&parent);
         return NULL;
     }
-    Py_ssize_t k = actions.len / (8 * (s->nu > 0 ? s->nu : 1));
-    int ok = strcmp(actions.format, "d") == 0 && actions.len == k * s->nu * 8;
     int want_cfrc = !physics_only && s->rne_post_constraint != NULL;
-    if (!ok) PyErr_SetString(PyExc_ValueError, "actions: expected (K, nu) contiguous float64");
-    if (ok && !physics_only) {
+    if (!physics_only) {
         ok = get_doubles(args[3], &physics, k * s->nphysics, 1, "out_physics") == 0;
         if (ok) ok = get_doubles(args[4], &derived, k * 6 * s->nbody, 1, "out_derived") == 0;
         if (ok && want_cfrc) ok = get_doubles(args[5], &cfrc, k * 6 * s->nbody, 1, "out_cfrc") == 0;
@@ -121,7 +137,7 @@ static PyObject *step_children(PyObject *self, PyObject *const *args, Py_ssize_t
         const double *a = actions.buf;
         Py_ssize_t nb3 = 3 * s->nbody;
         for (Py_ssize_t i = 0; i < k; i++) {
-            s->set_state(s->m, s->d, parent.buf, s->spec);
+            s->set_state(s->m, s->d, (const double *)parent.buf + i * parent_stride, s->spec);
             memcpy(s->ctrl, a + i * s->nu, s->nu * sizeof(double));
             for (int f = 0; f < s->frame_skip; f++) s->step(s->m, s->d);
             if (physics_only) continue;

@@ -34,6 +34,17 @@ def _layers(state: dict, prefix: str, head: str, activation) -> list:
     return layers
 
 
+def _mlp_rows(layers: list[tuple[np.ndarray, np.ndarray, object]], x: np.ndarray) -> np.ndarray:
+    """``_mlp`` with each row computed on its own terms: BLAS rounds a one-row product (gemv)
+    differently from a many-row one (gemm), and einsum's loop doesn't, so a row's result is the
+    same bits whatever batch it is in."""
+    for weight, bias, act in layers:
+        x = np.einsum("ij,jk->ik", x, weight) + bias
+        if act is not None:
+            x = act(x)
+    return x
+
+
 class NumpyPolicy:
     """Gaussian actor mean/std, value, sampling and log-densities, for one obs or a batch."""
 
@@ -66,6 +77,15 @@ class NumpyPolicy:
     def mean(self, obs: np.ndarray) -> np.ndarray:
         """The Gaussian's mean (the deterministic action), shape (act_dim,) or (n, act_dim)."""
         return _mlp(self.pi_layers, self._input(obs))
+
+    def mean_rows(self, obs: np.ndarray) -> np.ndarray:
+        """``mean`` of a (n, obs_dim) batch, each row's bits independent of the batch (for
+        rollouts stepped in lockstep that must equal the same rollouts stepped one by one)."""
+        return _mlp_rows(self.pi_layers, self._input(obs))
+
+    def value_rows(self, obs: np.ndarray) -> np.ndarray:
+        """``value`` of a (n, obs_dim) batch, row by row as ``mean_rows``."""
+        return _mlp_rows(self.vf_layers, self._input(obs))[:, 0]
 
     def value(self, obs: np.ndarray) -> np.ndarray:
         """V(obs) in the policy's (possibly reward-scaled) units, shape () or (n,)."""

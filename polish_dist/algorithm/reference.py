@@ -54,6 +54,11 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
         "search/kl_mean": float(np.mean([s.kl for s in segments])),
         "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
         "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
+        # the guard: the share of segments whose search it kept, and their return-to-go
+        # over the mean action's (nan when it is off)
+        "search/accepted_share": float(np.mean([s.accepted for s in segments])),
+        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
+                                                   for s in segments])),
     }
     row.update({f"train/{k}": v for k, v in stats.items()
                 if k not in ("validation_return",)})

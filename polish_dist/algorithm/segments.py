@@ -68,6 +68,13 @@ class SegmentResult:
     search_seconds: float  # wall-clock of the search alone
     search_cpu_seconds: float  # this process's CPU time in the search alone
     reward_scale: float = 1.0  # the units of value / root_value (rewards * reward_scale)
+    # Return-to-go from the segment's start: the search's segment then the policy's mean action
+    # to T, and the mean action alone to T (raw rewards; measured when the guard is on or asked)
+    return_to_go: float = float("nan")
+    policy_return_to_go: float = float("nan")
+    # whether the search is kept as the segment's target (the guard: return_to_go at least the
+    # mean action's); a segment it rejects is trained toward the policy itself
+    accepted: bool = True
     key: tuple = field(default=())  # (iteration, trajectory, segment), set by the caller
 
     def __len__(self) -> int:
@@ -142,9 +149,18 @@ def discounted_value(rewards: np.ndarray, last_value: float, discount: float,
     return float(weights @ rewards * reward_scale + discount**n * last_value)
 
 
+def mean_action_to_go(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy) -> float:
+    """The raw return of the policy's mean action from ``start`` to the end of the episode."""
+    left = env.max_episode_steps - start.steps
+    return policy_segment(env, start, policy, left).raw_return if left > 0 else 0.0
+
+
 def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: int,
-                env: SnapshotModel | None = None) -> SegmentResult:
-    """Run the MCTS expert for t steps from ``start``; deterministic given its inputs and seed."""
+                env: SnapshotModel | None = None,
+                measure_return_to_go: bool = False) -> SegmentResult:
+    """Run the MCTS expert for t steps from ``start``; deterministic given its inputs and seed.
+    The return-to-go of the search and of the mean action are measured when the guard needs
+    them or ``measure_return_to_go`` asks."""
     if t < 1:
         raise ConfigError(f"segment length t = {t!r}: must be >= 1")
     if not isinstance(policy, NumpyPolicy):
@@ -188,11 +204,18 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
             break
     search_seconds = time.perf_counter() - began
     search_cpu_seconds = time.process_time() - began_cpu
+    end = None if terminated else tree.root.snapshot  # where the search's segment ended
     # A separate random stream, so the comparison doesn't change the search.
     p_return = policy_return(env, start, policy, t, np.random.default_rng([seed, 1]))
     p_mean = policy_segment(env, start, policy, t, settings.discount)
-    seconds = time.perf_counter() - began
     rewards = np.asarray(rows["rewards"], dtype=np.float64)
+    rtg = p_rtg = float("nan")
+    accepted = True
+    if measure_return_to_go or settings.guard == "return_to_go":
+        rtg = float(rewards.sum()) + (0.0 if end is None else mean_action_to_go(env, end, policy))
+        p_rtg = mean_action_to_go(env, start, policy)
+        accepted = settings.guard != "return_to_go" or rtg >= p_rtg
+    seconds = time.perf_counter() - began
     return SegmentResult(
         obs=np.asarray(rows["obs"]),
         actions=np.asarray(rows["actions"]),
@@ -223,4 +246,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
         search_seconds=search_seconds,
         search_cpu_seconds=search_cpu_seconds,
         reward_scale=policy.reward_scale,
+        return_to_go=rtg,
+        policy_return_to_go=p_rtg,
+        accepted=accepted,
     )

@@ -83,10 +83,15 @@ class SegmentSummary:
     received: float  # wall-clock time the worker began the call
     finished: float
     pid: int
+    # the segment then the mean action to T, and the mean action alone (nan when not measured)
+    return_to_go: float = float("nan")
+    policy_return_to_go: float = float("nan")
+    accepted: bool = True  # the guard kept the search as the segment's target
 
     @classmethod
     def of(cls, result: SegmentResult, key: Key, received: float) -> "SegmentSummary":
         return cls(tuple(key), len(result), result.search_return, result.policy_return,
                    result.policy_mean_return, result.kl, result.segment_advantage,
                    result.env_steps, result.seconds, result.search_seconds, received,
-                   time.time(), os.getpid())
+                   time.time(), os.getpid(), result.return_to_go, result.policy_return_to_go,
+                   result.accepted)

@@ -93,6 +93,11 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "search/segment_advantage_mean": float(np.mean([s.segment_advantage
                                                          for s in summaries])),
         "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in summaries])),
+        # the guard: the share of segments whose search it kept, and their return-to-go
+        # over the mean action's (nan when it is off)
+        "search/accepted_share": float(np.mean([s.accepted for s in summaries])),
+        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
+                                                   for s in summaries])),
         "search/segments": len(summaries),
         "search/calls": sched.calls,
         # the driver's serial work: its busy share of the search phase, and of that the time

@@ -36,11 +36,23 @@ class SearchBenchResult:
     env_steps: int
     fast_path: bool
     native: bool  # the search's C kernel (else its Python loops)
+    ms_per_step: float = float("nan")  # the search's CPU time per expert step taken
+    env_steps_per_step: float = float("nan")
+    # the rollout leaves alone (search.rollout_steps > 0): their env steps/s, the ratio of
+    # their physics to their whole time (the batched policy forwards, observations, rewards)
+    rollout_env_steps_per_s: float = float("nan")
+    rollout_ratio: float = float("nan")
+    rollout_share: float = float("nan")  # of the search's time
+    plain_rollouts: bool = False  # the one-by-one reference loop instead of lockstep
 
     def to_json(self) -> dict:
         return {"env": self.env, "search_env_steps_per_s": self.search_env_steps_per_s,
                 "physics_env_steps_per_s": self.physics_env_steps_per_s, "ratio": self.ratio,
-                "fast_path": self.fast_path, "native": self.native}
+                "fast_path": self.fast_path, "native": self.native,
+                "ms_per_step": self.ms_per_step, "env_steps_per_step": self.env_steps_per_step,
+                "rollout_env_steps_per_s": self.rollout_env_steps_per_s,
+                "rollout_ratio": self.rollout_ratio, "rollout_share": self.rollout_share,
+                "plain_rollouts": self.plain_rollouts}
 
 
 class _InterleavedReplay:
@@ -51,9 +63,16 @@ class _InterleavedReplay:
         self.env = env
         self.steps = 0
         self.cpu = 0.0
+        self.rollout_steps = 0  # the part of steps / cpu that the leaves' rollouts took
+        self.rollout_cpu = 0.0
+        self.leaf_cpu = 0.0  # CPU time inside the rollout valuation (its replays included)
         self._expand = env.expand
+        self._step_states = env.step_states
+        self._step = env.step
 
     def __enter__(self):
+        from polish_dist.algorithm.search import mcts
+
         def expand(parent, actions):
             children = self._expand(parent, actions)
             began = time.process_time()
@@ -61,11 +80,46 @@ class _InterleavedReplay:
             self.cpu += time.process_time() - began
             return children
 
+        def step_states(physics, derived, steps, actions, stepped=False):
+            children = None if stepped else self._step_states(physics, derived, steps, actions)
+            began = time.process_time()
+            n = replay_physics(self.env, physics, self.env.clip_action(actions))
+            spent = time.process_time() - began
+            self.steps += n
+            self.cpu += spent
+            self.rollout_steps += n
+            self.rollout_cpu += spent
+            return children
+
+        def step(action):  # the one-by-one reference rollouts step through env.step
+            began = time.process_time()
+            physics = self.env.snapshot().physics
+            self.rollout_cpu -= time.process_time() - began  # not the search's own cost
+            result = self._step(action)
+            step_states(physics[None], None, None, self.env.clip_action(action)[None],
+                        stepped=True)
+            return result
+
+        def leaf_values(*args, **kwargs):
+            began = time.process_time()
+            self.env.step = step
+            try:
+                out = self._leaf_values(*args, **kwargs)
+            finally:
+                del self.env.step
+            self.leaf_cpu += time.process_time() - began
+            return out
+
         self.env.expand = expand
+        self.env.step_states = step_states
+        self._mcts, self._leaf_values = mcts, mcts.leaf_values
+        mcts.leaf_values = leaf_values
         return self
 
     def __exit__(self, *exc):
-        del self.env.expand  # back to the class method
+        del self.env.expand  # back to the class methods
+        del self.env.step_states
+        self._mcts.leaf_values = self._leaf_values
 
 
 def replay_physics(env: SnapshotEnv, physics: np.ndarray, actions: np.ndarray) -> int:
@@ -97,14 +151,24 @@ def start_states(env: SnapshotEnv, policy, n: int, spacing: int, seed: int):
 
 def bench_search(env_id: str, policy: Policy | None = None, settings: SearchConfig | None = None,
                  segment_length: int = 32, segments: int = 2, rounds: int = 3, seed: int = 0,
-                 fast_path: bool = True, use_native: bool = True) -> SearchBenchResult:
-    """``use_native=False`` measures the search's Python loops even where the kernel is built."""
+                 fast_path: bool = True, use_native: bool = True,
+                 plain_rollouts: bool = False) -> SearchBenchResult:
+    """``use_native=False`` measures the search's Python loops even where the kernel is built;
+    ``plain_rollouts`` the rollout leaves one by one through ``env.step`` (the reference loop)
+    instead of in lockstep."""
+    from polish_dist.algorithm.search import leaf_rollouts, mcts
+
     saved = os.environ.get("POLISH_DIST_NATIVE")
     os.environ["POLISH_DIST_NATIVE"] = "1" if use_native else "0"
+    if plain_rollouts:
+        mcts.leaf_values = leaf_rollouts.plain_leaf_values
     try:
-        return _bench_search(env_id, policy, settings, segment_length, segments, rounds, seed,
-                             fast_path)
+        result = _bench_search(env_id, policy, settings, segment_length, segments, rounds, seed,
+                               fast_path)
+        result.plain_rollouts = plain_rollouts
+        return result
     finally:
+        mcts.leaf_values = leaf_rollouts.leaf_values
         if saved is None:
             del os.environ["POLISH_DIST_NATIVE"]
         else:
@@ -122,9 +186,10 @@ def _bench_search(env_id, policy, settings, segment_length, segments, rounds, se
     # Warm-up: first calls pay for allocations and caches.
     run_segment(starts[0], numpy_policy, 2, settings, seed=seed, env=env)
     search_rates, physics_rates, ratios, total = [], [], [], 0
+    per_step, steps_per_step, roll_rates, roll_ratios, roll_shares = [], [], [], [], []
     for r in range(rounds):
-        steps = phys_steps = 0
-        search_cpu = phys_cpu = 0.0
+        steps = phys_steps = taken = roll_steps = 0
+        search_cpu = phys_cpu = roll_cpu = roll_phys = 0.0
         for i, start in enumerate(starts):
             with _InterleavedReplay(env) as replay:
                 res = run_segment(start, numpy_policy, segment_length, settings,
@@ -135,23 +200,44 @@ def _bench_search(env_id, policy, settings, segment_length, segments, rounds, se
             search_cpu += res.search_cpu_seconds - replay.cpu
             phys_steps += replay.steps
             phys_cpu += replay.cpu
+            taken += len(res)
+            roll_steps += replay.rollout_steps
+            roll_cpu += replay.leaf_cpu - replay.rollout_cpu
+            roll_phys += replay.rollout_cpu
         assert phys_steps == steps, (phys_steps, steps)
         search_rates.append(steps / search_cpu)
         physics_rates.append(phys_steps / phys_cpu)
         ratios.append(phys_cpu / search_cpu)
+        per_step.append(1e3 * search_cpu / taken)
+        steps_per_step.append(steps / taken)
+        if roll_steps:
+            roll_rates.append(roll_steps / roll_cpu)
+            roll_ratios.append(roll_phys / roll_cpu)
+            roll_shares.append(roll_cpu / search_cpu)
         total += steps
-    return SearchBenchResult(env_id, statistics.median(search_rates),
-                             statistics.median(physics_rates), statistics.median(ratios),
-                             rounds, total, env.fast_model is not None,
-                             env.native and native.enabled())
+
+    def median(x):
+        return statistics.median(x) if x else float("nan")
+
+    return SearchBenchResult(env_id, median(search_rates), median(physics_rates),
+                             median(ratios), rounds, total, env.fast_model is not None,
+                             env.native and native.enabled(), median(per_step),
+                             median(steps_per_step), median(roll_rates), median(roll_ratios),
+                             median(roll_shares))
 
 
 def format_result(r: SearchBenchResult) -> str:
     path = "batched fast path" if r.fast_path else "generic gymnasium step"
     path += ", C kernel" if r.native else ", Python loops"
-    return (f"{r.env}: search {r.search_env_steps_per_s:,.0f} env steps/s, physics-only ceiling "
-            f"{r.physics_env_steps_per_s:,.0f} env steps/s, ratio {r.ratio:.2f} "
+    line = (f"{r.env}: search {r.search_env_steps_per_s:,.0f} env steps/s, physics-only ceiling "
+            f"{r.physics_env_steps_per_s:,.0f} env steps/s, ratio {r.ratio:.2f}; "
+            f"{r.ms_per_step:.1f} ms and {r.env_steps_per_step:.0f} env steps per step taken "
             f"({path}, median of {r.rounds} rounds, {r.env_steps:,} env steps)")
+    if r.rollout_env_steps_per_s == r.rollout_env_steps_per_s:  # not nan: rollout leaves ran
+        line += (f"\n  rollout leaves ({'one by one' if r.plain_rollouts else 'lockstep'}): "
+                 f"{r.rollout_env_steps_per_s:,.0f} env steps/s, ratio to their physics "
+                 f"{r.rollout_ratio:.2f}, {100 * r.rollout_share:.0f}% of the search's time")
+    return line
 
 
 def write_json(results: list[SearchBenchResult], path: str) -> None:

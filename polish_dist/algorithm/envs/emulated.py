@@ -95,6 +95,15 @@ class EmulatedEnv:
                         np.full(k, steps >= self.max_episode_steps), nxt.copy(),
                         np.zeros((k, 0)), steps)
 
+    def step_states(self, physics, derived, steps: int, actions) -> Children:
+        actions = self.clip_action(actions)
+        k = len(actions)
+        self._clock.wait(k * self.step_seconds)
+        nxt, rewards = self._dynamics(np.asarray(physics), actions)
+        return Children(self.env_id, nxt, rewards, np.zeros(k, dtype=bool),
+                        np.full(k, steps + 1 >= self.max_episode_steps), nxt.copy(),
+                        np.zeros((k, 0)), steps + 1)
+
     def close(self) -> None:
         pass
 

@@ -25,6 +25,11 @@ class FastModel:
         """The position the env reads before it simulates (for its forward velocity)."""
         return np.array(data.qpos[0])
 
+    def positions_before(self, physics: np.ndarray, derived: np.ndarray) -> np.ndarray:
+        """``position_before`` of each of K states, from their snapshots (state vectors start
+        with time, then qpos)."""
+        return physics[:, 1].copy()
+
     def evaluate(self, before, qpos, qvel, xpos, cfrc, actions):
         raise NotImplementedError
 
@@ -104,6 +109,10 @@ class Ant(FastModel):
 
     def position_before(self, data) -> np.ndarray:
         return data.xpos[self.main_body][:2].copy()
+
+    def positions_before(self, physics: np.ndarray, derived: np.ndarray) -> np.ndarray:
+        b = 3 * self.main_body  # derived rows start with xpos, flattened
+        return derived[:, b : b + 2].copy()
 
     def evaluate(self, before, qpos, qvel, xpos, cfrc, actions):
         k = len(qpos)

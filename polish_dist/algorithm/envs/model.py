@@ -40,3 +40,8 @@ class SnapshotModel(Protocol):
 
     def expand(self, parent: Snapshot, actions: np.ndarray) -> Children:
         """Step each of K actions from ``parent``: the K children of a tree node."""
+
+    def step_states(self, physics: np.ndarray, derived: np.ndarray, steps: int,
+                    actions: np.ndarray) -> Children:
+        """Step K states (rows of snapshot physics and derived arrays) with one action each:
+        K rollouts advanced in lockstep."""

@@ -190,6 +190,60 @@ class SnapshotEnv:
             return self._expand_fast(parent, actions)
         return self._expand_generic(parent, actions)
 
+    def step_states(self, physics: np.ndarray, derived: np.ndarray, steps: int,
+                    actions: np.ndarray) -> Children:
+        """Step K states, row i (its ``physics`` and ``derived`` as in a ``Snapshot``, all at
+        step count ``steps``) with action i: K rollouts advanced one step in lockstep. The env
+        is left in an unspecified state."""
+        actions = self.clip_action(actions)
+        physics = np.ascontiguousarray(physics, dtype=np.float64)
+        derived = np.ascontiguousarray(derived, dtype=np.float64)
+        k = len(actions)
+        if self.fast_model is None:
+            return self._step_generic(physics, derived, steps, actions)
+        m, fm = self.model, self.fast_model
+        before = fm.positions_before(physics, derived)
+        out_physics = np.empty((k, self.n_physics))
+        out_derived = np.empty((k, self.n_derived))
+        cfrc = np.empty((k, m.nbody, 6)) if fm.needs_contact_forces else None
+        if self._stepper is not None:
+            native.kernel().step_children(self._stepper, physics, actions, out_physics,
+                                          out_derived, cfrc, False)
+        else:
+            for i in range(k):
+                self._set_physics(physics[i], derived[i])
+                self._step_children(physics[i], actions[i : i + 1], out_physics[i : i + 1],
+                                    out_derived[i : i + 1],
+                                    None if cfrc is None else cfrc[i : i + 1])
+        return self._children_of(before, out_physics, out_derived, cfrc, actions, steps + 1)
+
+    def _children_of(self, before, physics, derived, cfrc, actions, steps) -> Children:
+        """What ``env.step`` returns for each stepped state, computed for the batch."""
+        m = self.model
+        qpos = physics[:, 1 : 1 + m.nq]  # the state vector: time, qpos, qvel (mjtState order)
+        qvel = physics[:, 1 + m.nq : 1 + m.nq + m.nv]
+        obs, rewards, terminated = self.fast_model.evaluate(
+            before, qpos, qvel, derived[:, : 3 * m.nbody], cfrc, actions)
+        self._check_finite(obs, rewards, terminated, steps)
+        truncated = (~terminated) & (steps >= self.max_episode_steps)
+        return Children(self.env_id, obs, rewards, terminated, truncated, physics, derived, steps)
+
+    def _step_generic(self, physics, derived, steps, actions) -> Children:
+        k = len(actions)
+        out = Children(self.env_id, obs=np.empty((k, self.obs_dim)), rewards=np.empty(k),
+                       terminated=np.zeros(k, dtype=bool), truncated=np.zeros(k, dtype=bool),
+                       physics=np.empty((k, self.n_physics)),
+                       derived=np.empty((k, self.n_derived)), steps=steps + 1)
+        for i in range(k):
+            self._set_physics(physics[i], derived[i])
+            obs, reward, terminated, _, _ = self.unwrapped.step(actions[i])
+            out.obs[i], out.rewards[i], out.terminated[i] = obs, reward, terminated
+            mujoco.mj_getState(self.model, self.data, out.physics[i], STATE_SPEC)
+            out.derived[i] = self._derived()
+        out.truncated[:] = (~out.terminated) & (out.steps >= self.max_episode_steps)
+        self._check_finite(out.obs, out.rewards, out.terminated, out.steps)
+        return out
+
     def _expand_generic(self, parent: Snapshot, actions: np.ndarray) -> Children:
         k = len(actions)
         out = Children(
@@ -224,20 +278,12 @@ class SnapshotEnv:
         physics = np.empty((k, self.n_physics))
         derived = np.empty((k, self.n_derived))
         cfrc = np.empty((k, m.nbody, 6)) if fm.needs_contact_forces else None
-        nb3 = 3 * m.nbody
         if self._stepper is not None:
             native.kernel().step_children(self._stepper, parent.physics, actions, physics,
                                           derived, cfrc, False)
         else:
             self._step_children(parent.physics, actions, physics, derived, cfrc)
-        # The state vector starts with time, qpos, qvel (mjtState bit order).
-        qpos = physics[:, 1 : 1 + m.nq]
-        qvel = physics[:, 1 + m.nq : 1 + m.nq + m.nv]
-        obs, rewards, terminated = fm.evaluate(before, qpos, qvel, derived[:, :nb3], cfrc, actions)
-        steps = parent.steps + 1
-        self._check_finite(obs, rewards, terminated, steps)
-        truncated = (~terminated) & (steps >= self.max_episode_steps)
-        return Children(self.env_id, obs, rewards, terminated, truncated, physics, derived, steps)
+        return self._children_of(before, physics, derived, cfrc, actions, parent.steps + 1)
 
     def _step_children(self, parent_physics, actions, physics=None, derived=None,
                        cfrc=None) -> None:
@@ -266,12 +312,16 @@ class SnapshotEnv:
         return self._stepper is not None
 
     def step_physics_only(self, parent_physics: np.ndarray, actions: np.ndarray) -> None:
-        """Each action's physics from the parent and nothing else (no states kept, no
-        observations): the ceiling ``polish-dist bench search`` holds expansions against. In C
-        when expansions are; else raw MuJoCo calls from Python."""
+        """Each action's physics from the parent (or, given K parents, from its own) and nothing
+        else (no states kept, no observations): the ceiling ``polish-dist bench search`` holds
+        expansions and rollouts against. In C when expansions are; else raw MuJoCo calls."""
+        parent_physics = np.ascontiguousarray(parent_physics, dtype=np.float64)
         if self._stepper is not None:
             native.kernel().step_children(self._stepper, parent_physics, actions, None, None,
                                           None, True)
+        elif parent_physics.ndim == 2:
+            for i in range(len(actions)):
+                self._step_children(parent_physics[i], actions[i : i + 1])
         else:
             self._step_children(parent_physics, actions)
 

@@ -51,7 +51,8 @@ class Dataset:
         ``target``: a ``TargetSpec`` computing each root's target from the search's evidence
         (``low``/``high``: the action bounds); None keeps the paper's fitted target as
         ``run_segment`` computed it. ``only_better``: segments where the search did no better
-        than the policy's mean action get the policy itself as target."""
+        than the policy's mean action get the policy itself as target. Segments the search's guard
+        rejected (``SegmentResult.accepted``) get it too."""
         from polish_dist.algorithm.learning.targets import search_target
 
         parts = {f: [] for f in FIELDS}
@@ -65,7 +66,9 @@ class Dataset:
                                              seg.policy_mean, seg.policy_std, low, high,
                                              seg.taken_index)
             policy_std = np.broadcast_to(seg.policy_std, seg.policy_mean.shape)
-            if only_better and not seg.segment_advantage > 0:
+            # a segment the guard rejected, or one the search did no better in: the policy
+            if not getattr(seg, "accepted", True) or (only_better
+                                                      and not seg.segment_advantage > 0):
                 mean, std = seg.policy_mean, policy_std
             parts["target_mean"].append(mean)
             parts["target_std"].append(std)

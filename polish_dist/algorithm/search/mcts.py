@@ -16,6 +16,10 @@ down by UCT to a child that hasn't been expanded, expands it, and backs its valu
 with the discount; terminated children are worth 0 and are never expanded; children at the time
 limit are worth their network value. The root's prior is mixed with Dirichlet noise. The expert
 acts with the most-visited action and keeps the chosen child's subtree for the next step.
+
+With ``rollout_steps`` h > 0 a child's first value is h steps of the policy's mean action on the
+simulator plus V there (``leaf_rollouts.py``) instead of V alone; with ``simulations: 0`` as
+well, the root's K children are expanded and the best of them taken: the rollout algorithm.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import numpy as np
 from polish_dist.algorithm.envs.model import SnapshotModel
 from polish_dist.algorithm.envs.snapshot_env import Children, Snapshot
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
+from polish_dist.algorithm.search.leaf_rollouts import leaf_values
 from polish_dist.algorithm.search.settings import SearchConfig
 
 
@@ -138,8 +143,13 @@ class MCTS:
 
         children = self.env.expand(node.snapshot, actions)
         self.env_steps += len(actions)
-        values = self.policy.value(children.obs)
-        values = np.where(children.terminated, 0.0, values)
+        if s.rollout_steps > 0:  # what follows each child, on the simulator (leaf_rollouts.py)
+            values, steps = leaf_values(self.env, self.policy, children, s.rollout_steps,
+                                        s.discount)
+            self.env_steps += steps
+        else:
+            values = self.policy.value(children.obs)
+            values = np.where(children.terminated, 0.0, values)
         q0 = children.rewards * self.policy.reward_scale + s.discount * values
         return actions, prior, children, values, q0
 

@@ -9,12 +9,15 @@ from polish_dist.errors import need as check
 BACKUPS = ("max", "mean")
 Q_NORMALIZATIONS = ("tree", "step", "node")
 ACTING = ("visits", "q")
+GUARDS = ("none", "return_to_go")
 
 
 @dataclass(frozen=True)
 class SearchConfig:
     num_actions: int = 32  # K actions sampled from the policy at each node
-    simulations: int = 8  # new simulations per step taken
+    # New simulations per step taken. 0: the root's K children are expanded and valued, and the
+    # expert takes the best of them (with rollout_steps > 0, the rollout algorithm).
+    simulations: int = 8
     c_puct: float = 2.0  # weight of the prior-weighted exploration term
     dirichlet_alpha: float = 1.75  # root noise concentration
     dirichlet_weight: float = 0.5  # root prior = (1 - w) * prior + w * Dirichlet noise
@@ -43,6 +46,15 @@ class SearchConfig:
     # that close to its mean lead to states the search can't tell apart, so it finds nothing
     # the mean action doesn't do (measured in docs/results.md). 0: the policy's own std.
     sample_std: float = 0.0
+    # h: a child is valued by h steps of the policy's mean action on the simulator plus V at
+    # the end (0 if it falls), instead of by V alone (0, the authors'). V of a PPO policy is
+    # accurate only near its own actions; the rollout sees the falls it misses (docs/results.md).
+    rollout_steps: int = 0
+    # Keep a segment's search only where it does at least as well as the policy's mean action
+    # from the same start by return-to-go (the segment, then the mean action to T; exact on the
+    # simulator, ~2(T - s) steps): "return_to_go". Else the segment's target is the policy
+    # itself. "none": every segment's search is kept (the authors').
+    guard: str = "none"
 
     def __post_init__(self):
         def need(ok: bool, key: str, why: str):
@@ -50,8 +62,11 @@ class SearchConfig:
 
         need(isinstance(self.num_actions, int) and self.num_actions >= 1, "num_actions",
              "must be an integer >= 1")
-        need(isinstance(self.simulations, int) and self.simulations >= 1, "simulations",
-             "must be an integer >= 1")
+        need(isinstance(self.simulations, int) and self.simulations >= 0, "simulations",
+             "must be an integer >= 0")
+        need(isinstance(self.rollout_steps, int) and self.rollout_steps >= 0, "rollout_steps",
+             "must be an integer >= 0")
+        need(self.guard in GUARDS, "guard", f"must be one of {GUARDS}")
         need(self.c_puct >= 0, "c_puct", "must be >= 0")
         need(self.dirichlet_alpha > 0, "dirichlet_alpha", "must be > 0")
         need(0 <= self.dirichlet_weight <= 1, "dirichlet_weight", "must be in [0, 1]")
