@@ -32,6 +32,33 @@ def choose_backend() -> str:
     return backend
 
 
+class TrackingCamera:
+    """The env's offscreen camera, following the agent with the env's own camera settings.
+
+    gymnasium's MuJoCo renderer applies each env's default camera config (distance, elevation,
+    ``trackbodyid``) but renders with a free camera (``camera_id=-1`` resets the type each
+    frame), so the view stays where the episode began and a hopping agent leaves it within
+    seconds. Here the camera is a tracking one, on the config's ``trackbodyid`` or, where the
+    env names none (Ant, HalfCheetah, Swimmer), the root body, as rl-zoo3's and CleanRL's
+    videos show them."""
+
+    def __init__(self, env):
+        import mujoco
+
+        renderer = env.unwrapped.mujoco_renderer
+        self.viewer = renderer._get_viewer(render_mode="rgb_array")  # applies the env's config
+        config = renderer.default_cam_config or {}
+        self.body = int(config.get("trackbodyid", 1)) or 1  # 0 is the world: follow the root
+        self.viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        self.viewer.cam.trackbodyid = self.body
+
+    def frame(self) -> np.ndarray:
+        # (several envs in one process each have a GL context: this one must be current)
+        self.viewer.make_context_current()
+        # no camera_id: the viewer keeps the tracking camera set above
+        return self.viewer.render(render_mode="rgb_array")
+
+
 def record_episode(policy, env_id: str, out: str | os.PathLike, max_episode_steps: int,
                    seed: int = 0, stride: int = 4, size: int = 480,
                    deterministic: bool = True) -> dict:
@@ -56,7 +83,8 @@ def record_episode(policy, env_id: str, out: str | os.PathLike, max_episode_step
     began = time.perf_counter()
     obs = env.reset(seed=seed)
     try:
-        frames = [env.render()]
+        camera = TrackingCamera(env)
+        frames = [camera.frame()]
     except Exception as exc:  # the GL backend failed to start
         env.close()
         raise PolishError(f"rendering failed ({os.environ.get('MUJOCO_GL')}): "
@@ -66,7 +94,7 @@ def record_episode(policy, env_id: str, out: str | os.PathLike, max_episode_step
         total += r.reward
         steps += 1
         if steps % stride == 0 or r.terminated or r.truncated:
-            frames.append(env.render())
+            frames.append(camera.frame())
     dt = env.unwrapped.dt
     env.close()
     fps = max(1, round(1.0 / (dt * stride)))

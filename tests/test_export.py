@@ -3,6 +3,7 @@ rendered episode."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -98,3 +99,57 @@ def test_video_refuses_an_unknown_format(weak_hopper_policy, tmp_path, capsys):
                "--max-episode-steps", "5", "--video", str(tmp_path / "x.avi")])
     assert rc == 2
     assert "x.avi" in capsys.readouterr().err
+
+
+AGENT_IN_FRAME = r"""
+import os, sys, json
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+import mujoco, numpy as np
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.video import TrackingCamera
+
+def agent_pixels(env, camera):
+    # the share of pixels that change when the agent's geoms are made invisible
+    m = env.unwrapped.model
+    with_agent = camera.frame()
+    alpha, material = m.geom_rgba[:, 3].copy(), m.geom_matid.copy()
+    agent = m.geom_bodyid != 0
+    m.geom_rgba[agent, 3] = 0.0
+    m.geom_matid[agent] = -1  # a material's colour would show through
+    without = camera.frame()
+    m.geom_rgba[:, 3], m.geom_matid[:] = alpha, material
+    return float(np.mean(np.any(with_agent != without, axis=-1)))
+
+out = {}
+for env_id in sys.argv[1:]:
+    env = SnapshotEnv(env_id, {"render_mode": "rgb_array", "width": 96, "height": 96})
+    env.reset(seed=0)
+    camera = TrackingCamera(env)
+    d = env.unwrapped.data
+    start = agent_pixels(env, camera)
+    lookat = camera.viewer.cam.lookat.copy()  # where the view began
+    d.qpos[0] += 15.0  # the agent 15 m along x, as after a good episode
+    mujoco.mj_forward(env.unwrapped.model, d)
+    tracked = agent_pixels(env, camera)
+    camera.viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FREE  # what gymnasium's render does:
+    camera.viewer.cam.lookat[:] = lookat  # the view stays where the episode began
+    free = agent_pixels(env, camera)
+    out[env_id] = [start, tracked, free]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not _osmesa(), reason="OSMesa (libosmesa6) is not installed")
+def test_the_video_camera_follows_the_agent(tmp_path):
+    envs = ["Hopper-v5", "Walker2d-v5", "Ant-v5", "HalfCheetah-v5", "Swimmer-v5"]
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    shares = {}
+    for env_id in envs:  # a process each: OSMesa renders only the first env's GL context
+        proc = subprocess.run([sys.executable, "-c", AGENT_IN_FRAME, env_id],
+                              capture_output=True, text=True, env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        shares.update(json.loads(proc.stdout.strip().splitlines()[-1]))
+    for env_id, (start, tracked, free) in shares.items():
+        assert start > 0.01, env_id  # the agent fills part of the first frame
+        assert tracked > 0.5 * start, (env_id, start, tracked)  # and is still there 15 m on
+        assert free < 0.2 * start, (env_id, start, free)  # a fixed view would have lost it
