@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from polish_dist.checkpoint import MANIFEST, latest_checkpoint, read_checkpoint
+from polish_dist.checkpoint import (MANIFEST, describe_skipped, list_checkpoints,
+                                    newest_intact_checkpoint, read_checkpoint)
 from polish_dist.config import Config
 from polish_dist.errors import CheckpointError, PolishError
 from polish_dist.metrics import Display
@@ -40,16 +41,32 @@ def train(config: Config | str | os.PathLike | None = None, overrides=(), *,
     return Driver(plan, display=display, callbacks=callbacks).run()
 
 
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A run directory, a checkpoints directory or one checkpoint -> the checkpoint directory."""
+def find_checkpoint(path: str | os.PathLike) -> tuple[Path, list]:
+    """A run directory, a checkpoints directory or one checkpoint -> the checkpoint directory
+    (for a directory of checkpoints, the newest intact one) and the damaged newer ones passed
+    over, each with why."""
     path = Path(path)
     if (path / MANIFEST).is_file():
-        return path
+        return path, []
     for root in (path / "checkpoints", path):
-        found = latest_checkpoint(root)
-        if found is not None:
-            return found
+        if list_checkpoints(root):
+            found, skipped = newest_intact_checkpoint(root)
+            if found is not None:
+                return found, skipped
+            if skipped:
+                raise CheckpointError(f"no intact checkpoint at {path} "
+                                      f"({describe_skipped(skipped)})")
     raise CheckpointError(f"no checkpoint found at {path}")
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """``find_checkpoint``'s checkpoint; a warning names any damaged one it passed over."""
+    found, skipped = find_checkpoint(path)
+    if skipped:
+        import warnings
+
+        warnings.warn(f"{describe_skipped(skipped)}; using {found}", stacklevel=2)
+    return found
 
 
 def load_policy(path: str | os.PathLike) -> Policy:
@@ -67,7 +84,8 @@ def describe_policy_source(path: str | os.PathLike) -> str:
     path = Path(path)
     if path.suffix == ".zip" or path.is_file():
         return f"policy {path}"
-    return f"checkpoint {resolve_checkpoint(path)}"
+    found, skipped = find_checkpoint(path)
+    return f"checkpoint {found}" + (f" ({describe_skipped(skipped)})" if skipped else "")
 
 
 def _run_config(path: Path) -> dict | None:

@@ -112,6 +112,48 @@ def latest_checkpoint(root: str | os.PathLike) -> Path | None:
     return complete[-1] if complete else None
 
 
+def newest_intact_checkpoint(root: str | os.PathLike) -> tuple[Path | None, list[tuple[Path, str]]]:
+    """The newest checkpoint whose every file verifies (the one ``LATEST`` names first), and the
+    newer ones skipped on the way, each with why. Damaged checkpoints are left as they are."""
+    root = Path(root)
+    ordered = sorted((p for p in list_checkpoints(root) if (p / MANIFEST).is_file()),
+                     reverse=True)
+    latest = latest_checkpoint(root)
+    if latest in ordered:
+        ordered.remove(latest)
+        ordered.insert(0, latest)
+    skipped = []
+    for path in ordered:
+        try:
+            read_checkpoint(path)
+        except CheckpointError as exc:
+            skipped.append((path, str(exc).splitlines()[0]))
+            continue
+        return path, skipped
+    return None, skipped
+
+
+DAMAGED = "damaged"
+
+
+def set_aside(ckpt: Path) -> Path:
+    """Move a damaged checkpoint into ``<root>/damaged/`` (never deleted: a resumed run would
+    otherwise write its iteration over it, or prune it), named apart from any set aside before."""
+    ckpt = Path(ckpt)
+    dest_root = ckpt.parent / DAMAGED
+    dest_root.mkdir(exist_ok=True)
+    dest = dest_root / ckpt.name
+    if dest.exists():
+        dest = dest_root / f"{ckpt.name}-{uuid.uuid4().hex[:8]}"
+    os.replace(ckpt, dest)
+    _fsync_dir(ckpt.parent)
+    return dest
+
+
+def describe_skipped(skipped: list[tuple[Path, str]]) -> str:
+    return "; ".join(f"skipped {p.name}: {why}" for p, why in skipped)
+
+
 BEST = "BEST"
 
 

@@ -98,11 +98,15 @@ def cmd_eval(args) -> int:
 
     from polish_dist.api import describe_policy_source, evaluation_horizon
 
-    source = describe_policy_source(args.checkpoint)
-    horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
-    mean, std, _ = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
-                            seed=args.seed, deterministic=not args.stochastic,
-                            max_episode_steps=horizon)
+    import warnings
+
+    source = describe_policy_source(args.checkpoint)  # names a damaged checkpoint passed over
+    with warnings.catch_warnings():  # ... which the source line says once
+        warnings.simplefilter("ignore", UserWarning)
+        horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
+        mean, std, _ = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
+                                seed=args.seed, deterministic=not args.stochastic,
+                                max_episode_steps=horizon)
     how = "sampled actions" if args.stochastic else "mean action"
     print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
           f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
@@ -110,7 +114,9 @@ def cmd_eval(args) -> int:
         from polish_dist.api import load_policy
         from polish_dist.video import record_episode
 
-        policy = load_policy(args.checkpoint)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            policy = load_policy(args.checkpoint)
         v = record_episode(policy, args.env or policy.env_id, args.video, horizon,
                            seed=args.seed, stride=args.video_stride, size=args.video_size,
                            deterministic=not args.stochastic)

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from polish_dist.checkpoint import latest_checkpoint, read_checkpoint
+from polish_dist.checkpoint import describe_skipped, newest_intact_checkpoint, read_checkpoint
 from polish_dist.config import Config, from_dict, load_config, resume_config, with_overrides
 from polish_dist.errors import CheckpointError, PolishError
 
@@ -29,6 +30,9 @@ class RunPlan:
     resume_from: Path | None = None  # the checkpoint a resume starts from
     files: dict | None = None  # its files (verified)
     state: dict | None = None  # its state.json
+    # newer checkpoints a resume passed over (damaged: a file missing, truncated or corrupt),
+    # each with why; they are left in place
+    skipped: list | None = None
 
     @property
     def start_iteration(self) -> int:
@@ -48,6 +52,31 @@ def checkpoint_state(ckpt: Path) -> tuple[dict, dict]:
     return files, state
 
 
+def check_writable(logdir: Path) -> None:
+    """A one-line error, before anything starts, when ``logdir`` can't be made or written.
+    Probed by making (and removing) a file or directory there, since permission bits don't
+    tell (root passes them; /proc and read-only mounts refuse anyway)."""
+    logdir = Path(logdir)
+    if logdir.exists() and not logdir.is_dir():
+        raise PolishError(f"log directory {logdir} is a file, not a directory")
+    base = logdir
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir():
+        raise PolishError(f"log directory {logdir} can't be made: {base} is a file")
+    try:
+        if base == logdir:
+            fd, probe = tempfile.mkstemp(dir=logdir, prefix=".write-check-")
+            os.close(fd)
+            os.remove(probe)
+        else:
+            os.rmdir(tempfile.mkdtemp(dir=base, prefix=".write-check-"))
+    except OSError as exc:
+        what = "written" if base == logdir else f"made (in {base})"
+        raise PolishError(f"log directory {logdir} can't be {what}: "
+                          f"{exc.strerror or exc}") from None
+
+
 def plan_run(config: Config | str | os.PathLike | None = None, overrides=(), *,
              resume: bool = False, overwrite: bool = False) -> RunPlan:
     """``config``: a ``Config``, a YAML file, or None (the defaults; for a resume, the run's
@@ -61,15 +90,16 @@ def plan_run(config: Config | str | os.PathLike | None = None, overrides=(), *,
     else:
         given = load_config(config, overrides)
     logdir = Path(given.run.logdir)
+    check_writable(logdir)
     if resume:
         if not holds_run(logdir):
             raise PolishError(f"--resume: {logdir} holds no run to resume")
-        ckpt = latest_checkpoint(logdir / CHECKPOINTS)
+        ckpt, skipped = newest_intact_checkpoint(logdir / CHECKPOINTS)
         if ckpt is None:
-            raise CheckpointError(f"--resume: {logdir} has no complete checkpoint")
+            raise CheckpointError(_none_intact(logdir, skipped))
         files, state = checkpoint_state(ckpt)
         return RunPlan(resume_config(from_dict(state["config"]), given), logdir, False, ckpt,
-                       files, state)
+                       files, state, skipped)
     if holds_run(logdir) and not overwrite:
         raise PolishError(f"log directory {logdir} already holds a run; continue it "
                           "(--resume, or train(..., resume=True)), replace it (--overwrite, "
@@ -77,10 +107,16 @@ def plan_run(config: Config | str | os.PathLike | None = None, overrides=(), *,
     return RunPlan(given, logdir, overwrite)
 
 
+def _none_intact(logdir: Path, skipped: list) -> str:
+    if skipped:
+        return f"--resume: {logdir} has no intact checkpoint ({describe_skipped(skipped)})"
+    return f"--resume: {logdir} has no complete checkpoint"
+
+
 def _saved_config(logdir: Path) -> Config:
-    ckpt = latest_checkpoint(logdir / CHECKPOINTS)
+    ckpt, skipped = newest_intact_checkpoint(logdir / CHECKPOINTS)
     if ckpt is not None:
         return from_dict(checkpoint_state(ckpt)[1]["config"])
     if not holds_run(logdir):
         raise PolishError(f"--resume: {logdir} holds no run to resume")
-    raise CheckpointError(f"--resume: {logdir} has no complete checkpoint")
+    raise CheckpointError(_none_intact(logdir, skipped))

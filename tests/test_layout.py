@@ -32,3 +32,13 @@ def test_both_envs_satisfy_the_snapshot_model():
 
     assert isinstance(SnapshotEnv("Hopper-v5"), SnapshotModel)
     assert isinstance(EmulatedEnv("Hopper-v5", step_seconds=1e-6), SnapshotModel)
+
+
+def test_the_readme_names_every_distributed_file():
+    from pathlib import Path
+
+    readme = Path("README.md").read_text()
+    table = readme[readme.index("| role | file |"):readme.index("The layout shows")]
+    for path in sorted(Path("polish_dist/distributed").glob("*.py")):
+        if path.name != "__init__.py":
+            assert path.name in table, f"README's role table doesn't name {path.name}"

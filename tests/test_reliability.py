@@ -369,3 +369,60 @@ def test_nan_reward_in_the_search_stops_the_run(ray_local, tmp_path, capsys):
                "--logdir", str(tmp_path / "nanr")])
     assert rc == 2
     assert "non-finite reward" in capsys.readouterr().err
+
+
+def test_resume_and_eval_fall_back_to_the_newest_intact_checkpoint(ray_local, tmp_path, capsys):
+    from polish_dist.cli import main
+
+    logdir = tmp_path / "run"
+    train(tiny_config(logdir, **{"algo.iterations": 2}), display=False)
+    damaged = _corrupt(logdir, "truncate")
+    assert damaged.name == "iter_00002"
+    damaged_bytes = {p: p.read_bytes() for p in damaged.iterdir()}
+    capsys.readouterr()
+    assert main(["eval", str(logdir), "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "iter_00001" in out and "skipped iter_00002" in out and "truncated" in out
+    assert main(["run", "--logdir", str(logdir), "--resume", "--iterations", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "skipped the damaged checkpoint" in out and "iter_00002" in out
+    assert "resuming from iteration 2" in out  # iteration 1's checkpoint + 1
+    assert (logdir / "checkpoints" / "iter_00003").is_dir()
+    # the damaged checkpoint is kept, byte for byte, out of the way of the resumed run's own
+    kept = logdir / "checkpoints" / "damaged" / "iter_00002"
+    assert {p.name: p.read_bytes() for p in kept.iterdir()} == {
+        p.name: b for p, b in damaged_bytes.items()}
+
+
+def test_resume_with_every_checkpoint_damaged_is_refused_in_one_line(ray_local, tmp_path,
+                                                                     capsys):
+    logdir = tmp_path / "run"
+    train(tiny_config(logdir, **{"algo.iterations": 2}), display=False)
+    for ckpt in (logdir / "checkpoints").glob("iter_*"):
+        (ckpt / "policy.zip").write_bytes(b"x")
+    _fails(capsys, ["run", "--logdir", str(logdir), "--resume", "--iterations", "3"],
+           "no intact checkpoint", "skipped iter_00002", "skipped iter_00001")
+
+
+@pytest.mark.parametrize("where,needle", [("/proc/polish-run", "can't be made (in /proc)"),
+                                          ("FILE/run", "is a file")])
+def test_a_log_directory_that_cannot_be_made_is_refused_in_one_line(tmp_path, capsys, where,
+                                                                     needle):
+    (tmp_path / "FILE").write_text("not a directory")
+    where = where.replace("FILE", str(tmp_path / "FILE"))
+    took = _fails(capsys, ["run", "--config", "configs/smoke.yaml", "--logdir", where],
+                  where, needle)
+    assert took < 30  # refused before Ray starts
+
+
+def test_a_log_directory_that_cannot_be_written_is_refused(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    logdir = tmp_path / "run"
+    logdir.mkdir()
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)  # what a read-only directory answers
+    _fails(capsys, ["run", "--config", "configs/smoke.yaml", "--logdir", str(logdir)],
+           "can't be written", "Permission denied")

@@ -23,7 +23,8 @@ import time
 import numpy as np
 
 from polish_dist.algorithm.envs import make_env
-from polish_dist.checkpoint import latest_checkpoint, prune_checkpoints, write_checkpoint
+from polish_dist.checkpoint import (latest_checkpoint, prune_checkpoints, set_aside,
+                                    write_checkpoint)
 from polish_dist.config import Config, dump_config
 from polish_dist.errors import PolishError
 from polish_dist.distributed import telemetry
@@ -358,6 +359,10 @@ class Driver:
         init = c.policy.init or "a fresh network (no --init)"
         state = (f"resuming from iteration {self.start_iteration} (checkpoint "
                  f"{self.resume_from})" if self.resume_from is not None else "a new run")
+        for path, why in self.plan.skipped or []:
+            kept = set_aside(path)
+            self.display.line(f"resume: skipped the damaged checkpoint {path} ({why}); kept "
+                              f"as {kept}")
         self.display.line(
             f"POLISH on {c.env.id}: T = {c.env.max_episode_steps} steps, t = "
             f"{c.algo.segment_length}, {c.algo.rollouts} rollout(s) per iteration, "
