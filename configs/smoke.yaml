@@ -1,5 +1,7 @@
 # A small POLISH run for the README's first command and CI: about a minute on 2 cores.
-# Hopper-v5 with a 100-step horizon, a lighter search, a fresh policy, a local Ray instance.
+# Hopper-v5 from the committed PPO policy (policies/Hopper-v5/ppo.zip, inherited from
+# hopper.yaml) with a 100-step horizon, the default guarded rollout expert with shorter
+# rollouts, a local Ray instance.
 extends: hopper.yaml
 env:
   max_episode_steps: 100
@@ -8,8 +10,8 @@ algo:
   segment_length: 20
   rollouts: 8
 search:
-  num_actions: 16
-  simulations: 8
+  num_actions: 8
+  rollout_steps: 16
 train:
   epochs: 4
   batch_size: 256

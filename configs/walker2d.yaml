@@ -1,7 +1,9 @@
-# POLISH on Walker2d-v5: the paper's scale (T = 1000, t = 32, K = 32 sampled actions, 8 simulations
-# per step, c = 2.0, Dirichlet 1.75 / 0.5, discount 0.99, Adam 3e-4, batch 1024) with the
-# search and learning step chosen by measurement (docs/results.md): Q normalised per node, a
-# Q-weighted target applied as a shift of the policy, updates kept only when validated.
+# POLISH on Walker2d-v5: the paper's scale (T = 1000, t = 32, discount 0.99, Adam 3e-4, batch 1024)
+# with the expert and the learning step chosen by measurement (docs/results.md): each of
+# K = 8 candidate actions (the policy's mean and 7 draws from it) valued by 32 steps of the
+# policy's mean action on the simulator plus V (the rollout algorithm), a segment's search
+# kept only where its return-to-go is at least the mean action's, a Q-weighted target
+# applied as a shift of the policy, updates kept only when validated.
 # walker2d_paper.yaml is the authors' search and loss exactly.
 # The initial policy policies/Walker2d-v5/ppo.zip was made as the paper makes its own (policies/README.md):
 #   polish-dist pretrain --env Walker2d-v5 --out policies/Walker2d-v5 --iterations 1000 --seed 0
@@ -20,14 +22,12 @@ algo:
   aggregate: false
   validation_episodes: 20     # keep an update only if these episodes don't get worse
 search:
-  num_actions: 32             # K sampled actions per node
-  simulations: 8              # per step taken
-  c_puct: 2.0
-  dirichlet_alpha: 1.75
-  dirichlet_weight: 0.5
+  num_actions: 8              # K candidate actions per step (the authors' tree: 32)
+  simulations: 0              # 0: the best-valued of the K is taken (the authors' tree: 8)
+  rollout_steps: 32            # h: each candidate valued by h mean-action steps + V (authors: 0)
+  guard: return_to_go         # keep a segment's search only where it does no worse (authors: none)
+  dirichlet_weight: 0.0       # root noise steers simulations; with none it has no effect
   discount: 0.99
-  backup: max
-  q_normalization: node       # the authors' (MuZero's) tree-wide bounds: tree
   include_policy_action: true
 train:
   target: q                   # softmax(A / std A) over the K searched actions; paper: visits

@@ -127,3 +127,30 @@ def test_the_guard_replaces_a_worse_segment_by_the_mean_action(committed_hopper)
         assert safe.episode_return >= base.episode_return - 1e-9
         assert safe.rejected > 0  # it had to step in
         assert not safe.fell or base.fell
+
+
+def test_a_segment_the_guard_rejects_is_trained_toward_the_policy_itself(committed_hopper):
+    from polish_dist.algorithm.learning.dataset import Dataset
+    from polish_dist.algorithm.learning.targets import TargetSpec
+
+    env = SnapshotEnv("Hopper-v5", max_episode_steps=200)
+    guarded = SearchConfig(num_actions=4, simulations=0, sample_std=0.6,
+                           include_policy_action=False, dirichlet_weight=0.0,
+                           guard="return_to_go")
+    segments = []
+    for seed in range(3000000, 3000006):
+        env.reset(seed=seed)
+        seg = run_segment(env.snapshot(), committed_hopper, 10, guarded, seed, env=env)
+        assert seg.accepted == (seg.return_to_go >= seg.policy_return_to_go)
+        segments.append(seg)
+    assert any(not s.accepted for s in segments)
+    data = Dataset.from_segments(segments, 0.99, 0.95, target=TargetSpec(), low=-1.0, high=1.0)
+    row = 0
+    for seg in segments:
+        rows = slice(row, row + len(seg))
+        moved = np.abs(data.target_mean[rows] - data.search_mean[rows]).max()
+        if seg.accepted:
+            assert moved > 0  # the search's evidence moves the policy
+        else:
+            assert moved == 0  # exactly the policy: no gradient
+        row += len(seg)
