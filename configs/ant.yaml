@@ -5,14 +5,14 @@
 # kept only where its return-to-go is at least the mean action's, a Q-weighted target
 # applied as a shift of the policy, updates kept only when validated.
 # ant_paper.yaml is the authors' search and loss exactly.
-# Make an initial policy first (1000 PPO iterations, as the paper does):
+# The initial policy policies/Ant-v5/ppo.zip was made as the paper makes its own (policies/README.md):
 #   polish-dist pretrain --env Ant-v5 --out policies/Ant-v5 --iterations 1000 --seed 0
 #   polish-dist run --config configs/ant.yaml --workers 32
 env:
   id: Ant-v5
   max_episode_steps: 1000     # T
 policy:
-  init: null
+  init: policies/Ant-v5/ppo.zip
   net_arch: [64, 64]          # separate 2x64 tanh MLPs for the actor and the value function
   activation: tanh
 algo:
