@@ -1,6 +1,6 @@
 # POLISH on Ant-v5: the paper's scale (T = 1000, t = 32, discount 0.99, Adam 3e-4, batch 1024)
 # with the expert and the learning step chosen by measurement (docs/results.md): each of
-# K = 8 candidate actions (the policy's mean and 7 draws from it) valued by 32 steps of the
+# K = 8 candidate actions (the policy's mean and 7 draws from it) valued by 64 steps of the
 # policy's mean action on the simulator plus V (the rollout algorithm), a segment's search
 # kept only where its return-to-go is at least the mean action's, a Q-weighted target
 # applied as a shift of the policy, updates kept only when validated.
@@ -24,7 +24,7 @@ algo:
 search:
   num_actions: 8              # K candidate actions per step (the authors' tree: 32)
   simulations: 0              # 0: the best-valued of the K is taken (the authors' tree: 8)
-  rollout_steps: 32            # h: each candidate valued by h mean-action steps + V (authors: 0)
+  rollout_steps: 64           # h: each candidate valued by h mean-action steps + V (authors: 0)
   guard: return_to_go         # keep a segment's search only where it does no worse (authors: none)
   dirichlet_weight: 0.0       # root noise steers simulations; with none it has no effect
   discount: 0.99

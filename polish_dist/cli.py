@@ -283,7 +283,13 @@ def cmd_bench_search(args) -> int:
 
 def cmd_bench_expert(args) -> int:
     from polish_dist.config import load_config
-    from polish_dist.studies.bench_expert import bench_expert
+    from polish_dist.studies.bench_expert import bench_expert, comparison_table, read_summaries
+
+    if args.table:
+        print(comparison_table(read_summaries(args.table)), end="")
+        return 0
+    if args.out is None:
+        raise PolishError("bench expert: give --out (or --table to compare measured settings)")
 
     if args.config is None and args.env is None:
         raise PolishError("bench expert: give --config or --env")
@@ -605,7 +611,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--rollouts", type=int, default=8,
                     help="policy rollouts the start states are drawn from")
     be.add_argument("--jobs", type=int, default=1, help="processes")
-    be.add_argument("--out", required=True, help="directory for expert.json, expert.md, CSVs")
+    be.add_argument("--out", help="directory for expert.json, expert.md, CSVs")
+    be.add_argument("--table", nargs="+", metavar="DIR",
+                    help="measure nothing: print one table of the settings measured in these "
+                         "--out directories")
     be.set_defaults(func=cmd_bench_expert)
 
     sp = bench_sub.add_parser("speedup", help="parallel segment search vs one global search",

@@ -65,3 +65,14 @@ def test_a_bad_search_setting_is_refused_in_one_line(tmp_path, capsys):
                "--out", str(tmp_path / "x")])
     assert rc == 2
     assert "search.rollout_steps = -2" in capsys.readouterr().err
+
+
+def test_table_compares_measured_settings_without_running(tmp_path, capsys):
+    out = tmp_path / "e"
+    assert main(["bench", "expert", *SMALL, "--episodes", "1", "--starts", "1", "--rollouts",
+                 "1", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["bench", "expert", "--table", str(out), str(out / "expert.json")]) == 0
+    rows = [l for l in capsys.readouterr().out.splitlines() if l.startswith("| Hopper-v5")]
+    assert len(rows) == 2 and "rollout K 4, h 8" in rows[0]
+    assert main(["bench", "expert", "--table", str(tmp_path / "nothing")]) == 2

@@ -207,5 +207,63 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def describe_search(search: dict) -> str:
+    """A setting in a few words: the tree or the rollout expert, K, h, std floor, the guard."""
+    if search["simulations"] > 0:
+        what = f"tree K {search['num_actions']}, {search['simulations']} sims"
+        what += f", h {search['rollout_steps']}" if search["rollout_steps"] else ", V leaves"
+    else:
+        what = f"rollout K {search['num_actions']}, h {search['rollout_steps']}"
+    if search.get("sample_std"):
+        what += f", std >= {search['sample_std']:g}"
+    return what + (", guarded" if search.get("guard", "none") != "none" else "")
+
+
+def comparison_table(summaries: list[dict]) -> str:
+    """One row per measured setting (``expert.json`` files), whole episodes and segments side by
+    side: what ``bench expert --table`` prints."""
+    lines = ["| policy | expert | episodes | mean action | expert | gain | falls (mean action / "
+             "expert) | rejected | ms per step | sim steps per step | t | starts | "
+             "return-to-go gain (95% CI) | ahead / behind | segment reward gain |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+             "| ---: | ---: | ---: |"]
+    for s in summaries:
+        policy = Path(s["init"]).parent.name
+        segs = s["segments"] or [None]
+        for g in segs:
+            row = [policy, describe_search(s["search"])]
+            if s.get("episodes"):
+                row += [str(s["episodes"]), f"{s['mean_action_return']:.0f}",
+                        f"{s['expert_return']:.0f} ± {s['expert_std']:.0f}",
+                        f"{s['expert_gain_pct']:+.1f}%",
+                        f"{s['mean_action_falls']} / {s['expert_falls']}",
+                        f"{100 * s['rejected_share']:.0f}%", f"{s['ms_per_step']:.0f}",
+                        f"{s['env_steps_per_step']:.0f}"]
+            else:
+                row += ["0"] + [""] * 7
+            if g is not None:
+                row += [str(g["t"]), str(g["starts"]),
+                        f"{g['rtg_gain']:+.0f} ± {g['rtg_gain_ci']:.0f} "
+                        f"({g['rtg_gain_pct']:+.1f}%)", f"{g['rtg_ahead']} / {g['rtg_behind']}",
+                        f"{g['segment_gain_pct']:+.1f}%"]
+            else:
+                row += [""] * 5
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def read_summaries(paths) -> list[dict]:
+    out = []
+    for p in paths:
+        p = Path(p)
+        f = p / "expert.json" if p.is_dir() else p
+        if not f.is_file():
+            from polish_dist.errors import PolishError
+
+            raise PolishError(f"bench expert --table: {p} holds no expert.json")
+        out.append(json.loads(f.read_text()))
+    return out
+
+
 def default_jobs() -> int:
     return max(1, min(2, os.cpu_count() or 1))
