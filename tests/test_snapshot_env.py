@@ -93,3 +93,19 @@ def test_a_non_mujoco_env_is_refused_in_one_line_from_a_fresh_process():
         "needs an exact snapshot/restore of the simulator state, which polish-dist provides "
         "for MuJoCo")
     assert "Traceback" not in proc.stderr
+
+
+def test_non_finite_simulator_output_is_stopped_except_at_a_terminal_state():
+    from polish_dist.errors import NumericalError
+
+    env = SnapshotEnv("Hopper-v5")
+    obs, r, done = np.zeros((2, 11)), np.zeros(2), np.array([False, True])
+    env._check_finite(obs, r, done, 3)  # all finite
+    bad = obs.copy()
+    bad[1, 4] = np.nan
+    env._check_finite(bad, r, done, 3)  # a terminal state's observation is never used
+    bad[0, 0] = np.inf
+    with pytest.raises(NumericalError, match="observation from Hopper-v5 at step 3"):
+        env._check_finite(bad, r, done, 3)
+    with pytest.raises(NumericalError, match="reward"):
+        env._check_finite(obs, np.array([0.0, np.nan]), done, 3)

@@ -36,13 +36,14 @@ def _layers(state: dict, prefix: str, head: str, activation) -> list:
 
 def _mlp_rows(layers: list[tuple[np.ndarray, np.ndarray, object]], x: np.ndarray) -> np.ndarray:
     """``_mlp`` with each row computed on its own terms: BLAS rounds a one-row product (gemv)
-    differently from a many-row one (gemm), and einsum's loop doesn't, so a row's result is the
-    same bits whatever batch it is in."""
+    differently from a many-row one (gemm), so each row is multiplied as a (1, d) matrix of a
+    stack (the same product whatever batch it is in; einsum's loop is too, at 2-4x the time)."""
+    x = x[:, None, :]
     for weight, bias, act in layers:
-        x = np.einsum("ij,jk->ik", x, weight) + bias
+        x = x @ weight + bias
         if act is not None:
             x = act(x)
-    return x
+    return x[:, 0, :]
 
 
 class NumpyPolicy:

@@ -151,6 +151,8 @@ class SnapshotEnv:
                       steps: int | None = None) -> None:
         """NaN or inf from the simulator stops the run here, before it reaches a tree or a
         dataset. (A non-finite observation at a terminal state is never used, so it passes.)"""
+        if np.isfinite(obs.sum() + rewards.sum()):  # all finite (the common case, one pass)
+            return
         where = f"{self.env_id} at step {self.steps if steps is None else steps}"
         if not np.isfinite(rewards).all():
             raise NumericalError(f"non-finite reward from {where}")
