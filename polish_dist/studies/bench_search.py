@@ -92,9 +92,7 @@ class _InterleavedReplay:
             return children
 
         def step(action):  # the one-by-one reference rollouts step through env.step
-            began = time.process_time()
-            physics = self.env.snapshot().physics
-            self.rollout_cpu -= time.process_time() - began  # not the search's own cost
+            physics = self.env.snapshot().physics  # (~1 us: counted as the search's)
             result = self._step(action)
             step_states(physics[None], None, None, self.env.clip_action(action)[None],
                         stepped=True)
