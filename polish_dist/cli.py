@@ -595,7 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs.set_defaults(func=cmd_bench_search)
 
     be = bench_sub.add_parser("expert", help="the search expert against the policy's mean action",
-        description="The search expert against the policy's mean action from the same states: whole episodes from reset seeds 3000000+ (return, falls, time and simulator steps per step), and segments from the policy's rollouts (seeds 4000000+) by return-to-go (the segment, then the mean action to T) and by segment reward, with 95%% confidence intervals. About 25 s per Hopper-v5 episode per job with the default rollout expert.",
+        description="The search expert against the policy's mean action from the same states: whole episodes from reset seeds 3000000+ (return, falls, time and simulator steps per step), and segments from the policy's rollouts (seeds 4000000+) by return-to-go (the segment, then the mean action to T) and by segment reward, with 95%% confidence intervals. About 50 s per Hopper-v5 episode per job with the default expert (75 s on Walker2d-v5, 2 min on Ant-v5), plus 1-4 s per segment start.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     be.add_argument("--config", help="the run's config (default: configs/<env>.yaml)")
     be.add_argument("--env", help="gymnasium MuJoCo env id (sets env.id)")

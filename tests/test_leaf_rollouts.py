@@ -142,6 +142,9 @@ def test_a_segment_the_guard_rejects_is_trained_toward_the_policy_itself(committ
         env.reset(seed=seed)
         seg = run_segment(env.snapshot(), committed_hopper, 10, guarded, seed, env=env)
         assert seg.accepted == (seg.return_to_go >= seg.policy_return_to_go)
+        # the two mean-action rollouts to T (from the start, and from where the search ended)
+        assert seg.guard_env_steps <= 2 * 200 - len(seg)
+        assert seg.guard_env_steps >= 1
         segments.append(seg)
     assert any(not s.accepted for s in segments)
     data = Dataset.from_segments(segments, 0.99, 0.95, target=TargetSpec(), low=-1.0, high=1.0)

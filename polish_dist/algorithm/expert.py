@@ -37,8 +37,10 @@ class ExpertEpisode:
     fell: bool  # terminated before the time limit
     segments: int
     rejected: int  # segments the guard replaced by the mean action's
-    env_steps: int  # simulator steps the expert took (search, rollouts and guard included)
+    env_steps: int  # simulator steps of the search (its candidates' rollouts included) and the
+    # replay of each step taken
     seconds: float
+    guard_env_steps: int = 0  # the guard's mean-action rollouts to T, counted apart
 
 
 @dataclass
@@ -66,12 +68,13 @@ def expert_episode(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConf
     began = time.perf_counter()
     env.reset(seed=seed)
     start = env.snapshot()
-    total, length, fell, segments, rejected, env_steps = 0.0, 0, False, 0, 0, 0
+    total, length, fell, segments, rejected, env_steps, guard = 0.0, 0, False, 0, 0, 0, 0
     while True:
         seg = run_segment(start, policy, t, settings, derive_seed(seed, "expert", segments),
                           env=env)
         segments += 1
         env_steps += seg.env_steps
+        guard += seg.guard_env_steps
         if seg.accepted:
             actions = seg.taken
         else:  # the guard: the mean action's own t steps from the same start
@@ -82,7 +85,7 @@ def expert_episode(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConf
         done = False
         for i in range(t):
             action = policy.mean(obs) if actions is None else actions[i]
-            r = env.step(action)
+            r = env.step(action)  # the replay of the chosen step (counted)
             env_steps += 1
             total += r.reward
             length += 1
@@ -96,4 +99,4 @@ def expert_episode(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConf
             break
         start = env.snapshot()
     return ExpertEpisode(seed, total, length, fell, segments, rejected, env_steps,
-                         time.perf_counter() - began)
+                         time.perf_counter() - began, guard)

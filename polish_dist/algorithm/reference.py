@@ -59,6 +59,8 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
         "search/accepted_share": float(np.mean([s.accepted for s in segments])),
         "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
                                                    for s in segments])),
+        "search/env_steps": int(sum(s.env_steps for s in segments)),
+        "search/guard_env_steps": int(sum(s.guard_env_steps for s in segments)),
     }
     row.update({f"train/{k}": v for k, v in stats.items()
                 if k not in ("validation_return",)})

@@ -75,6 +75,8 @@ class SegmentResult:
     # whether the search is kept as the segment's target (the guard: return_to_go at least the
     # mean action's); a segment it rejects is trained toward the policy itself
     accepted: bool = True
+    guard_env_steps: int = 0  # the two mean-action rollouts to T that measured it (real
+    # simulator steps like the search's, counted apart)
     key: tuple = field(default=())  # (iteration, trajectory, segment), set by the caller
 
     def __len__(self) -> int:
@@ -149,10 +151,15 @@ def discounted_value(rewards: np.ndarray, last_value: float, discount: float,
     return float(weights @ rewards * reward_scale + discount**n * last_value)
 
 
-def mean_action_to_go(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy) -> float:
-    """The raw return of the policy's mean action from ``start`` to the end of the episode."""
+def mean_action_to_go(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy
+                      ) -> tuple[float, int]:
+    """The raw return of the policy's mean action from ``start`` to the end of the episode, and
+    the env steps it took."""
     left = env.max_episode_steps - start.steps
-    return policy_segment(env, start, policy, left).raw_return if left > 0 else 0.0
+    if left <= 0:
+        return 0.0, 0
+    seg = policy_segment(env, start, policy, left)
+    return seg.raw_return, seg.steps
 
 
 def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: int,
@@ -210,10 +217,12 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
     p_mean = policy_segment(env, start, policy, t, settings.discount)
     rewards = np.asarray(rows["rewards"], dtype=np.float64)
     rtg = p_rtg = float("nan")
-    accepted = True
+    accepted, guard_steps = True, 0
     if measure_return_to_go or settings.guard == "return_to_go":
-        rtg = float(rewards.sum()) + (0.0 if end is None else mean_action_to_go(env, end, policy))
-        p_rtg = mean_action_to_go(env, start, policy)
+        after, after_steps = (0.0, 0) if end is None else mean_action_to_go(env, end, policy)
+        rtg = float(rewards.sum()) + after
+        p_rtg, p_steps = mean_action_to_go(env, start, policy)
+        guard_steps = after_steps + p_steps
         accepted = settings.guard != "return_to_go" or rtg >= p_rtg
     seconds = time.perf_counter() - began
     return SegmentResult(
@@ -249,4 +258,5 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
         return_to_go=rtg,
         policy_return_to_go=p_rtg,
         accepted=accepted,
+        guard_env_steps=guard_steps,
     )

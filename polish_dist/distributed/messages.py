@@ -87,6 +87,7 @@ class SegmentSummary:
     return_to_go: float = float("nan")
     policy_return_to_go: float = float("nan")
     accepted: bool = True  # the guard kept the search as the segment's target
+    guard_env_steps: int = 0  # the simulator steps the guard took
 
     @classmethod
     def of(cls, result: SegmentResult, key: Key, received: float) -> "SegmentSummary":
@@ -94,4 +95,4 @@ class SegmentSummary:
                    result.policy_mean_return, result.kl, result.segment_advantage,
                    result.env_steps, result.seconds, result.search_seconds, received,
                    time.time(), os.getpid(), result.return_to_go, result.policy_return_to_go,
-                   result.accepted)
+                   result.accepted, result.guard_env_steps)

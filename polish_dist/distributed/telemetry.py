@@ -98,6 +98,8 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "search/accepted_share": float(np.mean([s.accepted for s in summaries])),
         "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
                                                    for s in summaries])),
+        "search/env_steps": int(sum(s.env_steps for s in summaries)),
+        "search/guard_env_steps": int(sum(s.guard_env_steps for s in summaries)),
         "search/segments": len(summaries),
         "search/calls": sched.calls,
         # the driver's serial work: its busy share of the search phase, and of that the time

@@ -60,7 +60,8 @@ def _episode(seed: int) -> dict:
             "expert_fell": e.fell, "segments": e.segments, "rejected": e.rejected,
             "seconds": e.seconds, "env_steps": e.env_steps,
             "ms_per_step": 1e3 * e.seconds / e.length,
-            "env_steps_per_step": e.env_steps / e.length}
+            "env_steps_per_step": e.env_steps / e.length,
+            "guard_env_steps_per_step": e.guard_env_steps / e.length}
 
 
 def _starts(n_rollouts: int, t: int) -> list:
@@ -158,7 +159,9 @@ def summarize(config: Config, init: str, ep_rows: list[dict], seg_rows: list[dic
                  rejected_share=float(sum(r["rejected"] for r in ep_rows)
                                       / max(1, sum(r["segments"] for r in ep_rows))),
                  ms_per_step=float(np.mean([r["ms_per_step"] for r in ep_rows])),
-                 env_steps_per_step=float(np.mean([r["env_steps_per_step"] for r in ep_rows])))
+                 env_steps_per_step=float(np.mean([r["env_steps_per_step"] for r in ep_rows])),
+                 guard_env_steps_per_step=float(np.mean([r.get("guard_env_steps_per_step", 0)
+                                                         for r in ep_rows])))
     s["segments"] = []
     for t in sorted({r["t"] for r in seg_rows}):
         sel = [r for r in seg_rows if r["t"] == t]
