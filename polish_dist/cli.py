@@ -300,10 +300,10 @@ def cmd_bench_expert(args) -> int:
         raise PolishError("bench expert: no policy: give --init or set policy.init")
     if args.segment_length is not None:
         config = config.replace(**{"algo.segment_length": args.segment_length})
-    for flag in ("episodes", "starts", "rollouts", "jobs"):
-        if getattr(args, flag) < (1 if flag in ("rollouts", "jobs") else 0):
-            raise PolishError(f"bench expert: --{flag} = {getattr(args, flag)}: must be >= "
-                              f"{1 if flag in ('rollouts', 'jobs') else 0}")
+    for flag, least in (("episodes", 0), ("starts", 0), ("rollouts", 1), ("jobs", 1)):
+        if getattr(args, flag) < least:
+            raise PolishError(f"bench expert: --{flag} = {getattr(args, flag)}: must be "
+                              f">= {least}")
     result = bench_expert(config, init, Path(args.out), episodes=args.episodes,
                           starts=args.starts, t_values=args.t, rollouts=args.rollouts,
                           jobs=args.jobs)

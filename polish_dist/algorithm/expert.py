@@ -10,8 +10,9 @@ against the policy's *mean action* (what a deterministic evaluation sees) from t
   mean action's own t steps: what the guarded expert would teach. By the rollout algorithm's
   improvement property, exact on a deterministic simulator, a guarded episode's return is at
   least the mean action's from the same reset.
-- ``segment_return_to_go`` (in ``segments.run_segment``): one segment of the expert, then the
-  mean action to T, against the mean action from the segment's start to T.
+- a segment's return-to-go (``segments.run_segment`` with ``measure_return_to_go``): one
+  segment of the expert, then the mean action to T, against the mean action from the segment's
+  start to T.
 """
 
 from __future__ import annotations
@@ -90,10 +91,8 @@ def expert_episode(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConf
             total += r.reward
             length += 1
             obs = r.obs
-            if r.terminated or r.truncated:
+            if r.terminated or r.truncated:  # where a shorter segment ended, too
                 fell, done = r.terminated, True
-                break
-            if actions is not None and i == len(actions) - 1:
                 break
         if done:
             break

@@ -212,11 +212,7 @@ class SnapshotEnv:
             native.kernel().step_children(self._stepper, physics, actions, out_physics,
                                           out_derived, cfrc, False)
         else:
-            for i in range(k):
-                self._set_physics(physics[i], derived[i])
-                self._step_children(physics[i], actions[i : i + 1], out_physics[i : i + 1],
-                                    out_derived[i : i + 1],
-                                    None if cfrc is None else cfrc[i : i + 1])
+            self._step_children(physics, actions, out_physics, out_derived, cfrc)
         return self._children_of(before, out_physics, out_derived, cfrc, actions, steps + 1)
 
     def _children_of(self, before, physics, derived, cfrc, actions, steps) -> Children:
@@ -248,27 +244,9 @@ class SnapshotEnv:
 
     def _expand_generic(self, parent: Snapshot, actions: np.ndarray) -> Children:
         k = len(actions)
-        out = Children(
-            self.env_id,
-            obs=np.empty((k, self.obs_dim)),
-            rewards=np.empty(k),
-            terminated=np.zeros(k, dtype=bool),
-            truncated=np.zeros(k, dtype=bool),
-            physics=np.empty((k, self.n_physics)),
-            derived=np.empty((k, self.n_derived)),
-            steps=parent.steps + 1,
-        )
-        for i in range(k):
-            self._set_physics(parent.physics, parent.derived)
-            obs, reward, terminated, _, _ = self.unwrapped.step(actions[i])
-            out.obs[i] = obs
-            out.rewards[i] = reward
-            out.terminated[i] = terminated
-            mujoco.mj_getState(self.model, self.data, out.physics[i], STATE_SPEC)
-            out.derived[i] = self._derived()
-        out.truncated[:] = (~out.terminated) & (out.steps >= self.max_episode_steps)
-        self._check_finite(out.obs, out.rewards, out.terminated, out.steps)
-        return out
+        return self._step_generic(np.broadcast_to(parent.physics, (k, self.n_physics)),
+                                  np.broadcast_to(parent.derived, (k, self.n_derived)),
+                                  parent.steps, actions)
 
     def _expand_fast(self, parent: Snapshot, actions: np.ndarray) -> Children:
         # One lean loop of MuJoCo calls per child (no gymnasium Python per step), then observations,
@@ -290,13 +268,15 @@ class SnapshotEnv:
     def _step_children(self, parent_physics, actions, physics=None, derived=None,
                        cfrc=None) -> None:
         """The K children's physics, one lean loop of MuJoCo calls (``_native.c`` does the same
-        loop in C); with no ``physics`` to fill, the physics alone."""
+        loop in C); with no ``physics`` to fill, the physics alone. ``parent_physics``: one state
+        for all K, or one per action (rows)."""
         m, d = self.model, self.data
         xpos, xipos, ctrl = d.xpos, d.xipos, d.ctrl  # views into mjData, fetched once
         nb3 = 3 * m.nbody
         fs = self.frame_skip
+        per_row = parent_physics.ndim == 2
         for i in range(len(actions)):
-            mujoco.mj_setState(m, d, parent_physics, STATE_SPEC)
+            mujoco.mj_setState(m, d, parent_physics[i] if per_row else parent_physics, STATE_SPEC)
             ctrl[:] = actions[i]
             mujoco.mj_step(m, d, nstep=fs)
             if physics is None:
@@ -321,9 +301,6 @@ class SnapshotEnv:
         if self._stepper is not None:
             native.kernel().step_children(self._stepper, parent_physics, actions, None, None,
                                           None, True)
-        elif parent_physics.ndim == 2:
-            for i in range(len(actions)):
-                self._step_children(parent_physics[i], actions[i : i + 1])
         else:
             self._step_children(parent_physics, actions)
 

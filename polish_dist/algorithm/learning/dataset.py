@@ -67,8 +67,7 @@ class Dataset:
                                              seg.taken_index)
             policy_std = np.broadcast_to(seg.policy_std, seg.policy_mean.shape)
             # a segment the guard rejected, or one the search did no better in: the policy
-            if not getattr(seg, "accepted", True) or (only_better
-                                                      and not seg.segment_advantage > 0):
+            if not seg.accepted or (only_better and not seg.segment_advantage > 0):
                 mean, std = seg.policy_mean, policy_std
             parts["target_mean"].append(mean)
             parts["target_std"].append(std)
