@@ -20,7 +20,8 @@ algo:
   segment_length: 32          # t
   rollouts: 4                 # trajectories of the current policy per iteration
   aggregate: false
-  validation_episodes: 20     # keep an update only if these episodes don't get worse
+  validation: paired          # each iteration a fresh draw, run by the new policy and the old
+  validation_episodes: 10     # per policy (20 real episodes); the update kept if no worse
 search:
   num_actions: 8              # K candidate actions per step (the authors' tree: 32)
   simulations: 0              # 0: the best-valued of the K is taken (the authors' tree: 8)

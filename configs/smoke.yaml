@@ -1,14 +1,18 @@
 # A small POLISH run for the README's first command and CI: about a minute on 2 cores.
-# Hopper-v5 from the committed PPO policy (policies/Hopper-v5/ppo.zip, inherited from
-# hopper.yaml) with a 100-step horizon, the default guarded rollout expert with shorter
-# rollouts, a local Ray instance.
+# Hopper-v5 from the committed weak PPO policy (policies/Hopper-v5-150k: 74 PPO iterations,
+# 1660 on whole episodes) with a 200-step horizon, the default guarded rollout expert with
+# shorter rollouts, a local Ray instance. Measured (docs/results.md, "The first command"):
+# the evaluation goes 471 -> 574 in 5 iterations, every update kept; the noise control
+# (targets of random noise, no search) gets 472 -> 488 from the same start.
 extends: hopper.yaml
 env:
-  max_episode_steps: 100
+  max_episode_steps: 200
+policy:
+  init: policies/Hopper-v5-150k/ppo.zip
 algo:
   iterations: 5
   segment_length: 20
-  rollouts: 8
+  rollouts: 4
 search:
   num_actions: 8
   rollout_steps: 16
@@ -16,7 +20,7 @@ train:
   epochs: 4
   batch_size: 256
 eval:
-  episodes: 3
+  episodes: 5
 run:
   workers: 2
   logdir: runs/smoke

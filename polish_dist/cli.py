@@ -510,10 +510,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run seeds for POLISH (the baselines use the first --baseline-seeds)")
     f2.add_argument("--baseline-seeds", type=int, default=3,
                     help="how many of --seeds BC, DAgger and PPO run")
-    f2.add_argument("--methods", nargs="+", default=["polish", "bc", "dagger", "ppo", "ppo_steps"],
+    f2.add_argument("--methods", nargs="+", default=["polish", "bc", "dagger", "noise",
+                                                      "ppo_steps", "ppo"],
                     help="methods to run or read (ppo: PPO for POLISH's wall-clock; ppo_steps: "
-                    "for POLISH's policy-rollout env steps)",
-                    choices=["polish", "bc", "dagger", "ppo", "ppo_steps"])
+                    "for POLISH's real env steps, rollouts and validation; noise: the mean "
+                    "action's segments with Gaussian targets the size of POLISH's shift, no "
+                    "search; polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
+                    choices=["polish", "bc", "dagger", "noise", "polish_unvalidated", "hybrid",
+                             "ppo_steps", "ppo"])
     f2.add_argument("--ppo-envs", type=int, default=2,
                     help="PPO's parallel envs (use the cores POLISH's workers use)")
     f2.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",

@@ -59,12 +59,15 @@ class AlgoConfig:
     aggregate: bool = False  # train on the datasets of earlier iterations too
     aggregate_window: int | None = None  # how many iterations to keep (None: all)
     # Keep an iteration's training only if the new policy's mean action does at least as well
-    # as the policy it replaces on validation_episodes fixed episodes (reset seeds
-    # validation_seed + e, apart from the evaluation's); otherwise the iteration's update is
+    # as the policy it replaces on validation_episodes episodes (reset seeds from
+    # validation_seed, apart from the evaluation's); otherwise the iteration's update is
     # undone and the next iteration searches from the same policy again. 0: always keep (the
     # paper's). Measured in docs/results.md: without it every search setting that improves
-    # the policy quickly also drives it down later.
-    validation_episodes: int = 20
+    # the policy quickly also drives it down later. algorithm/validation.py: "paired" runs
+    # both policies on a fresh draw each iteration (2 x validation_episodes episodes);
+    # "ratchet" runs the candidate on the same episodes every time against the best kept score.
+    validation: str = "paired"
+    validation_episodes: int = 10
     validation_seed: int = 2_000_000
 
     def __post_init__(self):
@@ -74,6 +77,8 @@ class AlgoConfig:
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
         need(self.aggregate_window is None or self.aggregate_window >= 1,
              "algo.aggregate_window", self.aggregate_window, "must be >= 1 or null")
+        need(self.validation in ("paired", "ratchet"), "algo.validation", self.validation,
+             "must be 'paired' or 'ratchet'")
         need(self.validation_episodes >= 0, "algo.validation_episodes",
              self.validation_episodes, "must be >= 0")
         need(self.validation_seed >= 0, "algo.validation_seed", self.validation_seed,

@@ -91,3 +91,36 @@ class Display:
         self.stream.write(text + "\n")
         self.stream.flush()
         self._last = 0.0
+
+
+# ---------------------------------------------------------------- the numbers every loop reports
+def env_step_counts(previous: dict, rollout: int, validation: int, simulated: int) -> dict:
+    """An iteration's env steps, and the run's so far (``previous``: the last row). Real steps
+    are the policy's rollouts and the validation episodes, what a method without a simulator
+    would pay too; simulated steps are the search's and its guard's (snapshot and restore).
+    Evaluation episodes are reported apart and counted in neither."""
+    def so_far(key, add):
+        return int(previous.get(key, 0)) + int(add)
+
+    return {"env_steps/rollout": int(rollout), "env_steps/validation": int(validation),
+            "env_steps/search": int(simulated),
+            "env_steps/real_total": so_far("env_steps/real_total", rollout + validation),
+            "env_steps/search_total": so_far("env_steps/search_total", simulated),
+            "env_steps/total": so_far("env_steps/total", rollout + validation + simulated)}
+
+
+def validation_row(verdict) -> dict:
+    """The keep-or-undo decision's numbers (``validation.Verdict``, or None when it is off)."""
+    if verdict is None:
+        return {"train/accepted": None, "validation/return_mean": None,
+                "validation/incumbent_mean": None, "env_steps/validation": 0}
+    return {"train/accepted": float(verdict.kept), "validation/return_mean": verdict.candidate,
+            "validation/incumbent_mean": verdict.incumbent,
+            "env_steps/validation": verdict.env_steps}
+
+
+def initial_row(ev: tuple[float, float], bar: float | None, validation_steps: int) -> dict:
+    """Iteration 0: the initial policy's evaluation, and (ratchet validation) its first bar."""
+    return {"iteration": 0, "eval/return_mean": ev[0], "eval/return_std": ev[1],
+            "validation/return_mean": bar,
+            **env_step_counts({}, 0, validation_steps, 0)}

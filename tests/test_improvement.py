@@ -9,7 +9,7 @@ import torch
 
 from polish_dist.config import from_dict
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-from polish_dist.algorithm.learning.learner import Learner
+from polish_dist.algorithm.learning.learner import Learner, initial_policy
 from polish_dist.algorithm.learning.dataset import Dataset
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.targets import TargetSpec, q_weights, search_target
@@ -135,34 +135,93 @@ def test_known_better_target_moves_the_policy_toward_it_and_no_further(
     assert np.all(np.abs(moved[1:]) < 0.1)
 
 
-POLICY = __import__("pathlib").Path(__file__).resolve().parents[1] / "policies" / "Hopper-v5" / "ppo.zip"
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+POLICY = ROOT / "policies" / "Hopper-v5" / "ppo.zip"
 
 
 @pytest.mark.slow
-def test_a_short_run_from_a_decent_policy_never_ends_below_its_start():
+@pytest.mark.parametrize("mode", ["paired", "ratchet"])
+def test_a_short_run_from_a_decent_policy_never_ends_below_its_start(mode):
     # The committed 2M-step PPO policy, a small POLISH run (T = 200): the validated learning
-    # step may only keep updates that do no worse on its validation episodes, so their return
-    # never falls, and the evaluation (other episodes) ends no lower than 5% under its start.
+    # step may only keep updates that do no worse on its validation episodes (paired: than the
+    # policy in use on the same fresh episodes; ratchet: than the best kept score on fixed
+    # ones), and the evaluation (other episodes) ends no lower than 5% under its start.
     from polish_dist.algorithm.reference import run_reference
 
     cfg = from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 200},
                      "policy": {"init": str(POLICY)},
                      "algo": {"iterations": 3, "segment_length": 16, "rollouts": 2,
-                              "validation_episodes": 5},
+                              "validation": mode, "validation_episodes": 5},
                      "search": {"num_actions": 16, "simulations": 4},
                      "eval": {"episodes": 5}})
     history = run_reference(cfg).history
-    validation = [history[0]["validation/return_mean"]] + [
-        r["validation/return_mean"] for r in history[1:]]
-    kept = [validation[0]]
+    bar = history[0]["validation/return_mean"]
+    assert (bar is None) == (mode == "paired")
     for r in history[1:]:
-        if r["train/accepted"]:
-            assert r["validation/return_mean"] >= kept[-1]
-            kept.append(r["validation/return_mean"])
-        else:
-            assert r["validation/return_mean"] < kept[-1]
+        score = r["validation/return_mean"]
+        against = r["validation/incumbent_mean"]
+        assert bool(r["train/accepted"]) == (score >= against)
+        if mode == "ratchet":
+            assert against == bar
+            bar = score if r["train/accepted"] else bar
+        # every validation episode is paid in real env steps (at most T each)
+        assert 0 < r["env_steps/validation"] <= (2 if mode == "paired" else 1) * 5 * 200
     start, end = history[0]["eval/return_mean"], history[-1]["eval/return_mean"]
     assert end >= 0.95 * start, (start, end)
+
+
+def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
+    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.algorithm.rollout import episodes
+
+    cfg = _config().replace(**{"algo.iterations": 2, "algo.validation_episodes": 3,
+                               "search.num_actions": 4, "search.simulations": 2})
+    run = run_reference(cfg)
+    env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
+    history = run.history
+    real = 0
+    for r in history[1:]:
+        assert r["env_steps/rollout"] == round(r["rollout/length_mean"] * 2)
+        # the paired check: both policies on the iteration's 3 fresh episodes, never more
+        # than 2 x 3 x T steps, and all of them counted
+        assert 3 * 2 <= r["env_steps/validation"] <= 2 * 3 * 60
+        real += r["env_steps/rollout"] + r["env_steps/validation"]
+        assert r["env_steps/real_total"] == real
+        assert r["env_steps/search"] == r["search/env_steps"] + r["search/guard_env_steps"]
+    assert history[-1]["env_steps/total"] == real + history[-1]["env_steps/search_total"]
+    # iteration 1's check ran the initial policy on reset seeds validation_seed + 3 ...: its
+    # episodes' lengths are in the count, the candidate's the rest
+    initial = initial_policy(cfg, env).numpy()
+    theirs = sum(n for _, n in episodes(env, initial, 3, cfg.algo.validation_seed + 3))
+    assert 3 <= history[1]["env_steps/validation"] - theirs <= 3 * 60
+
+
+def test_the_noise_control_moves_targets_as_far_as_asked_in_no_direction(searched,
+                                                                        weak_hopper_policy):
+    env, segments, trajectories = searched
+    searched_shift = Learner(_config(), Policy.load_sb3(weak_hopper_policy)).train(
+        segments, 1, trajectories)["target_shift"]
+    assert searched_shift > 0
+    learner = Learner(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
+    stats = learner.train(segments, 1, trajectories)
+    # the search's own shift is still reported; the targets trained on are the noise
+    assert stats["target_shift"] == pytest.approx(searched_shift)
+    assert stats["trained_shift"] == pytest.approx(0.25, rel=0.15)
+    again = Learner(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
+    assert again.train(segments, 1, trajectories)["trained_shift"] == stats["trained_shift"]
+
+
+def test_the_first_command_improves_its_policy():
+    # configs/smoke.yaml, the README's first command, in the reference loop (which the
+    # distributed run equals): from the committed weak policy, the evaluation ends above its
+    # start with updates kept.
+    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.config import load_config
+
+    history = run_reference(load_config(ROOT / "configs" / "smoke.yaml")).history
+    start, end = history[0]["eval/return_mean"], history[-1]["eval/return_mean"]
+    assert sum(bool(r["train/accepted"]) for r in history[1:]) >= 3
+    assert end >= 1.1 * start, (start, end)
 
 
 def test_revert_puts_back_the_weights_and_the_optimizer(searched, weak_hopper_policy):

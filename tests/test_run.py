@@ -213,6 +213,9 @@ def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny)
     theirs = reference.learner.policy.get_weights()
     for key in theirs:
         np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
-    for key in ("eval/return_mean", "validation/return_mean", "train/accepted"):
+    for key in ("eval/return_mean", "validation/return_mean", "validation/incumbent_mean",
+                "train/accepted", "train/target_shift", "env_steps/real_total",
+                "env_steps/search_total", "env_steps/validation"):
         assert [r.get(key) for r in result.history] == \
             [r.get(key) for r in reference.history], key
+    assert result.history[-1]["env_steps/validation"] > 0

@@ -23,7 +23,9 @@ from polish_dist.config import Config
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner, initial_policy
-from polish_dist.algorithm.rollout import episode_returns, rollout
+from polish_dist.algorithm.rollout import episode_returns, episodes, rollout
+from polish_dist.algorithm.validation import initial_bar, validate
+from polish_dist.metrics import env_step_counts, initial_row, validation_row
 from polish_dist.seeds import derive_seed
 from polish_dist.algorithm.segments import run_segment
 
@@ -62,17 +64,8 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
         "search/env_steps": int(sum(s.env_steps for s in segments)),
         "search/guard_env_steps": int(sum(s.guard_env_steps for s in segments)),
     }
-    row.update({f"train/{k}": v for k, v in stats.items()
-                if k not in ("validation_return",)})
-    if "validation_return" in stats:
-        row["validation/return_mean"] = stats["validation_return"]
+    row.update({f"train/{k}": v for k, v in stats.items()})
     return row
-
-
-def validation_return(config: Config, env: SnapshotEnv, policy) -> float:
-    """Mean return of the policy's mean action on the validation episodes."""
-    return float(np.mean(episode_returns(env, policy, config.algo.validation_episodes,
-                                  config.algo.validation_seed, True)))
 
 
 def run_reference(config: Config, iterations: int | None = None, log=None,
@@ -84,15 +77,16 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     learner = Learner(c, policy)
     run = ReferenceRun(c, learner)
     t, n = c.algo.segment_length, c.algo.rollouts
+
+    def run_episodes(np_policy, count, seed):
+        return episodes(env, np_policy, count, seed, True)
+
     ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed,
                   c.eval.deterministic) if c.eval.episodes else []
-    run.history.append({"iteration": 0, "eval/return_mean": float(np.mean(ev)) if ev else
-                        float("nan"), "eval/return_std": float(np.std(ev)) if ev else
-                        float("nan")})
-    accepted = None  # the validation return of the policy in use (validation on)
-    if c.algo.validation_episodes:
-        accepted = validation_return(c, env, policy.numpy())
-        run.history[0]["validation/return_mean"] = accepted
+    bar, steps = initial_bar(c.algo.validation, run_episodes, policy.numpy(),
+                             c.algo.validation_episodes, c.algo.validation_seed)
+    ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
+    run.history.append(initial_row(ev, bar, steps))
     if log:
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
@@ -108,19 +102,23 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                 seg.key = (it, j, index)
                 segments.append(seg)
         stats = learner.train(segments, it, trajectories)
-        if accepted is not None:
-            score = validation_return(c, env, learner.get_weights().numpy_policy())
-            stats["validation_return"] = score
-            stats["accepted"] = float(score >= accepted)
-            if score >= accepted:
-                accepted = score
-            else:
+        verdict = None
+        if c.algo.validation_episodes:
+            verdict = validate(c.algo.validation, run_episodes,
+                               learner.get_weights().numpy_policy(), np_policy,
+                               c.algo.validation_episodes, c.algo.validation_seed, it, bar)
+            bar = verdict.bar
+            if not verdict.kept:
                 learner.revert()
         ev = []
         if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
             ev = episode_returns(env, learner.get_weights().numpy_policy(), c.eval.episodes,
                           c.eval.seed, c.eval.deterministic)
         row = iteration_row(it, trajectories, segments, stats, ev)
+        row.update(validation_row(verdict))
+        row.update(env_step_counts(
+            run.history[-1], sum(tr.length for tr in trajectories), row["env_steps/validation"],
+            sum(s.env_steps + s.guard_env_steps for s in segments)))
         row["time/iteration_s"] = time.perf_counter() - began
         run.history.append(row)
         if log:

@@ -102,14 +102,24 @@ def rollout(env: SnapshotModel, policy: NumpyPolicy, t: int, seed: int,
             return stop.value
 
 
-def episode_returns(env: SnapshotModel, policy: NumpyPolicy, episodes: int, seed: int,
-                    deterministic: bool = True) -> list[float]:
-    """Returns of ``episodes`` episodes from ``reset(seed + e)``: the policy's mean action by
-    default (as SB3's evaluate_policy), else sampled actions from one RNG seeded by ``seed``."""
+def episodes(env: SnapshotModel, policy: NumpyPolicy, count: int, seed: int,
+             deterministic: bool = True) -> list[tuple[float, int]]:
+    """(return, length) of ``count`` episodes from ``reset(seed + e)``: the policy's mean action
+    by default (as SB3's evaluate_policy), else sampled actions from one RNG seeded by ``seed``.
+    The lengths are the real env steps the episodes cost."""
     rng = None if deterministic else np.random.default_rng(seed)
-    returns = []
-    for e in range(episodes):
+    out = []
+    for e in range(count):
         obs = env.reset(seed=seed + e)
-        returns.append(sum(r.reward for *_, r in
-                           policy_steps(env, policy, obs, env.max_episode_steps, rng)))
-    return returns
+        total, length = 0.0, 0
+        for *_, r in policy_steps(env, policy, obs, env.max_episode_steps, rng):
+            total += r.reward
+            length += 1
+        out.append((total, length))
+    return out
+
+
+def episode_returns(env: SnapshotModel, policy: NumpyPolicy, count: int, seed: int,
+                    deterministic: bool = True) -> list[float]:
+    """The returns of ``episodes``."""
+    return [ret for ret, _ in episodes(env, policy, count, seed, deterministic)]

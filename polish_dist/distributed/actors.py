@@ -25,7 +25,7 @@ import uuid
 import ray
 
 from polish_dist.algorithm.envs import make_env
-from polish_dist.algorithm.rollout import episode_returns, iter_rollout, rollout
+from polish_dist.algorithm.rollout import episodes, iter_rollout, rollout
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.weights import PolicyWeights
@@ -119,10 +119,10 @@ class RolloutActor(_EnvActor):
         traj = rollout(self.env, self.policies.get(weights), t, seed)
         return traj.starts, RolloutSummary.of(traj)
 
-    def episode_returns(self, weights: PolicyWeights, episodes: int, seed: int,
-                        deterministic: bool) -> list[float]:
-        return episode_returns(self.env, self.policies.get(weights), episodes, seed,
-                               deterministic)
+    def episodes(self, weights: PolicyWeights, count: int, seed: int,
+                 deterministic: bool) -> list[tuple[float, int]]:
+        """(return, length) per episode: evaluation and validation."""
+        return episodes(self.env, self.policies.get(weights), count, seed, deterministic)
 
 
 @ray.remote

@@ -31,7 +31,8 @@ from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
 from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
-from polish_dist.metrics import Display, MetricsLog
+from polish_dist.algorithm.validation import initial_bar, validate
+from polish_dist.metrics import Display, MetricsLog, env_step_counts, initial_row, validation_row
 from polish_dist.run_dir import CHECKPOINTS, RUN_FILE, RunPlan, checkpoint_state, holds_run, plan_run
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
@@ -198,22 +199,23 @@ class Driver:
         across methods (PPO's clock likewise leaves out its start-up and evaluations)."""
         return self.train_clock_before + (time.perf_counter() - self.ready_at) - self.eval_total
 
-    def _episodes(self, weights_ref, episodes: int, seed: int, deterministic: bool
-                  ) -> tuple[float, float]:
-        """(mean, std) return of ``episodes`` episodes from reset(seed + e), spread over the
+    def _run_episodes(self, weights_ref, episodes: int, seed: int, deterministic: bool = True
+                      ) -> list[tuple[float, int]]:
+        """(return, length) of ``episodes`` episodes from reset(seed + e), spread over the
         rollout workers."""
         chunks = [ch for ch in np.array_split(np.arange(episodes), len(self.rollouts)) if len(ch)]
         parts = self.rollouts.call_all(
-            "episode_returns", [(weights_ref, len(ch), seed + int(ch[0]), deterministic)
-                                for ch in chunks], where="an evaluation")
-        returns = [r for part in parts for r in part]
-        return float(np.mean(returns)), float(np.std(returns))
+            "episodes", [(weights_ref, len(ch), seed + int(ch[0]), deterministic)
+                         for ch in chunks], where="an evaluation")
+        return [r for part in parts for r in part]
 
     def _evaluation(self) -> tuple[float, float]:
         e = self.config.eval
         if e.episodes == 0:
             return float("nan"), float("nan")
-        return self._episodes(self.weights_ref, e.episodes, e.seed, e.deterministic)
+        returns = [r for r, _ in self._run_episodes(self.weights_ref, e.episodes, e.seed,
+                                                     e.deterministic)]
+        return float(np.mean(returns)), float(np.std(returns))
 
     def _log_initial(self) -> None:
         """Iteration 0: the initial policy's evaluation, the start of every curve."""
@@ -221,14 +223,12 @@ class Driver:
         began = time.perf_counter()
         ev = self._evaluation()
         self.eval_total += time.perf_counter() - began
-        if c.algo.validation_episodes:
-            self.accepted_validation = self._episodes(
-                self.weights_ref, c.algo.validation_episodes, c.algo.validation_seed, True)[0]
-        row = {"iteration": 0, "eval/return_mean": ev[0], "eval/return_std": ev[1],
-               "validation/return_mean": self.accepted_validation,
+        self.accepted_validation, steps = initial_bar(
+            c.algo.validation, self._run_episodes, self.weights_ref, c.algo.validation_episodes,
+            c.algo.validation_seed)
+        row = {**initial_row(ev, self.accepted_validation, steps),
                "time/eval_s": time.perf_counter() - began, "time/wall_clock_s": 0.0,
-               "time/run_clock_s": self.elapsed(), "env_steps/total": 0,
-               "env_steps/search_total": 0}
+               "time/run_clock_s": self.elapsed()}
         self.metrics.log(0, row)
         self.history.append(row)
         self.display.line(f"iter 0/{c.algo.iterations}  initial policy  eval "
@@ -248,9 +248,9 @@ class Driver:
                             f"{len(collected.outcomes)} segments", force=True)
         tm["train_began"] = time.perf_counter()
         self._emit("on_train_start", it)
-        stats, self.weights_ref, accepted, self._state_files = self._learn(it, collected, tm)
-        if accepted is not None:
-            self.accepted_validation = accepted
+        stats, self.weights_ref, verdict, self._state_files = self._learn(it, collected, tm)
+        if verdict is not None:
+            self.accepted_validation = verdict.bar
         tm["validated"] = time.perf_counter()
 
         # -- evaluation ----------------------------------------------------------------------
@@ -263,8 +263,11 @@ class Driver:
 
         row, extra = telemetry.iteration_row(
             it, collected, stats, ev, tm, len(self.workers), len(self.rollout_workers),
-            c.run.pipeline, self.history[-1] if self.history else {},
-            self.training_elapsed(), self.elapsed())
+            c.run.pipeline, self.training_elapsed(), self.elapsed())
+        row.update(validation_row(verdict))
+        row.update(env_step_counts(self.history[-1] if self.history else {},
+                                   row["env_steps/rollout"], row["env_steps/validation"],
+                                   row["env_steps/search"]))
         self.metrics.log(it, row, segment_seconds=extra["segments/seconds"], extra=extra)
         return row
 
@@ -275,7 +278,7 @@ class Driver:
         learner answers LearnerRestarted), it restarts, the last checkpoint (the state this
         iteration started from) is put back, and the whole part runs again on the same data:
         every step is a pure function of that state and data, so the result is the same.
-        Returns (stats, weights in use, validation return of a kept update or None, files)."""
+        Returns (stats, weights in use, the validation's Verdict or None, files)."""
         import ray
 
         c = self.config
@@ -311,20 +314,17 @@ class Driver:
         candidate = self.learner.get_weights.remote(token)
         answer(candidate)
         tm["broadcast_done"] = time.perf_counter()
-        weights, accepted = candidate, None
+        weights, verdict = candidate, None
         if c.algo.validation_episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
-            score = self._episodes(candidate, c.algo.validation_episodes,
-                                   c.algo.validation_seed, True)[0]
-            stats["validation_return"] = score
-            stats["accepted"] = float(score >= self.accepted_validation)
-            if score >= self.accepted_validation:
-                accepted = score
-            else:  # keep the weights in use; the learner goes back to them too
+            verdict = validate(c.algo.validation, self._run_episodes, candidate,
+                               self.weights_ref, c.algo.validation_episodes,
+                               c.algo.validation_seed, it, self.accepted_validation)
+            if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
                 answer(self.learner.revert.remote(token))
         files = answer(self.learner.state_files.remote(token))
-        return stats, weights, accepted, files
+        return stats, weights, verdict, files
 
     def _restore_learner(self) -> None:
         """A restarted learner gets the last checkpoint's state (the state this iteration
@@ -368,8 +368,13 @@ class Driver:
             f"{c.algo.segment_length}, {c.algo.rollouts} rollout(s) per iteration, "
             f"{c.algo.iterations} iterations; {state}")
         trust = f", trust region {c.train.kl_coef:g}" if c.train.kl_coef else ""
-        kept = (f"; updates kept if {c.algo.validation_episodes} validation episodes do no "
-                "worse" if c.algo.validation_episodes else "")
+        kept = ""
+        if c.algo.validation_episodes and c.algo.validation == "paired":
+            kept = (f"; updates kept if no worse than the policy in use on "
+                    f"{c.algo.validation_episodes} fresh validation episodes")
+        elif c.algo.validation_episodes:
+            kept = (f"; updates kept if {c.algo.validation_episodes} fixed validation "
+                    "episodes do no worse than the best kept")
         self.display.line(
             f"  search: K = {c.search.num_actions} actions, {c.search.simulations} simulations "
             f"per step; target: {c.train.target} weights ({c.train.target_form}){trust}{kept}")

@@ -54,7 +54,7 @@ def releases(collected: Collected, rollout_workers: int, pipeline: bool) -> list
 
 def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, float],
                   tm: dict, workers: int, rollout_workers: int, pipeline: bool,
-                  previous: dict, wall_clock_s: float, run_clock_s: float) -> tuple[dict, dict]:
+                  wall_clock_s: float, run_clock_s: float) -> tuple[dict, dict]:
     """(the scalars of iteration ``it``, the per-segment lists for ``metrics.jsonl``)."""
     summaries = [o.summary for o in collected.outcomes]
     trajectories = list(collected.trajectories.values())
@@ -75,7 +75,7 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
     handoff_s = max(0.0, train_s - stats.get("compute_s", train_s))
     search_overhead = max(0.0, (search_done - tm["began"]) - ideal)
     ray_overhead = search_overhead + handoff_s + broadcast_s
-    env_steps_search = int(sum(s.env_steps for s in summaries))
+    env_steps_search = int(sum(s.env_steps + s.guard_env_steps for s in summaries))
     env_steps_rollout = int(sum(tr.length for tr in trajectories))
     sched = collected.stats
     row = {
@@ -113,7 +113,6 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "train/kl_old": stats.get("kl_old_final"),
         "train/dataset_size": stats["dataset_size"],
         "train/new_rows": stats["new_rows"],
-        "validation/return_mean": stats.get("validation_return"),
         "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
         "time/broadcast_s": broadcast_s, "time/handoff_s": handoff_s,
         "time/validation_s": tm["validated"] - tm["broadcast_done"],
@@ -130,11 +129,10 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         # training wall-clock so far (evaluations excluded); run_clock: everything
         "time/wall_clock_s": wall_clock_s,
         "time/run_clock_s": run_clock_s,
+        # this iteration's (the driver adds validation's and the run's totals:
+        # metrics.env_step_counts)
         "env_steps/search": env_steps_search,
         "env_steps/rollout": env_steps_rollout,
-        "env_steps/total": previous.get("env_steps/total", 0) + env_steps_search
-        + env_steps_rollout,
-        "env_steps/search_total": previous.get("env_steps/search_total", 0) + env_steps_search,
     }
     extra = {"segments/seconds": [round(float(x), 6) for x in seg_seconds],
              "segments/release": [round(float(x), 6) for x in release],
@@ -148,7 +146,8 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
 
 # the learner's statistics reported as train/<name>
 TRAIN_STATS = ("loss", "policy_loss", "kl", "entropy", "value_loss", "grad_norm", "updates",
-               "mean_shift_std", "target_shift_std", "policy_std", "learning_rate", "accepted")
+               "mean_shift_std", "target_shift_std", "policy_std", "learning_rate",
+               "target_shift", "trained_shift")
 
 
 def best_iteration(history: list[dict]) -> int | None:

@@ -20,17 +20,46 @@ from polish_dist.errors import PolishError
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
 
+# Every method is the same loop from the same policy with the same rollouts, validation and
+# evaluation; each changes what its name says.
 SEARCH_METHODS = {
     "polish": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False},
     "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
     "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True},
+    # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
+    # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
+    "polish_unvalidated": lambda T: {"algo.segment_length": min(32, T),
+                                     "algo.aggregate": False, "algo.validation_episodes": 0},
+    "hybrid": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False,
+                         "train.ppo_coef": 1.0},
+    "noise": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False,
+                        "search.num_actions": 1, "search.simulations": 0,
+                        "search.rollout_steps": 0, "search.guard": "none"},
 }
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
-          "ppo": "PPO (same wall-clock)", "ppo_steps": "PPO (same policy-rollout env steps)"}
+          "polish_unvalidated": "POLISH t=32, no validation",
+          "hybrid": "POLISH + PPO (the authors' hybrid)",
+          "noise": "noise control (no search)",
+          "ppo_steps": "PPO (same real env steps)", "ppo": "PPO (same wall-clock)"}
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
-          "ppo_steps": "tab:olive"}
+          "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
+          "noise": "tab:brown"}
 AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
-        ("env_steps/total", "environment steps (search included)")]
+        ("env_steps/real_total", "real env steps (rollouts + validation)"),
+        ("env_steps/total", "env steps, the search's simulated ones included")]
+KEYS = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
+        "env_steps/real_total": "real_env_steps", "env_steps/total": "env_steps"}
+
+
+def polish_shift(logdir: Path) -> float:
+    """The search's mean target shift over a finished POLISH run (train/target_shift, in units
+    of the policy's std): the noise control's size."""
+    shifts = [r["train/target_shift"] for r in read_metrics(logdir)
+              if r.get("train/target_shift") is not None]
+    if not shifts:
+        raise PolishError(f"the noise control needs a finished POLISH run with "
+                          f"train/target_shift in {logdir}")
+    return float(np.mean(shifts))
 
 
 @dataclass
@@ -61,6 +90,8 @@ def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
     logdir = spec.out / env_id / method / f"seed_{seed}"
     changes = {**SEARCH_METHODS[method](T), "run.seed": seed, "run.logdir": str(logdir),
                "policy.init": spec.inits[env_id]}
+    if method == "noise":  # as large as the same seed's POLISH shift, in no direction
+        changes["train.target_noise"] = polish_shift(spec.out / env_id / "polish" / f"seed_{seed}")
     cfg = base.replace(**changes)
     if _finished(logdir, cfg.algo.iterations):
         return logdir
@@ -90,10 +121,12 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     base = load_config(spec.configs[env_id], spec.overrides)
     budget = f"{budget_s:.0f}s of training" if budget_s else f"{timesteps:,} env steps"
     display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: {budget}")
+    # about 40 evaluations a run (each costs as many steps as several updates)
+    every = max(1, (timesteps or 0) // 2048 // 40)
     continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
                  n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
                  max_episode_steps=base.env.max_episode_steps, display=display,
-                 eval_seed=base.eval.seed)
+                 eval_seed=base.eval.seed, eval_every=every)
     return logdir
 
 
@@ -112,7 +145,7 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
                 rows += [_row(env_id, method, seed, r) for r in metrics]
                 if method == "polish":
                     budget = metrics[-1]["time/wall_clock_s"]
-                    steps = int(sum(r.get("env_steps/rollout", 0) for r in metrics))
+                    steps = real_env_steps(metrics)
             if i >= n_base:
                 continue
             for method in [m for m in spec.methods if m.startswith("ppo")]:
@@ -126,10 +159,21 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
     return write_figure2(rows, spec.out)
 
 
+def real_env_steps(metrics: list[dict]) -> int:
+    """A run's real env steps: its rollouts and validation episodes (PPO: its own steps)."""
+    last = metrics[-1]
+    if "env_steps/real_total" in last:
+        return int(last["env_steps/real_total"])
+    # runs logged before validation was counted: their rollouts alone
+    return int(sum(r.get("env_steps/rollout", 0) for r in metrics))
+
+
 def _row(env_id, method, seed, r) -> dict:
     return {"env": env_id, "method": method, "seed": seed, "iteration": r["iteration"],
             "wall_clock_s": r.get("time/wall_clock_s", 0.0),
+            "real_env_steps": r.get("env_steps/real_total", r.get("env_steps/total", 0)),
             "env_steps": r.get("env_steps/total", 0),
+            "accepted": r.get("train/accepted"),
             "eval_return_mean": r.get("eval/return_mean"),
             "eval_return_std": r.get("eval/return_std")}
 
@@ -138,8 +182,7 @@ def _curves(rows: list[dict], axis: str, points: int = 60) -> list[dict]:
     """Mean and std over seeds. Iterations align exactly; wall-clock and env steps are put on a
     common grid up to the shortest seed's end (each seed's curve is a step function: the last
     evaluation before x)."""
-    key = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
-           "env_steps/total": "env_steps"}[axis]
+    key = KEYS[axis]
     out = []
     groups = {}
     for r in rows:
@@ -184,8 +227,7 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
     for i, env_id in enumerate(envs):
         for j, (axis, label) in enumerate(AXES):
             ax = axes[i][j]
-            key = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
-                   "env_steps/total": "env_steps"}[axis]
+            key = KEYS[axis]
             for method in LABELS:
                 pts = [c for c in curves if c["env"] == env_id and c["method"] == method
                        and c["axis"] == key]
@@ -205,7 +247,7 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
             ax.set_ylabel("evaluation return")
             ax.set_title(env_id)
             ax.grid(alpha=0.3)
-            if key == "env_steps":
+            if key in ("env_steps", "real_env_steps"):
                 ax.set_xscale("symlog", linthresh=1e4)
             ax.legend(fontsize=8, loc="best")
     fig.suptitle("Figure 2: evaluation return, mean ± 1 std over seeds")
@@ -218,22 +260,29 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
 
 
 def final_table(rows: list[dict]) -> str:
-    lines = ["| env | method | seeds | iterations / updates | final eval return (mean ± std over "
-             "seeds) | best eval return | wall-clock (s) | env steps |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    """One line per env and method: the final evaluation (mean ± std over seeds, and each
+    seed's), its change over the initial policy, updates kept, wall-clock, real and all env
+    steps."""
+    lines = ["| env | method | seeds | final eval return | change | per seed | updates kept | "
+             "wall-clock (s) | real env steps | all env steps |",
+             "| --- | --- | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |"]
     groups = {}
     for r in rows:
         if r["eval_return_mean"] is not None and np.isfinite(r["eval_return_mean"]):
             groups.setdefault((r["env"], r["method"]), {}).setdefault(r["seed"], []).append(r)
     for (env_id, method), by_seed in sorted(groups.items(), key=lambda kv: (
             kv[0][0], list(LABELS).index(kv[0][1]))):
-        finals = [max(v, key=lambda r: r["iteration"]) for v in by_seed.values()]
-        best = [max(r["eval_return_mean"] for r in v) for v in by_seed.values()]
-        vals = [f["eval_return_mean"] for f in finals]
+        runs = [sorted(v, key=lambda r: r["iteration"]) for _, v in sorted(by_seed.items())]
+        finals = [v[-1]["eval_return_mean"] for v in runs]
+        starts = [v[0]["eval_return_mean"] for v in runs]
+        kept = [sum(1 for r in v if r["accepted"]) for v in runs]
+        judged = [sum(1 for r in v if r["accepted"] is not None) for v in runs]
+        change = 100 * (np.mean(finals) / np.mean(starts) - 1) if np.mean(starts) else np.nan
+        kept_txt = (f"{np.mean(kept):.1f} of {np.mean(judged):.0f}" if any(judged) else "all")
         lines.append(
-            f"| {env_id} | {LABELS[method]} | {len(finals)} | "
-            f"{np.mean([f['iteration'] for f in finals]):.0f} | "
-            f"{np.mean(vals):.1f} ± {np.std(vals):.1f} | {np.mean(best):.1f} | "
-            f"{np.mean([f['wall_clock_s'] for f in finals]):.0f} | "
-            f"{np.mean([f['env_steps'] for f in finals]):,.0f} |")
+            f"| {env_id} | {LABELS[method]} | {len(runs)} | {np.mean(finals):.1f} ± "
+            f"{np.std(finals):.1f} | {change:+.1f}% | {', '.join(f'{x:.0f}' for x in finals)} | "
+            f"{kept_txt} | {np.mean([v[-1]['wall_clock_s'] for v in runs]):.0f} | "
+            f"{np.mean([v[-1]['real_env_steps'] for v in runs]):,.0f} | "
+            f"{np.mean([v[-1]['env_steps'] for v in runs]):,.0f} |")
     return "\n".join(lines) + "\n"

@@ -90,6 +90,7 @@ class ProgressCallback(BaseCallback):
         self.metrics.log(self.updates, {
             "eval/return_mean": mean, "eval/return_std": std,
             "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
+            "env_steps/real_total": int(self.num_timesteps),
             "env_steps/total": int(self.num_timesteps)})
         self.logged_at = self.updates
         self.display.line(f"PPO update {self.updates}  eval {mean:.1f} ± {std:.1f}  "
@@ -182,7 +183,7 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     # Iteration 0: the initial policy, as POLISH runs log it.
     mean, std = evaluate_model(model)
     metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
-                    "time/wall_clock_s": 0.0, "env_steps/total": 0})
+                    "time/wall_clock_s": 0.0, "env_steps/real_total": 0, "env_steps/total": 0})
     model.learn(budget, callback=cb, tb_log_name="ppo", reset_num_timesteps=True)
     cb.log_eval()  # the final policy, unless its update was just evaluated
     model.save(logdir / "ppo.zip")

@@ -5,6 +5,7 @@ aggregation is on), trains, and produces the weights to publish. Plain Python; t
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import tempfile
 from pathlib import Path
@@ -37,6 +38,21 @@ def initial_policy(config: Config, env: SnapshotEnv) -> Policy:
     return policy
 
 
+def target_shift(data: Dataset) -> float:
+    """How far the targets ask the policy to move: the root mean square of (target mean -
+    policy mean) / policy std over the rows and action dimensions."""
+    z = (data.target_mean - data.search_mean) / data.search_std
+    return float(np.sqrt(np.mean(z ** 2)))
+
+
+def noise_targets(data: Dataset, size: float, rng: np.random.Generator) -> Dataset:
+    """The noise control's targets: the policy's mean plus N(0, (size * std)^2) per dimension,
+    the policy's std; everything else (the rows, the value targets) as the search gave it."""
+    z = rng.standard_normal(data.search_mean.shape)
+    return dataclasses.replace(data, target_mean=data.search_mean + size * data.search_std * z,
+                               target_std=data.search_std.copy())
+
+
 class Learner:
     def __init__(self, config: Config, policy: Policy):
         self.config = config
@@ -58,6 +74,10 @@ class Learner:
                                     c.train.target_spec(), space.low.astype(np.float64),
                                     space.high.astype(np.float64),
                                     only_better=c.train.segment_filter == "better")
+        shift = target_shift(new)
+        if c.train.target_noise > 0:
+            new = noise_targets(new, c.train.target_noise,
+                                np.random.default_rng(derive_seed(c.run.seed, "noise", iteration)))
         if c.algo.aggregate:
             self.datasets.append((iteration, new))
             if c.algo.aggregate_window is not None:
@@ -78,7 +98,8 @@ class Learner:
         stats = self.update.train(data, rollouts, current)
         stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
                      segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
-                     rollout_rows=len(rollouts) if rollouts is not None else 0)
+                     rollout_rows=len(rollouts) if rollouts is not None else 0,
+                     target_shift=shift, trained_shift=target_shift(new))
         self.version = iteration
         return stats
 

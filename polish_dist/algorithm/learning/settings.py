@@ -46,6 +46,12 @@ class TrainConfig:
     # search target, with this weight (0: POLISH alone).
     ppo_coef: float = 0.0
     ppo_clip: float = 0.2
+    # The noise control (docs/results.md): every target replaced by the policy's mean plus
+    # Gaussian noise of this size in units of the policy's std (its std kept), the search's
+    # evidence ignored. Set it to a POLISH run's measured train/target_shift, the search's
+    # own shift in the same units, to see what a held-out check does with a step of that size
+    # in no particular direction. 0: off.
+    target_noise: float = 0.0
     # What to do with a non-finite loss or gradient: "stop" the run, or "skip" the minibatch.
     on_nonfinite: str = "stop"
 
@@ -76,6 +82,7 @@ class TrainConfig:
              "must be 'search', 'rollouts' or 'both'")
         need(self.ppo_coef >= 0, "ppo_coef", "must be >= 0")
         need(self.ppo_clip > 0, "ppo_clip", "must be > 0")
+        need(self.target_noise >= 0, "target_noise", "must be >= 0")
 
     def target_spec(self):
         from polish_dist.algorithm.learning.targets import TargetSpec

@@ -1,0 +1,75 @@
+"""Keeping or undoing an update: a held-out check of the new policy on real episodes.
+
+After training, the candidate policy's mean action runs validation episodes (reset seeds apart
+from the evaluation's) and the update is kept only if it does at least as well as the policy
+in use. Two ways to ask "as well as":
+
+- ``paired`` (the default): each iteration draws fresh episodes (reset seeds ``seed +
+  iteration * episodes + e``) and runs both the candidate and the policy in use on them; the
+  update is kept when the candidate's mean is at least the incumbent's on those same episodes.
+  The bar is the incumbent's score on today's draw, so it doesn't rise with lucky draws, and the
+  pairing (same start states) takes the start states' spread out of the comparison. A target
+  equal to the policy gives the same returns and is kept with nothing changed.
+- ``ratchet``: the same fixed episodes every iteration; an update must beat the best score
+  kept so far. Each lucky update raises the bar that later ones must clear, so runs plateau
+  (docs/results.md measures both).
+
+Both cost real env steps (the episodes' lengths), counted in ``Verdict.env_steps``. The
+episodes are run by a callable, so the reference loop (one process) and the driver (episodes
+spread over Ray workers) share this decision.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+MODES = ("paired", "ratchet")
+
+# run(policy, episodes, first_seed) -> [(return, length), ...]
+RunEpisodes = Callable[[object, int, int], Sequence[tuple[float, int]]]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    kept: bool
+    candidate: float  # the candidate's mean validation return
+    incumbent: float  # what it was compared with (paired: the policy in use on the same draw)
+    env_steps: int  # real env steps the check took
+    bar: float | None  # ratchet: the score later updates must beat; paired: None
+
+
+def paired_seed(seed: int, iteration: int, episodes: int) -> int:
+    """The first reset seed of iteration ``iteration``'s draw (disjoint blocks per iteration)."""
+    return seed + iteration * episodes
+
+
+def initial_bar(mode: str, run: RunEpisodes, policy, episodes: int, seed: int
+                ) -> tuple[float | None, int]:
+    """Before the first iteration: the ratchet's starting bar (the initial policy on the fixed
+    episodes) and its env steps; paired mode needs none."""
+    if mode != "ratchet" or not episodes:
+        return None, 0
+    results = run(policy, episodes, seed)
+    return float(np.mean([r for r, _ in results])), int(sum(n for _, n in results))
+
+
+def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, seed: int,
+             iteration: int, bar: float | None) -> Verdict:
+    """Whether the candidate replaces the incumbent (``bar``: the ratchet's current bar)."""
+    if mode == "ratchet":
+        results = run(candidate, episodes, seed)
+        score = float(np.mean([r for r, _ in results]))
+        kept = score >= bar
+        return Verdict(kept, score, bar, int(sum(n for _, n in results)),
+                       score if kept else bar)
+    if mode != "paired":
+        raise ValueError(f"validation mode {mode!r}: must be one of {MODES}")
+    first = paired_seed(seed, iteration, episodes)
+    new = run(candidate, episodes, first)
+    old = run(incumbent, episodes, first)
+    score, base = float(np.mean([r for r, _ in new])), float(np.mean([r for r, _ in old]))
+    steps = int(sum(n for _, n in new) + sum(n for _, n in old))
+    return Verdict(score >= base, score, base, steps, None)
