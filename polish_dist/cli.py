@@ -335,6 +335,7 @@ def cmd_bench_speedup(args) -> int:
                        env_kwargs=env_kwargs,
                        episode_steps=args.episode_steps, rollouts=args.trajectories,
                        num_actions=args.num_actions, simulations=args.simulations,
+                       rollout_steps=args.rollout_steps, guard=args.guard,
                        seed=args.seed, pipeline=[True, False] if args.pipeline == "both"
                        else [args.pipeline == "on"], modes=args.mode,
                        emulated_workers=args.emulated_workers, emulated_nodes=args.emulated_nodes,
@@ -650,6 +651,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "rollout + search + training; their time is reported apart)")
     sp.add_argument("--num-actions", type=int, default=32, help="K")
     sp.add_argument("--simulations", type=int, default=8, help="simulations per step")
+    sp.add_argument("--rollout-steps", type=int, default=0,
+                    help="h: candidates valued by h mean-action steps + V (the default "
+                         "expert: --num-actions 8 --simulations 0 --rollout-steps 64 --guard "
+                         "return_to_go)")
+    sp.add_argument("--guard", choices=["none", "return_to_go"], default="none",
+                    help="keep a segment's search only where it does no worse")
     sp.add_argument("--seed", type=int, default=0, help="seed of the rollouts and searches")
     sp.add_argument("--pipeline", choices=["on", "off", "both"], default="both",
                     help="start each segment as its start state is reached (on), after the "

@@ -64,10 +64,13 @@ class AlgoConfig:
     # undone and the next iteration searches from the same policy again. 0: always keep (the
     # paper's). Measured in docs/results.md: without it every search setting that improves
     # the policy quickly also drives it down later. algorithm/validation.py: "paired" runs
-    # both policies on a fresh draw each iteration (2 x validation_episodes episodes);
-    # "ratchet" runs the candidate on the same episodes every time against the best kept score.
+    # both policies on a fresh draw each iteration (2 x validation_episodes episodes) and keeps
+    # the update if their mean difference is at least validation_z standard errors (a paired
+    # test; 0: any update no worse on the draw); "ratchet" runs the candidate on the same
+    # episodes every time against the best kept score.
     validation: str = "paired"
-    validation_episodes: int = 10
+    validation_episodes: int = 20
+    validation_z: float = 1.0
     validation_seed: int = 2_000_000
 
     def __post_init__(self):
@@ -79,6 +82,7 @@ class AlgoConfig:
              "algo.aggregate_window", self.aggregate_window, "must be >= 1 or null")
         need(self.validation in ("paired", "ratchet"), "algo.validation", self.validation,
              "must be 'paired' or 'ratchet'")
+        need(self.validation_z >= 0, "algo.validation_z", self.validation_z, "must be >= 0")
         need(self.validation_episodes >= 0, "algo.validation_episodes",
              self.validation_episodes, "must be >= 0")
         need(self.validation_seed >= 0, "algo.validation_seed", self.validation_seed,

@@ -160,8 +160,10 @@ def test_a_short_run_from_a_decent_policy_never_ends_below_its_start(mode):
     for r in history[1:]:
         score = r["validation/return_mean"]
         against = r["validation/incumbent_mean"]
-        assert bool(r["train/accepted"]) == (score >= against)
+        if r["train/accepted"]:  # (paired: by >= 1 standard error of the difference)
+            assert score >= against
         if mode == "ratchet":
+            assert bool(r["train/accepted"]) == (score >= against)
             assert against == bar
             bar = score if r["train/accepted"] else bar
         # every validation episode is paid in real env steps (at most T each)

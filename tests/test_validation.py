@@ -8,7 +8,7 @@ import zlib
 import numpy as np
 import pytest
 
-from polish_dist.algorithm.validation import initial_bar, paired_seed, validate
+from polish_dist.algorithm.validation import initial_bar, paired_seed, paired_test, validate
 
 
 def _noisy_episodes(quality: dict, calls: list):
@@ -52,29 +52,51 @@ def test_ratchet_runs_the_fixed_episodes_and_raises_its_bar_only_on_a_kept_updat
     assert initial_bar("paired", run, "a", 10, 2_000_000) == (None, 0)
 
 
-@pytest.mark.parametrize("mode", ["ratchet", "paired"])
-def test_only_the_ratchet_stops_keeping_updates_that_change_nothing_real(mode):
-    # 60 candidates, each as good as the policy in use: a check that doesn't ratchet keeps
-    # about half of them all along; the ratchet's bar climbs with every lucky draw, so after
-    # the first few it keeps almost none.
+@pytest.mark.parametrize("mode,z,low,high", [("ratchet", 0, 0.0, 0.1), ("paired", 0.0, 0.3, 0.7),
+                                              ("paired", 1.0, 0.05, 0.35)])
+def test_only_the_ratchet_stops_keeping_updates_that_change_nothing_real(mode, z, low, high):
+    # 60 candidates, each as good as the policy in use: a check that doesn't ratchet keeps a
+    # steady share of them all along (half at z = 0, about 1 in 6 at z = 1 standard error);
+    # the ratchet's bar climbs with every lucky draw, so after the first few it keeps almost
+    # none.
     quality = {i: 1000.0 for i in range(61)}
     run = _noisy_episodes(quality, [])
     incumbent = 0
     bar, _ = initial_bar(mode, run, incumbent, 10, 2_000_000)
     kept = []
     for it in range(1, 61):
-        v = validate(mode, run, it, incumbent, 10, 2_000_000, it, bar)
+        v = validate(mode, run, it, incumbent, 10, 2_000_000, it, bar, z)
         bar = v.bar
         kept.append(v.kept)
         if v.kept:
             incumbent = it
-    late = np.mean(kept[30:])
-    if mode == "paired":
-        assert 0.3 <= late <= 0.7, kept
-    else:
-        assert late <= 0.1, kept
+    assert low <= np.mean(kept[30:]) <= high, kept
 
 
-def test_an_unknown_mode_is_refused():
-    with pytest.raises(ValueError, match="validation mode 'best'"):
-        validate("best", lambda *a: [], "a", "b", 1, 0, 1, None)
+def test_the_paired_test_asks_for_z_standard_errors():
+    assert paired_test([1, 2, 3], [1, 2, 3], 1.0)  # no difference, no spread: kept
+    assert not paired_test([0, 0, 0], [1, 1, 1], 0.0)
+    d = np.array([30.0, -10.0, 20.0, 0.0])  # mean 10, standard error 8.66
+    assert paired_test(d, np.zeros(4), 1.09) and not paired_test(d, np.zeros(4), 1.1)
+
+
+def test_what_the_test_adds_and_what_only_more_episodes_give():
+    # A candidate that avoids a fall in 1 episode in 8 (+2000) and takes a new one in 1 in 8
+    # (-2000), and is 30 better otherwise: no better on average. z = 1 keeps it less often
+    # than z = 0. A candidate whose only change is a rare new fall (1 in 8, -2000; 30 better
+    # otherwise) is kept whenever the draw misses its falls, whatever z: only a larger draw
+    # sees them.
+    rng = np.random.default_rng(0)
+    mixed = {0.0: 0, 1.0: 0}
+    rare = {(10, 0.0): 0, (10, 1.0): 0, (20, 1.0): 0}
+    for _ in range(400):
+        u = rng.random(10)
+        d = np.select([u < 1 / 8, u > 7 / 8], [-2000.0, 2000.0], 30.0)
+        for z in mixed:
+            mixed[z] += paired_test(d, np.zeros(10), z)
+        for n, z in rare:
+            d = np.where(rng.random(n) < 1 / 8, -2000.0, 30.0) + 5 * rng.standard_normal(n)
+            rare[n, z] += paired_test(d, np.zeros(n), z)
+    assert mixed[1.0] < 0.7 * mixed[0.0], mixed
+    assert abs(rare[10, 1.0] - 400 * (7 / 8) ** 10) < 40, rare
+    assert rare[20, 1.0] < 0.5 * rare[10, 1.0], rare

@@ -106,7 +106,8 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         if c.algo.validation_episodes:
             verdict = validate(c.algo.validation, run_episodes,
                                learner.get_weights().numpy_policy(), np_policy,
-                               c.algo.validation_episodes, c.algo.validation_seed, it, bar)
+                               c.algo.validation_episodes, c.algo.validation_seed, it, bar,
+                               c.algo.validation_z)
             bar = verdict.bar
             if not verdict.kept:
                 learner.revert()

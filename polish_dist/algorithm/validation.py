@@ -6,10 +6,14 @@ in use. Two ways to ask "as well as":
 
 - ``paired`` (the default): each iteration draws fresh episodes (reset seeds ``seed +
   iteration * episodes + e``) and runs both the candidate and the policy in use on them; the
-  update is kept when the candidate's mean is at least the incumbent's on those same episodes.
-  The bar is the incumbent's score on today's draw, so it doesn't rise with lucky draws, and the
-  pairing (same start states) takes the start states' spread out of the comparison. A target
-  equal to the policy gives the same returns and is kept with nothing changed.
+  update is kept when the mean of the per-episode differences (candidate - incumbent) is at
+  least ``z`` standard errors of that mean: a one-sided paired test. The bar is the
+  incumbent's score on today's draw, so it doesn't rise with lucky draws, and the pairing (same
+  start states) takes the start states' spread out of the comparison. With z = 0 any update
+  that does no worse on the draw is kept; measured on Walker2d and Ant (docs/results.md), that
+  let updates through that fell in episodes the draw didn't contain, a random walk down, so
+  the default asks for z = 1. A target equal to the policy gives the same returns (no
+  difference, no spread) and is kept with nothing changed.
 - ``ratchet``: the same fixed episodes every iteration; an update must beat the best score
   kept so far. Each lucky update raises the bar that later ones must clear, so runs plateau
   (docs/results.md measures both).
@@ -56,9 +60,18 @@ def initial_bar(mode: str, run: RunEpisodes, policy, episodes: int, seed: int
     return float(np.mean([r for r, _ in results])), int(sum(n for _, n in results))
 
 
+def paired_test(candidate: np.ndarray, incumbent: np.ndarray, z: float) -> bool:
+    """mean(d) >= z * std(d) / sqrt(n), d the per-episode differences (sample std); with no
+    spread, mean(d) >= 0."""
+    d = np.asarray(candidate, dtype=np.float64) - np.asarray(incumbent, dtype=np.float64)
+    spread = d.std(ddof=1) if len(d) > 1 else 0.0
+    return bool(d.mean() >= z * spread / np.sqrt(len(d)))
+
+
 def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, seed: int,
-             iteration: int, bar: float | None) -> Verdict:
-    """Whether the candidate replaces the incumbent (``bar``: the ratchet's current bar)."""
+             iteration: int, bar: float | None, z: float = 1.0) -> Verdict:
+    """Whether the candidate replaces the incumbent (``bar``: the ratchet's current bar;
+    ``z``: the paired test's standard errors)."""
     if mode == "ratchet":
         results = run(candidate, episodes, seed)
         score = float(np.mean([r for r, _ in results]))
@@ -70,6 +83,7 @@ def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, s
     first = paired_seed(seed, iteration, episodes)
     new = run(candidate, episodes, first)
     old = run(incumbent, episodes, first)
-    score, base = float(np.mean([r for r, _ in new])), float(np.mean([r for r, _ in old]))
+    ours, theirs = np.array([r for r, _ in new]), np.array([r for r, _ in old])
     steps = int(sum(n for _, n in new) + sum(n for _, n in old))
-    return Verdict(score >= base, score, base, steps, None)
+    return Verdict(paired_test(ours, theirs, z), float(ours.mean()), float(theirs.mean()),
+                   steps, None)

@@ -319,7 +319,8 @@ class Driver:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
             verdict = validate(c.algo.validation, self._run_episodes, candidate,
                                self.weights_ref, c.algo.validation_episodes,
-                               c.algo.validation_seed, it, self.accepted_validation)
+                               c.algo.validation_seed, it, self.accepted_validation,
+                               c.algo.validation_z)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
                 answer(self.learner.revert.remote(token))
@@ -370,8 +371,9 @@ class Driver:
         trust = f", trust region {c.train.kl_coef:g}" if c.train.kl_coef else ""
         kept = ""
         if c.algo.validation_episodes and c.algo.validation == "paired":
-            kept = (f"; updates kept if no worse than the policy in use on "
-                    f"{c.algo.validation_episodes} fresh validation episodes")
+            kept = (f"; updates kept if better than the policy in use by >= "
+                    f"{c.algo.validation_z:g} standard errors on {c.algo.validation_episodes} "
+                    "fresh validation episodes")
         elif c.algo.validation_episodes:
             kept = (f"; updates kept if {c.algo.validation_episodes} fixed validation "
                     "episodes do no worse than the best kept")

@@ -57,6 +57,10 @@ class ProgressCallback(BaseCallback):
         self.eval_s = 0.0
         self.began = time.perf_counter()
         self.last_return = float("nan")
+        # where PPO's time goes, for the cluster model (docs/results.md): collecting its rollouts
+        # (parallel over envs on a cluster) and its gradient update (the learner's alone)
+        self.rollout_s = self.update_s = 0.0
+        self.rollout_began = self.update_began = self.began
 
     def train_seconds(self) -> float:
         return time.perf_counter() - self.began - self.eval_s
@@ -68,18 +72,24 @@ class ProgressCallback(BaseCallback):
         return self.seconds is None or self.train_seconds() < self.seconds
 
     def _on_rollout_end(self) -> None:
+        self.rollout_s += time.perf_counter() - self.rollout_began
+        self.update_began = time.perf_counter()
         if self.model.ep_info_buffer:
             self.last_return = float(np.mean([e["r"] for e in self.model.ep_info_buffer]))
 
     def _on_rollout_start(self) -> None:  # runs after every update (and once before the first)
+        now = time.perf_counter()
+        self.rollout_began = now
         if self.num_timesteps == 0:
             return
+        self.update_s += now - self.update_began
         self.updates += 1
         steps = f"{self.num_timesteps:,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
         self.display.status(f"PPO update {self.updates}  {steps} steps  episode return "
                             f"{self.last_return:.1f}  {self.train_seconds():.0f}s")
         if self.evaluate_fn and self.eval_every and self.updates % self.eval_every == 0:
             self.log_eval()
+        self.rollout_began = time.perf_counter()  # (the evaluation is in neither part)
 
     def log_eval(self) -> None:
         if self.logged_at == self.updates:
@@ -90,6 +100,7 @@ class ProgressCallback(BaseCallback):
         self.metrics.log(self.updates, {
             "eval/return_mean": mean, "eval/return_std": std,
             "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
+            "time/ppo_rollout_s": self.rollout_s, "time/ppo_update_s": self.update_s,
             "env_steps/real_total": int(self.num_timesteps),
             "env_steps/total": int(self.num_timesteps)})
         self.logged_at = self.updates

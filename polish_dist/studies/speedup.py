@@ -50,6 +50,8 @@ class SpeedupSpec:
     rollouts: int = 1  # trajectories per iteration
     num_actions: int = 32
     simulations: int = 8
+    rollout_steps: int = 0  # h: the rollout expert's leaves (the default expert: 64)
+    guard: str = "none"  # the default expert: return_to_go
     seed: int = 0
     pipeline: list[bool] = field(default_factory=lambda: [True, False])
     modes: list[str] = field(default_factory=lambda: ["real", "model"])
@@ -85,6 +87,8 @@ class SpeedupSpec:
             "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts,
                      "validation_episodes": self.validation_episodes},
             "search": {"num_actions": self.num_actions, "simulations": self.simulations,
+                       "rollout_steps": self.rollout_steps, "guard": self.guard,
+                       "dirichlet_weight": 0.5 if self.simulations else 0.0,
                        "q_normalization": self.q_normalization},
             "eval": {"episodes": 0},
             "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
