@@ -255,6 +255,14 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
     fig.savefig(out / "figure2.png", dpi=120)
     plt.close(fig)
     table = final_table(rows)
+    from polish_dist.studies.cluster_model import model_table
+
+    for env_id in envs:  # where both POLISH and PPO (same real env steps) runs exist
+        seeds = sorted({r["seed"] for r in rows if r["env"] == env_id
+                        and r["method"] == "ppo_steps"})
+        if seeds:
+            table += ("\nModelled on 32 workers (studies/cluster_model.py):\n\n"
+                      + model_table(out, env_id, seeds, 32))
     (out / "figure2.md").write_text(table)
     return {"png": out / "figure2.png", "csv": out / "figure2.csv", "table": table}
 
