@@ -47,9 +47,9 @@ def test_ppo_divides_its_rollouts_and_not_its_updates(tmp_path):
          "env_steps/real_total": 16384, "eval/return_mean": 30.0}])
     assert ppo_seconds(tmp_path / "ppo", 32) == [(0, 0.0, 5.0), (8192, 5.0, 20.0),
                                                  (16384, 10.0, 30.0)]
-    # POLISH ends at 2 x 6.6 + validation = 13.6 s on 32 workers: PPO's whole run is within
+    # POLISH ends at 2 x (6 + 0.6 + 0.4) = 14 s on 32 workers: PPO's whole run is within
     c = compare(_polish(tmp_path), tmp_path / "ppo", 32)
-    assert c["polish_s"] == pytest.approx(13.6) and c["polish_return"] == 12.0
+    assert c["polish_s"] == pytest.approx(14.0) and c["polish_return"] == 12.0
     assert c["ppo_steps_within"] == 16384 and c["ppo_return_within"] == 30.0
     assert not c["ppo_covers_polish_time"]
     # one worker: POLISH takes 41.2 s, by when PPO (36 s, then 72 s) had made its first 8192
