@@ -1,11 +1,13 @@
 """The baseline and figure commands end to end, on budgets of seconds."""
 
 import csv
+import json
 
 import pytest
 import yaml
 
 from polish_dist.cli import main
+from polish_dist.config import load_config
 from polish_dist.algorithm.policy import Policy
 
 
@@ -51,19 +53,34 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     assert (out / "figure2.png").stat().st_size > 10_000
     rows = _read(out / "figure2.csv")
     assert set(rows[0]) == {"env", "method", "axis", "x", "mean", "std", "seeds"}
-    assert {r["method"] for r in rows} == {"polish", "bc", "dagger", "ppo", "ppo_steps"}
-    assert {r["axis"] for r in rows} == {"iteration", "wall_clock_s", "env_steps"}
+    assert {r["method"] for r in rows} == {"polish", "bc", "dagger", "noise", "ppo",
+                                           "ppo_steps"}
+    assert {r["axis"] for r in rows} == {"iteration", "wall_clock_s", "real_env_steps",
+                                         "env_steps"}
     iters = [r for r in rows if r["method"] == "polish" and r["axis"] == "iteration"]
     assert [float(r["x"]) for r in iters] == [0, 1, 2]
     table = (out / "figure2.md").read_text()
-    for label in ("POLISH t=32", "BC (t=T)", "DAgger", "PPO (same wall-clock)",
-                  "PPO (same policy-rollout env steps)"):
+    for label in ("POLISH t=32", "BC (t=T)", "DAgger", "noise control", "PPO (same wall-clock)",
+                  "PPO (same real env steps)", "Modelled on 32 workers"):
         assert label in table
-    # PPO at POLISH's policy-rollout env steps: no more than POLISH's rollouts simulated
+    # PPO at POLISH's real env steps: its rollouts and its validation episodes, which the
+    # search's simulated steps are not part of
     runs = _read(out / "figure2_runs.csv")
-    polish_steps = max(int(r["env_steps"]) for r in runs if r["method"] == "polish")
-    ppo_steps = max(int(r["env_steps"]) for r in runs if r["method"] == "ppo_steps")
-    assert 0 < ppo_steps <= polish_steps + 1  # (SB3 checks the budget after each env step)
+    polish = [r for r in runs if r["method"] == "polish"]
+    polish_real = max(int(r["real_env_steps"]) for r in polish)
+    assert polish_real < max(int(r["env_steps"]) for r in polish)
+    polish_metrics = [json.loads(line) for line in
+                      (out / "Hopper-v5" / "polish" / "seed_0" / "metrics.jsonl").open()]
+    assert polish_real == sum(r.get("env_steps/rollout", 0) + r.get("env_steps/validation", 0)
+                              for r in polish_metrics)
+    assert sum(r.get("env_steps/validation", 0) for r in polish_metrics) > 0
+    ppo_steps = max(int(r["real_env_steps"]) for r in runs if r["method"] == "ppo_steps")
+    assert 0 < ppo_steps <= polish_real + 1  # (SB3 checks the budget after each env step)
+    # the noise control: no search, targets of POLISH's measured shift
+    noise = load_config(out / "Hopper-v5" / "noise" / "seed_0" / "config.yaml")
+    assert noise.search.num_actions == 1 and noise.search.guard == "none"
+    shifts = [r["train/target_shift"] for r in polish_metrics if "train/target_shift" in r]
+    assert noise.train.target_noise == pytest.approx(sum(shifts) / len(shifts))
     # finished runs are read, not run again
     assert main(["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
                  str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out),
