@@ -2,8 +2,8 @@
 # Hopper-v5 from the committed weak PPO policy (policies/Hopper-v5-150k: 74 PPO iterations,
 # 1660 on whole episodes) with a 200-step horizon, the default guarded rollout expert with
 # shorter rollouts, a local Ray instance. Measured (docs/results.md, "The first command"):
-# the evaluation goes 471 -> 574 in 5 iterations, every update kept; the noise control
-# (targets of random noise, no search) gets 472 -> 488 from the same start.
+# the evaluation goes 472 -> 576 in 5 iterations, every update kept; the noise control
+# (targets of random noise the size of the search's shift, no search) gets 472 -> 485.
 extends: hopper.yaml
 env:
   max_episode_steps: 200
