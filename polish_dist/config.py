@@ -21,6 +21,7 @@ import yaml
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.numpy_policy import ACTIVATIONS
 from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.algorithm.validation import MODES as VALIDATION_MODES
 from polish_dist.errors import ConfigError, need
 
 
@@ -80,7 +81,7 @@ class AlgoConfig:
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
         need(self.aggregate_window is None or self.aggregate_window >= 1,
              "algo.aggregate_window", self.aggregate_window, "must be >= 1 or null")
-        need(self.validation in ("paired", "ratchet"), "algo.validation", self.validation,
+        need(self.validation in VALIDATION_MODES, "algo.validation", self.validation,
              "must be 'paired' or 'ratchet'")
         need(self.validation_z >= 0, "algo.validation_z", self.validation_z, "must be >= 0")
         need(self.validation_episodes >= 0, "algo.validation_episodes",

@@ -50,14 +50,20 @@ def paired_seed(seed: int, iteration: int, episodes: int) -> int:
     return seed + iteration * episodes
 
 
+def _returns_and_steps(results: Sequence[tuple[float, int]]) -> tuple[np.ndarray, int]:
+    """The episodes' returns, and the real env steps they took."""
+    return (np.array([r for r, _ in results], dtype=np.float64),
+            int(sum(n for _, n in results)))
+
+
 def initial_bar(mode: str, run: RunEpisodes, policy, episodes: int, seed: int
                 ) -> tuple[float | None, int]:
     """Before the first iteration: the ratchet's starting bar (the initial policy on the fixed
     episodes) and its env steps; paired mode needs none."""
     if mode != "ratchet" or not episodes:
         return None, 0
-    results = run(policy, episodes, seed)
-    return float(np.mean([r for r, _ in results])), int(sum(n for _, n in results))
+    returns, steps = _returns_and_steps(run(policy, episodes, seed))
+    return float(returns.mean()), steps
 
 
 def paired_test(candidate: np.ndarray, incumbent: np.ndarray, z: float) -> bool:
@@ -73,17 +79,14 @@ def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, s
     """Whether the candidate replaces the incumbent (``bar``: the ratchet's current bar;
     ``z``: the paired test's standard errors)."""
     if mode == "ratchet":
-        results = run(candidate, episodes, seed)
-        score = float(np.mean([r for r, _ in results]))
+        returns, steps = _returns_and_steps(run(candidate, episodes, seed))
+        score = float(returns.mean())
         kept = score >= bar
-        return Verdict(kept, score, bar, int(sum(n for _, n in results)),
-                       score if kept else bar)
+        return Verdict(kept, score, bar, steps, score if kept else bar)
     if mode != "paired":
         raise ValueError(f"validation mode {mode!r}: must be one of {MODES}")
     first = paired_seed(seed, iteration, episodes)
-    new = run(candidate, episodes, first)
-    old = run(incumbent, episodes, first)
-    ours, theirs = np.array([r for r, _ in new]), np.array([r for r, _ in old])
-    steps = int(sum(n for _, n in new) + sum(n for _, n in old))
+    ours, our_steps = _returns_and_steps(run(candidate, episodes, first))
+    theirs, their_steps = _returns_and_steps(run(incumbent, episodes, first))
     return Verdict(paired_test(ours, theirs, z), float(ours.mean()), float(theirs.mean()),
-                   steps, None)
+                   our_steps + their_steps, None)

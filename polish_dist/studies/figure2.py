@@ -17,24 +17,26 @@ import numpy as np
 
 from polish_dist.config import load_config
 from polish_dist.errors import PolishError
+from polish_dist.studies.cluster_model import model_table
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
 
 # Every method is the same loop from the same policy with the same rollouts, validation and
 # evaluation; each changes what its name says.
+def _polish(T: int, **changes) -> dict:
+    return {"algo.segment_length": min(32, T), "algo.aggregate": False, **changes}
+
+
 SEARCH_METHODS = {
-    "polish": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False},
+    "polish": _polish,
     "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
     "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True},
     # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
     # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
-    "polish_unvalidated": lambda T: {"algo.segment_length": min(32, T),
-                                     "algo.aggregate": False, "algo.validation_episodes": 0},
-    "hybrid": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False,
-                         "train.ppo_coef": 1.0},
-    "noise": lambda T: {"algo.segment_length": min(32, T), "algo.aggregate": False,
-                        "search.num_actions": 1, "search.simulations": 0,
-                        "search.rollout_steps": 0, "search.guard": "none"},
+    "polish_unvalidated": lambda T: _polish(T, **{"algo.validation_episodes": 0}),
+    "hybrid": lambda T: _polish(T, **{"train.ppo_coef": 1.0}),
+    "noise": lambda T: _polish(T, **{"search.num_actions": 1, "search.simulations": 0,
+                                     "search.rollout_steps": 0, "search.guard": "none"}),
 }
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           "polish_unvalidated": "POLISH t=32, no validation",
@@ -142,10 +144,10 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
                     continue
                 logdir = run_search_method(spec, env_id, method, seed, display)
                 metrics = read_metrics(logdir)
-                rows += [_row(env_id, method, seed, r) for r in metrics]
+                rows += _rows(env_id, method, seed, metrics)
                 if method == "polish":
                     budget = metrics[-1]["time/wall_clock_s"]
-                    steps = real_env_steps(metrics)
+                    steps = real_env_steps(metrics)[-1]
             if i >= n_base:
                 continue
             for method in [m for m in spec.methods if m.startswith("ppo")]:
@@ -155,27 +157,28 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
                 logdir = (run_ppo(spec, env_id, seed, budget, display) if method == "ppo" else
                           run_ppo(spec, env_id, seed, None, display, timesteps=steps,
                                   method=method))
-                rows += [_row(env_id, method, seed, r) for r in read_metrics(logdir)]
+                rows += _rows(env_id, method, seed, read_metrics(logdir))
     return write_figure2(rows, spec.out)
 
 
-def real_env_steps(metrics: list[dict]) -> int:
-    """A run's real env steps: its rollouts and validation episodes (PPO: its own steps)."""
-    last = metrics[-1]
-    if "env_steps/real_total" in last:
-        return int(last["env_steps/real_total"])
-    # runs logged before validation was counted: their rollouts alone
-    return int(sum(r.get("env_steps/rollout", 0) for r in metrics))
+def real_env_steps(metrics: list[dict]) -> list[int]:
+    """A run's real env steps so far at each of its rows: its rollouts and validation episodes
+    (PPO: its own steps). Runs logged before validation was counted: their rollouts alone."""
+    out, rollouts = [], 0
+    for r in metrics:
+        rollouts += r.get("env_steps/rollout", 0)
+        out.append(int(r.get("env_steps/real_total", rollouts)))
+    return out
 
 
-def _row(env_id, method, seed, r) -> dict:
-    return {"env": env_id, "method": method, "seed": seed, "iteration": r["iteration"],
-            "wall_clock_s": r.get("time/wall_clock_s", 0.0),
-            "real_env_steps": r.get("env_steps/real_total", r.get("env_steps/total", 0)),
-            "env_steps": r.get("env_steps/total", 0),
-            "accepted": r.get("train/accepted"),
-            "eval_return_mean": r.get("eval/return_mean"),
-            "eval_return_std": r.get("eval/return_std")}
+def _rows(env_id, method, seed, metrics: list[dict]) -> list[dict]:
+    return [{"env": env_id, "method": method, "seed": seed, "iteration": r["iteration"],
+             "wall_clock_s": r.get("time/wall_clock_s", 0.0), "real_env_steps": real,
+             "env_steps": r.get("env_steps/total", 0),
+             "accepted": r.get("train/accepted"),
+             "eval_return_mean": r.get("eval/return_mean"),
+             "eval_return_std": r.get("eval/return_std")}
+            for r, real in zip(metrics, real_env_steps(metrics))]
 
 
 def _curves(rows: list[dict], axis: str, points: int = 60) -> list[dict]:
@@ -255,8 +258,6 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
     fig.savefig(out / "figure2.png", dpi=120)
     plt.close(fig)
     table = final_table(rows)
-    from polish_dist.studies.cluster_model import model_table
-
     for env_id in envs:  # where both POLISH and PPO (same real env steps) runs exist
         seeds = sorted({r["seed"] for r in rows if r["env"] == env_id
                         and r["method"] == "ppo_steps"})

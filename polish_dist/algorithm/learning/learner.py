@@ -74,10 +74,11 @@ class Learner:
                                     c.train.target_spec(), space.low.astype(np.float64),
                                     space.high.astype(np.float64),
                                     only_better=c.train.segment_filter == "better")
-        shift = target_shift(new)
+        shift = trained_shift = target_shift(new)
         if c.train.target_noise > 0:
             new = noise_targets(new, c.train.target_noise,
                                 np.random.default_rng(derive_seed(c.run.seed, "noise", iteration)))
+            trained_shift = target_shift(new)
         if c.algo.aggregate:
             self.datasets.append((iteration, new))
             if c.algo.aggregate_window is not None:
@@ -99,7 +100,7 @@ class Learner:
         stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
                      segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
                      rollout_rows=len(rollouts) if rollouts is not None else 0,
-                     target_shift=shift, trained_shift=target_shift(new))
+                     target_shift=shift, trained_shift=trained_shift)
         self.version = iteration
         return stats
 
