@@ -312,6 +312,35 @@ def cmd_bench_expert(args) -> int:
     return 0
 
 
+def cmd_bench_step(args) -> int:
+    from polish_dist.config import load_config
+    from polish_dist.studies.step_size import step_study
+
+    if args.config is None and args.env is None:
+        raise PolishError("bench step: give --config or --env")
+    overrides = list(args.set or []) + ([("env.id", args.env)] if args.env else [])
+    config = load_config(args.config or _default_config(args.env), overrides)
+    init = args.init or config.policy.init
+    if not init:
+        raise PolishError("bench step: no policy: give --init or set policy.init")
+    for flag, least in (("draws", 1), ("noise_draws", 0), ("episodes", 2)):
+        if getattr(args, flag) < least:
+            raise PolishError(f"bench step: --{flag.replace('_', '-')} = {getattr(args, flag)}: "
+                              f"must be >= {least}")
+    bad = [s for s in args.scales if not s >= 0]
+    if bad:
+        raise PolishError(f"bench step: --scales {bad[0]}: scales must be >= 0")
+    bad = [e for e in (args.epochs or []) if e < 1]
+    if bad:
+        raise PolishError(f"bench step: --epochs {bad[0]}: must be >= 1")
+    result = step_study(config, init, Path(args.out), scales=args.scales, epochs=args.epochs,
+                        draws=args.draws,
+                        noise_draws=args.noise_draws, episodes=args.episodes)
+    print(result["table"], end="")
+    print(f"wrote {args.out}/step.json, step.md and step.csv ({result['seconds']:.0f}s)")
+    return 0
+
+
 def cmd_bench_speedup(args) -> int:
     import json
 
@@ -621,6 +650,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="measure nothing: print one table of the settings measured in these "
                          "--out directories")
     be.set_defaults(func=cmd_bench_expert)
+
+    bst = bench_sub.add_parser("step", help="the search's update against noise of the same size, "
+                                           "step by step",
+        description="From one policy: iterations of POLISH's data (the search from every t-th start of algo.rollouts rollouts), and the policy trained once from the same weights on the search's targets with their shift scaled by each --scales value, and on Gaussian noise of the same size (--noise-draws draws); each trained policy's mean action over the same --episodes episodes (reset seeds 5000000+), paired against the untrained one. Along a real improvement direction the return rises with the step before it falls; along noise it only falls. About the search time of --draws iterations plus 1-10 s per trained policy.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    bst.add_argument("--config", help="the run's config (default: configs/<env>.yaml)")
+    bst.add_argument("--env", help="gymnasium MuJoCo env id (sets env.id)")
+    bst.add_argument("--init", help="the policy (.zip; default: the config's policy.init)")
+    bst.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="config override (repeatable), e.g. algo.rollouts=2")
+    bst.add_argument("--scales", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0],
+                     help="multiples of the search's shift (1: what a run trains on; 0: the policy "
+                          "itself, which must change nothing)")
+    bst.add_argument("--epochs", type=int, nargs="+",
+                     help="training epochs, one study per value (default: train.epochs)")
+    bst.add_argument("--draws", type=int, default=3, help="iterations of search data")
+    bst.add_argument("--noise-draws", type=int, default=2, help="noise targets per scale")
+    bst.add_argument("--episodes", type=int, default=30, help="evaluation episodes per policy")
+    bst.add_argument("--out", required=True, help="directory for step.json, step.md, step.csv")
+    bst.set_defaults(func=cmd_bench_step)
 
     sp = bench_sub.add_parser("speedup", help="parallel segment search vs one global search",
         description='Figure 3c: parallel segment search against one global search. Real mode on 2 cores: about 10 min for Hopper-v5 with the defaults; emulated 32-worker cluster: about 15 min; model: seconds.',
