@@ -30,7 +30,10 @@ def _polish(T: int, **changes) -> dict:
 SEARCH_METHODS = {
     "polish": _polish,
     "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
-    "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True},
+    # at t = 1 the search itself compares its action with the mean action's (h steps + V); the
+    # guard would repeat that to T at 2 (T - s) simulated steps per state, tripling the cost
+    "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True,
+                         "search.guard": "none"},
     # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
     # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
     "polish_unvalidated": lambda T: _polish(T, **{"algo.validation_episodes": 0}),
