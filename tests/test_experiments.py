@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import pytest
 import yaml
@@ -81,7 +82,10 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     assert noise.search.num_actions == 1 and noise.search.guard == "none"
     shifts = [r["train/target_shift"] for r in polish_metrics if "train/target_shift" in r]
     assert noise.train.target_noise == pytest.approx(sum(shifts) / len(shifts))
-    # finished runs are read, not run again
+    # finished runs are read, not run again, also without their checkpoints (docs/results
+    # keeps only the metrics and configs)
+    for checkpoints in out.glob("*/*/seed_*/checkpoints"):
+        shutil.rmtree(checkpoints)
     assert main(["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
                  str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out),
                  "--reuse-only"]) == 0

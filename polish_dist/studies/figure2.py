@@ -82,8 +82,10 @@ class Figure2Spec:
 
 
 def _finished(logdir: Path, iterations: int) -> bool:
+    """All its iterations are in its metrics: what the figure reads (its checkpoints, which
+    docs/results doesn't keep, are needed only to resume a run that stopped short)."""
     rows = read_metrics(logdir)
-    return bool(rows) and rows[-1]["iteration"] >= iterations and (logdir / "checkpoints").is_dir()
+    return bool(rows) and rows[-1]["iteration"] >= iterations
 
 
 def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
