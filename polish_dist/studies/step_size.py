@@ -48,7 +48,7 @@ def scaled_targets(data, scale: float):
 
 def iteration_data(config: Config, env, np_policy, draw: int):
     """One iteration's search data from ``np_policy``, seeded as run iteration ``draw``."""
-    from polish_dist.algorithm.learning.dataset import Dataset
+    from polish_dist.algorithm.learning.learner import search_dataset
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.algorithm.segments import run_segment
 
@@ -61,12 +61,7 @@ def iteration_data(config: Config, env, np_policy, draw: int):
             segments.append(run_segment(start, np_policy, t, c.search,
                                         derive_seed(c.run.seed, "segment", draw, j, index),
                                         env=env))
-    space = env.action_space
-    data = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
-                                 c.train.target_spec(), space.low.astype(np.float64),
-                                 space.high.astype(np.float64),
-                                 only_better=c.train.segment_filter == "better")
-    return data, segments
+    return search_dataset(c, segments, env.action_space), segments
 
 
 def paired_summary(diffs: np.ndarray) -> tuple[float, float]:

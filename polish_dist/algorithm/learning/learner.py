@@ -38,6 +38,15 @@ def initial_policy(config: Config, env: SnapshotEnv) -> Policy:
     return policy
 
 
+def search_dataset(config: Config, segments, action_space) -> Dataset:
+    """The rows and targets the settings make of an iteration's segments (in key order)."""
+    c = config
+    return Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
+                                 c.train.target_spec(), action_space.low.astype(np.float64),
+                                 action_space.high.astype(np.float64),
+                                 only_better=c.train.segment_filter == "better")
+
+
 def target_shift(data: Dataset) -> float:
     """How far the targets ask the policy to move: the root mean square of (target mean -
     policy mean) / policy std over the rows and action dimensions."""
@@ -69,11 +78,7 @@ class Learner:
         """Train on the iteration's segments (already ordered by key) and, where the settings use
         them, its rollouts (ordered by trajectory index); returns the loss stats."""
         c = self.config
-        space = self.policy.action_space
-        new = Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
-                                    c.train.target_spec(), space.low.astype(np.float64),
-                                    space.high.astype(np.float64),
-                                    only_better=c.train.segment_filter == "better")
+        new = search_dataset(c, segments, self.policy.action_space)
         shift = trained_shift = target_shift(new)
         if c.train.target_noise > 0:
             new = noise_targets(new, c.train.target_noise,
