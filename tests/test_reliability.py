@@ -163,14 +163,17 @@ def test_driver_killed_then_resumed_ends_with_the_uninterrupted_weights(ray_loca
     logdir = tmp_path / "killed"
     _write_tiny_yaml(cfg_path, logdir)
     exe = Path(sys.executable).parent / "polish-dist"
-    proc = subprocess.Popen([str(exe), "run", "--config", str(cfg_path)], start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = tmp_path / "killed.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([str(exe), "run", "--config", str(cfg_path)],
+                                start_new_session=True, stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.time() + 600  # generous: a loaded 2-core machine starts Ray slowly
         while latest_checkpoint(logdir / "checkpoints") is None:
             # Iteration 2 starts the moment checkpoint 1 is written: kill inside it.
             assert time.time() < deadline, "no first checkpoint within 600 s"
-            assert proc.poll() is None, "the run ended before it could be killed"
+            assert proc.poll() is None, ("the run ended before it could be killed:\n"
+                                         + log.read_text()[-2000:])
             time.sleep(0.05)
         time.sleep(0.3)
     finally:
