@@ -281,8 +281,30 @@ def cmd_bench_search(args) -> int:
     return 0
 
 
-def cmd_bench_expert(args) -> int:
+def _study_config(command: str, args):
+    """A study's config and initial policy from --config/--env/--set/--init (each bench command
+    that starts from one policy reads them the same way)."""
     from polish_dist.config import load_config
+
+    if args.config is None and args.env is None:
+        raise PolishError(f"{command}: give --config or --env")
+    overrides = list(args.set or []) + ([("env.id", args.env)] if args.env else [])
+    config = load_config(args.config or _default_config(args.env), overrides)
+    init = args.init or config.policy.init
+    if not init:
+        raise PolishError(f"{command}: no policy: give --init or set policy.init")
+    return config, init
+
+
+def _check_counts(command: str, args, least: dict) -> None:
+    """Each --flag at least its bound, in one line naming the flag and its value."""
+    for flag, bound in least.items():
+        if getattr(args, flag) < bound:
+            raise PolishError(f"{command}: --{flag.replace('_', '-')} = {getattr(args, flag)}: "
+                              f"must be >= {bound}")
+
+
+def cmd_bench_expert(args) -> int:
     from polish_dist.studies.bench_expert import bench_expert, comparison_table, read_summaries
 
     if args.table:
@@ -291,19 +313,10 @@ def cmd_bench_expert(args) -> int:
     if args.out is None:
         raise PolishError("bench expert: give --out (or --table to compare measured settings)")
 
-    if args.config is None and args.env is None:
-        raise PolishError("bench expert: give --config or --env")
-    overrides = list(args.set or []) + ([("env.id", args.env)] if args.env else [])
-    config = load_config(args.config or _default_config(args.env), overrides)
-    init = args.init or config.policy.init
-    if not init:
-        raise PolishError("bench expert: no policy: give --init or set policy.init")
+    config, init = _study_config("bench expert", args)
     if args.segment_length is not None:
         config = config.replace(**{"algo.segment_length": args.segment_length})
-    for flag, least in (("episodes", 0), ("starts", 0), ("rollouts", 1), ("jobs", 1)):
-        if getattr(args, flag) < least:
-            raise PolishError(f"bench expert: --{flag} = {getattr(args, flag)}: must be "
-                              f">= {least}")
+    _check_counts("bench expert", args, {"episodes": 0, "starts": 0, "rollouts": 1, "jobs": 1})
     result = bench_expert(config, init, Path(args.out), episodes=args.episodes,
                           starts=args.starts, t_values=args.t, rollouts=args.rollouts,
                           jobs=args.jobs)
@@ -313,20 +326,10 @@ def cmd_bench_expert(args) -> int:
 
 
 def cmd_bench_step(args) -> int:
-    from polish_dist.config import load_config
     from polish_dist.studies.step_size import step_study
 
-    if args.config is None and args.env is None:
-        raise PolishError("bench step: give --config or --env")
-    overrides = list(args.set or []) + ([("env.id", args.env)] if args.env else [])
-    config = load_config(args.config or _default_config(args.env), overrides)
-    init = args.init or config.policy.init
-    if not init:
-        raise PolishError("bench step: no policy: give --init or set policy.init")
-    for flag, least in (("draws", 1), ("noise_draws", 0), ("episodes", 2)):
-        if getattr(args, flag) < least:
-            raise PolishError(f"bench step: --{flag.replace('_', '-')} = {getattr(args, flag)}: "
-                              f"must be >= {least}")
+    config, init = _study_config("bench step", args)
+    _check_counts("bench step", args, {"draws": 1, "noise_draws": 0, "episodes": 2})
     bad = [s for s in args.scales if not s >= 0]
     if bad:
         raise PolishError(f"bench step: --scales {bad[0]}: scales must be >= 0")
@@ -334,8 +337,7 @@ def cmd_bench_step(args) -> int:
     if bad:
         raise PolishError(f"bench step: --epochs {bad[0]}: must be >= 1")
     result = step_study(config, init, Path(args.out), scales=args.scales, epochs=args.epochs,
-                        draws=args.draws,
-                        noise_draws=args.noise_draws, episodes=args.episodes)
+                        draws=args.draws, noise_draws=args.noise_draws, episodes=args.episodes)
     print(result["table"], end="")
     print(f"wrote {args.out}/step.json, step.md and step.csv ({result['seconds']:.0f}s)")
     return 0

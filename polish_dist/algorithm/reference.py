@@ -68,6 +68,23 @@ def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float])
     return row
 
 
+def iteration_segments(config: Config, env: SnapshotEnv, np_policy, it: int):
+    """Iteration ``it``'s rollouts and the search from each of their start states, seeded as
+    the driver seeds them, the segments in key order."""
+    c = config
+    t = c.algo.segment_length
+    trajectories = [rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", it, j))
+                    for j in range(c.algo.rollouts)]
+    segments = []
+    for j, traj in enumerate(trajectories):
+        for index, start in enumerate(traj.starts):
+            seg = run_segment(start, np_policy, t, c.search,
+                              derive_seed(c.run.seed, "segment", it, j, index), env=env)
+            seg.key = (it, j, index)
+            segments.append(seg)
+    return trajectories, segments
+
+
 def run_reference(config: Config, iterations: int | None = None, log=None,
                   env: SnapshotEnv | None = None) -> ReferenceRun:
     """Run ``iterations`` (default ``algo.iterations``) of POLISH in this process."""
@@ -76,7 +93,6 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     policy = initial_policy(c, env)
     learner = Learner(c, policy)
     run = ReferenceRun(c, learner)
-    t, n = c.algo.segment_length, c.algo.rollouts
 
     def run_episodes(np_policy, count, seed):
         return episodes(env, np_policy, count, seed, True)
@@ -92,15 +108,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     for it in range(1, (iterations or c.algo.iterations) + 1):
         began = time.perf_counter()
         np_policy = learner.get_weights().numpy_policy()
-        trajectories = [rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", it, j))
-                        for j in range(n)]
-        segments = []
-        for j, traj in enumerate(trajectories):
-            for index, start in enumerate(traj.starts):
-                seg = run_segment(start, np_policy, t, c.search,
-                                  derive_seed(c.run.seed, "segment", it, j, index), env=env)
-                seg.key = (it, j, index)
-                segments.append(seg)
+        trajectories, segments = iteration_segments(c, env, np_policy, it)
         stats = learner.train(segments, it, trajectories)
         verdict = None
         if c.algo.validation_episodes:

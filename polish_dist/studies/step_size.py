@@ -49,19 +49,10 @@ def scaled_targets(data, scale: float):
 def iteration_data(config: Config, env, np_policy, draw: int):
     """One iteration's search data from ``np_policy``, seeded as run iteration ``draw``."""
     from polish_dist.algorithm.learning.learner import search_dataset
-    from polish_dist.algorithm.rollout import rollout
-    from polish_dist.algorithm.segments import run_segment
+    from polish_dist.algorithm.reference import iteration_segments
 
-    c = config
-    t = c.algo.segment_length
-    segments = []
-    for j in range(c.algo.rollouts):
-        traj = rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", draw, j))
-        for index, start in enumerate(traj.starts):
-            segments.append(run_segment(start, np_policy, t, c.search,
-                                        derive_seed(c.run.seed, "segment", draw, j, index),
-                                        env=env))
-    return search_dataset(c, segments, env.action_space), segments
+    _, segments = iteration_segments(config, env, np_policy, draw)
+    return search_dataset(config, segments, env.action_space), segments
 
 
 def paired_summary(diffs: np.ndarray) -> tuple[float, float]:
@@ -84,8 +75,8 @@ def summarise(rows: list[dict]) -> list[dict]:
         mean, se = paired_summary(diffs)
         per_draw = [float(np.mean(np.concatenate([r["diffs"] for r in sel if r["draw"] == d])))
                     for d in sorted({r["draw"] for r in sel})]
-        out.append({"kind": kind, "epochs": epochs, "scale": scale, "runs": len(sel), "episodes": len(diffs),
-                    "diff_mean": mean, "diff_se": se,
+        out.append({"kind": kind, "epochs": epochs, "scale": scale, "runs": len(sel),
+                    "episodes": len(diffs), "diff_mean": mean, "diff_se": se,
                     "draw_means": per_draw,
                     "return_mean": float(np.mean([r["return_mean"] for r in sel])),
                     "shift": float(np.mean([r["shift"] for r in sel])),
@@ -100,9 +91,9 @@ def table(summary: list[dict], base: float) -> str:
              "| ---: | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
     for s in summary:
         draws = ", ".join(f"{d:+.1f}" for d in s["draw_means"])
-        lines.append(f"| {s['epochs']} | {s['scale']:g} | {s['kind']} | {s['shift']:.3f} | {s['moved']:.3f} | "
-                     f"{s['return_mean']:.1f} | {s['diff_mean']:+.1f} ± {s['diff_se']:.1f} | "
-                     f"{draws} |")
+        lines.append(f"| {s['epochs']} | {s['scale']:g} | {s['kind']} | {s['shift']:.3f} | "
+                     f"{s['moved']:.3f} | {s['return_mean']:.1f} | "
+                     f"{s['diff_mean']:+.1f} ± {s['diff_se']:.1f} | {draws} |")
     return "\n".join(lines) + "\n"
 
 
