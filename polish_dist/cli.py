@@ -246,7 +246,7 @@ def cmd_ablation(args) -> int:
     elif args.kind == "step":
         rows = ablation.step_ablation(base, variants, args.seeds, out, args.processes)
         print(ablation.format_table(rows, ["variant", "initial", "change", "change_std", "worst",
-                                           "kl_old_final", "mean_shift_std", "target_shift_std",
+                                           "kl_old", "mean_shift_std", "target_shift_std",
                                            "policy_std"]))
     else:
         rows = ablation.learning_ablation(base, variants, args.seeds, out, args.processes)

@@ -43,7 +43,6 @@ class PolicyConfig:
     vecnormalize: str | None = None  # its VecNormalize statistics (default: found beside it)
     net_arch: list = field(default_factory=lambda: [64, 64])
     activation: str = "tanh"
-    log_std_init: float = 0.0
 
     def __post_init__(self):
         need(all(isinstance(n, int) and n >= 1 for n in self.net_arch), "policy.net_arch",
@@ -58,7 +57,6 @@ class AlgoConfig:
     segment_length: int = 32  # t: 1 with aggregate is DAgger, t = T is behavioural cloning
     rollouts: int = 1  # trajectories sampled from the policy per iteration (n)
     aggregate: bool = False  # train on the datasets of earlier iterations too
-    aggregate_window: int | None = None  # how many iterations to keep (None: all)
     # Keep an iteration's training only if the new policy's mean action does at least as well
     # as the policy it replaces on validation_episodes episodes (reset seeds from
     # validation_seed, apart from the evaluation's); otherwise the iteration's update is
@@ -79,8 +77,6 @@ class AlgoConfig:
         need(self.segment_length >= 1, "algo.segment_length", self.segment_length,
              "must be >= 1")
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
-        need(self.aggregate_window is None or self.aggregate_window >= 1,
-             "algo.aggregate_window", self.aggregate_window, "must be >= 1 or null")
         need(self.validation in VALIDATION_MODES, "algo.validation", self.validation,
              "must be 'paired' or 'ratchet'")
         need(self.validation_z >= 0, "algo.validation_z", self.validation_z, "must be >= 0")
@@ -94,7 +90,6 @@ class AlgoConfig:
 class EvalConfig:
     episodes: int = 5
     every: int = 1  # evaluate every this many iterations (and after the last)
-    deterministic: bool = True  # evaluate the mean action, as SB3's evaluate_policy does
     # Episode e starts from reset(seed + e) in every evaluation of every run, seed and method,
     # so evaluations differ only by the policy (a deterministic evaluation is brittle: changing
     # the start states alone moves it by hundreds on Hopper).
@@ -114,7 +109,6 @@ class RunConfig:
     logdir: str = "runs/polish"
     address: str | None = None  # Ray cluster address; None starts a local instance
     num_cpus: int | None = None  # CPUs of the local instance (None: the machine's)
-    max_in_flight: int | None = None  # segment calls in flight (None: 2 x workers)
     # Segments per call: null sizes batches from the measured segment time so Ray's per-call
     # cost stays a few percent of the search (short segments); 1: one call per segment.
     segment_batch: int | None = None
@@ -138,8 +132,6 @@ class RunConfig:
         need(bool(self.logdir), "run.logdir", self.logdir, "must be a directory path")
         need(self.num_cpus is None or self.num_cpus >= 1, "run.num_cpus", self.num_cpus,
              "must be >= 1 or null")
-        need(self.max_in_flight is None or self.max_in_flight >= 1, "run.max_in_flight",
-             self.max_in_flight, "must be >= 1 or null")
         need(self.segment_batch is None or self.segment_batch >= 1, "run.segment_batch",
              self.segment_batch, "must be >= 1 or null")
         need(self.stream_interval_s >= 0, "run.stream_interval_s", self.stream_interval_s,
@@ -269,6 +261,27 @@ def _split_key(dotted: str) -> list[str]:
     return path
 
 
+# Keys a config no longer has, with the one value they ever had in a shipped config, an ablation
+# or a test. A saved run's config (and any file) may still state that value; another is refused,
+# since the run it describes can't be reproduced.
+REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
+                "train.ppo_clip": 0.2, "policy.log_std_init": 0.0, "eval.deterministic": True,
+                "run.max_in_flight": None, "search.min_target_std": 1e-3,
+                "train.min_target_std": 1e-3}
+
+
+def _drop_removed(data: dict) -> None:
+    for dotted, value in REMOVED_KEYS.items():
+        section, key = dotted.split(".")
+        values = data.get(section)
+        if not isinstance(values, dict) or key not in values:
+            continue
+        if values[key] != value:
+            raise ConfigError(f"config key {dotted} = {values[key]!r} was removed; only its "
+                              f"old default {value!r} is accepted (and ignored)")
+        del values[key]
+
+
 def from_dict(data: dict | None, overrides=()) -> Config:
     """A validated config from nested dicts and ``overrides``: ``"section.key=value"``
     strings (the value parsed as YAML) and ``("section.key", value)`` pairs (typed values, as
@@ -286,6 +299,7 @@ def from_dict(data: dict | None, overrides=()) -> Config:
         if not isinstance(data[section], dict):
             raise ConfigError(f"config section {section!r} must be a mapping")
         data[section][key] = value
+    _drop_removed(data)
     for section in data:
         if section not in SECTIONS:
             raise ConfigError(f"unknown config section {section!r} (known: {', '.join(SECTIONS)})")
@@ -340,7 +354,7 @@ def dump_config(c: Config) -> str:
 
 # What a resumed run may change: how long it runs and where/how wide, not what it computes.
 RESUMABLE_KEYS = ("algo.iterations", "run.logdir", "run.address", "run.num_cpus", "run.workers",
-                  "run.rollout_workers", "run.max_in_flight", "run.segment_timeout_s",
+                  "run.rollout_workers", "run.segment_timeout_s",
                   "run.call_timeout_s", "run.max_retries", "run.keep_checkpoints")
 
 

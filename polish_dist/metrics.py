@@ -94,6 +94,50 @@ class Display:
 
 
 # ---------------------------------------------------------------- the numbers every loop reports
+def iteration_metrics(it: int, trajectories, segments, train, ev: tuple[float, float],
+                      verdict, previous: dict) -> dict:
+    """The numbers an iteration is judged by, under the same names in the driver's metrics and
+    the reference loop's rows: its rollouts (anything with ``episode_return`` and ``length``),
+    its segments' summaries (``SegmentSummary`` or ``SegmentResult``: the same fields), its
+    training (``TrainStats``), its evaluation (mean, std) and its validation (a ``Verdict`` or
+    None); ``previous``, the run's last row, carries the step totals on."""
+    search = np.array([s.search_return for s in segments])
+    sampled = np.array([s.policy_return for s in segments])
+    mean_action = np.array([s.policy_mean_return for s in segments])
+    rollout_steps = int(sum(tr.length for tr in trajectories))
+    row = {
+        "iteration": it,
+        "eval/return_mean": ev[0], "eval/return_std": ev[1],
+        "rollout/return_mean": float(np.mean([tr.episode_return for tr in trajectories])),
+        "rollout/length_mean": float(np.mean([tr.length for tr in trajectories])),
+        "search/segments": len(segments),
+        "search/return_mean": float(search.mean()),
+        "search/policy_return_mean": float(sampled.mean()),
+        "search/policy_mean_action_return_mean": float(mean_action.mean()),
+        "search/improvement_mean": float((search - sampled).mean()),
+        "search/improvement_std": float((search - sampled).std()),
+        # what a deterministic evaluation would see: the search against the mean action
+        "search/improvement_over_mean_action": float((search - mean_action).mean()),
+        "search/improvement_over_mean_action_pct": float(
+            100 * (search - mean_action).sum() / max(abs(mean_action).sum(), 1e-9)),
+        "search/kl_mean": float(np.mean([s.kl for s in segments])),
+        "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
+        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
+        # the guard: the share of segments whose search it kept, and their return-to-go
+        # over the mean action's (nan when it is off)
+        "search/accepted_share": float(np.mean([s.accepted for s in segments])),
+        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
+                                                   for s in segments])),
+        "search/env_steps": int(sum(s.env_steps for s in segments)),
+        "search/guard_env_steps": int(sum(s.guard_env_steps for s in segments)),
+        **train.row(),
+        **validation_row(verdict),
+    }
+    row.update(env_step_counts(previous, rollout_steps, row["env_steps/validation"],
+                               row["search/env_steps"] + row["search/guard_env_steps"]))
+    return row
+
+
 def env_step_counts(previous: dict, rollout: int, validation: int, simulated: int) -> dict:
     """An iteration's env steps, and the run's so far (``previous``: the last row). Real steps
     are the policy's rollouts and the validation episodes, what a method without a simulator

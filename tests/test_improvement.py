@@ -9,7 +9,7 @@ import torch
 
 from polish_dist.config import from_dict
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-from polish_dist.algorithm.learning.learner import Learner, initial_policy
+from polish_dist.algorithm.learning.learner import run_policy
 from polish_dist.algorithm.learning.dataset import Dataset
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.targets import TargetSpec, q_weights, search_target
@@ -18,6 +18,7 @@ from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.rollout import episode_returns, rollout
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
+from polish_dist.reference import learner_for
 
 
 def _config(**train):
@@ -53,9 +54,9 @@ def test_uniform_weights_leave_the_policy_exactly_unchanged(searched, weak_hoppe
     policy = Policy.load_sb3(weak_hopper_policy)
     before = _actor(policy)
     ev_before = episode_returns(env, policy.numpy(), 2, seed=5)
-    learner = Learner(_config(target="q", target_form="shift"), policy)
+    learner = learner_for(_config(target="q", target_form="shift"), policy)
     stats = learner.train(flat, 1, trajectories)
-    assert stats["updates"] > 0
+    assert stats.updates > 0
     after = _actor(policy)
     for k in before:
         assert torch.equal(before[k], after[k]), k
@@ -146,7 +147,7 @@ def test_a_short_run_from_a_decent_policy_never_ends_below_its_start(mode):
     # step may only keep updates that do no worse on its validation episodes (paired: than the
     # policy in use on the same fresh episodes; ratchet: than the best kept score on fixed
     # ones), and the evaluation (other episodes) ends no lower than 5% under its start.
-    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.reference import run_reference
 
     cfg = from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 200},
                      "policy": {"init": str(POLICY)},
@@ -173,7 +174,7 @@ def test_a_short_run_from_a_decent_policy_never_ends_below_its_start(mode):
 
 
 def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
-    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.reference import run_reference
     from polish_dist.algorithm.rollout import episodes
 
     cfg = _config().replace(**{"algo.iterations": 2, "algo.validation_episodes": 3,
@@ -193,7 +194,7 @@ def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
     assert history[-1]["env_steps/total"] == real + history[-1]["env_steps/search_total"]
     # iteration 1's check ran the initial policy on reset seeds validation_seed + 3 ...: its
     # episodes' lengths are in the count, the candidate's the rest
-    initial = initial_policy(cfg, env).numpy()
+    initial = run_policy(cfg.policy, env, cfg.run.seed).numpy()
     theirs = sum(n for _, n in episodes(env, initial, 3, cfg.algo.validation_seed + 3))
     assert 3 <= history[1]["env_steps/validation"] - theirs <= 3 * 60
 
@@ -201,23 +202,23 @@ def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
 def test_the_noise_control_moves_targets_as_far_as_asked_in_no_direction(searched,
                                                                         weak_hopper_policy):
     env, segments, trajectories = searched
-    searched_shift = Learner(_config(), Policy.load_sb3(weak_hopper_policy)).train(
-        segments, 1, trajectories)["target_shift"]
+    searched_shift = learner_for(_config(), Policy.load_sb3(weak_hopper_policy)).train(
+        segments, 1, trajectories).target_shift
     assert searched_shift > 0
-    learner = Learner(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
+    learner = learner_for(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
     stats = learner.train(segments, 1, trajectories)
     # the search's own shift is still reported; the targets trained on are the noise
-    assert stats["target_shift"] == pytest.approx(searched_shift)
-    assert stats["trained_shift"] == pytest.approx(0.25, rel=0.15)
-    again = Learner(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
-    assert again.train(segments, 1, trajectories)["trained_shift"] == stats["trained_shift"]
+    assert stats.target_shift == pytest.approx(searched_shift)
+    assert stats.trained_shift == pytest.approx(0.25, rel=0.15)
+    again = learner_for(_config(target_noise=0.25), Policy.load_sb3(weak_hopper_policy))
+    assert again.train(segments, 1, trajectories).trained_shift == stats.trained_shift
 
 
 def test_the_first_command_improves_its_policy():
     # configs/smoke.yaml, the README's first command, in the reference loop (which the
     # distributed run equals): from the committed weak policy, the evaluation ends above its
     # start with updates kept.
-    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.reference import run_reference
     from polish_dist.config import load_config
 
     history = run_reference(load_config(ROOT / "configs" / "smoke.yaml")).history
@@ -229,7 +230,7 @@ def test_the_first_command_improves_its_policy():
 def test_revert_puts_back_the_weights_and_the_optimizer(searched, weak_hopper_policy):
     env, segments, trajectories = searched
     policy = Policy.load_sb3(weak_hopper_policy)
-    learner = Learner(_config(target="q"), policy)
+    learner = learner_for(_config(target="q"), policy)
     learner.train(segments, 1, trajectories)  # Adam has moments now
     before_w = {k: v.copy() for k, v in policy.get_weights().items()}
     before_opt = __import__("copy").deepcopy(learner.update.state_dict())

@@ -42,3 +42,47 @@ def test_the_readme_names_every_distributed_file():
     for path in sorted(Path("polish_dist/distributed").glob("*.py")):
         if path.name != "__init__.py":
             assert path.name in table, f"README's role table doesn't name {path.name}"
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Which of the package's modules each one imports (at its top or inside a function)."""
+    import ast
+    from pathlib import Path
+
+    modules = {}
+    for path in Path("polish_dist").rglob("*.py"):
+        name = ".".join(path.with_suffix("").parts)
+        modules[name.removesuffix(".__init__")] = path
+    graph = {m: set() for m in modules}
+    for m, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                named = {f"{node.module}.{a.name}" for a in node.names} | {node.module}
+                graph[m] |= named & modules.keys()
+            elif isinstance(node, ast.Import):
+                graph[m] |= {a.name for a in node.names} & modules.keys()
+    return graph
+
+
+def test_no_module_imports_itself_through_others():
+    graph = _import_graph()
+    assert len(graph) >= 60
+
+    def reaches(start, goal, seen):
+        for nxt in graph[start] - seen:
+            if nxt == goal or reaches(nxt, goal, seen | {nxt}):
+                return True
+        return False
+
+    cycles = sorted(m for m in graph if reaches(m, m, set()))
+    assert not cycles, f"import cycles through {cycles}"
+
+
+def test_the_algorithm_imports_nothing_above_it():
+    # POLISH itself is the bottom layer: the config, the metrics, the reference loop and the
+    # Ray roles compose it, never the other way round (errors and seeds are leaves)
+    leaves = {"polish_dist.errors", "polish_dist.seeds"}
+    up = {m: sorted(t for t in targets if not t.startswith("polish_dist.algorithm")
+                    and t not in leaves)
+          for m, targets in _import_graph().items() if m.startswith("polish_dist.algorithm")}
+    assert not {m: t for m, t in up.items() if t}

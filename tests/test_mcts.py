@@ -6,7 +6,8 @@ from polish_dist.errors import ConfigError
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.search.mcts import MCTS
 from polish_dist.algorithm.search.settings import SearchConfig
-from polish_dist.algorithm.segments import fitted_target, gaussian_kl, run_segment
+from polish_dist.algorithm.learning.targets import visit_target
+from polish_dist.algorithm.segments import gaussian_kl, run_segment
 
 
 @pytest.fixture(scope="module")
@@ -62,10 +63,10 @@ def test_expert_acts_with_the_most_visited_action(hopper):
         assert any(np.array_equal(res.taken[i], res.actions[i, k]) for k in best)
 
 
-def test_fitted_target_uses_visit_plus_one_weights():
+def test_the_visit_target_uses_visit_plus_one_weights():
     actions = np.array([[0.0], [1.0], [3.0]])
     visits = np.array([0.0, 1.0, 3.0])
-    mean, std = fitted_target(actions, visits + 1, 1e-6)
+    mean, std = visit_target(actions, visits, 1e-6)
     w = np.array([1, 2, 4]) / 7
     assert mean[0] == pytest.approx(w @ actions[:, 0])
     assert std[0] == pytest.approx(np.sqrt(w @ (actions[:, 0] - mean[0]) ** 2))

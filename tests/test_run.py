@@ -133,13 +133,13 @@ def test_a_call_puts_all_its_segments_data_in_one_object(ray_local, tiny):
     import ray
 
     from polish_dist.algorithm.envs import make_env
-    from polish_dist.algorithm.learning.learner import initial_policy
+    from polish_dist.algorithm.learning.learner import run_policy
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.distributed.pool import SearchPool, SegmentTask
 
     cfg = tiny("pool", **{"run.segment_batch": 4})
     env = make_env(cfg.env)
-    policy = initial_policy(cfg, env)
+    policy = run_policy(cfg.policy, env, cfg.run.seed)
     starts = rollout(env, policy.numpy(), 1, seed=0).starts[:12]
     tasks = [SegmentTask((0, 0, i), s, seed=i) for i, s in enumerate(starts)]
     with SearchPool(cfg) as pool:
@@ -203,7 +203,7 @@ def test_only_the_newest_and_the_best_checkpoints_are_kept(ray_local, tiny):
 def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny):
     # Algorithm 1 in one process (polish_dist/reference.py) is the oracle: the driver, its
     # workers and its learner must produce exactly the same weights and evaluations.
-    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.reference import run_reference
 
     cfg = tiny("oracle", **{"algo.iterations": 3, "train.value_data": "both",
                             "search.sample_std": 0.3, "algo.validation_episodes": 2})

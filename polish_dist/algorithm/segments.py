@@ -21,7 +21,8 @@ from polish_dist.algorithm.envs.snapshot_env import Snapshot, SnapshotEnv
 from polish_dist.errors import ConfigError
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.rollout import policy_steps
-from polish_dist.algorithm.search.mcts import search_tree
+from polish_dist.algorithm.learning.targets import visit_target
+from polish_dist.algorithm.search.trees import search_tree
 from polish_dist.algorithm.search.settings import SearchConfig
 
 
@@ -88,14 +89,6 @@ def gaussian_kl(mean_p, std_p, mean_q, std_q) -> np.ndarray:
     var_p, var_q = std_p**2, std_q**2
     return np.sum(np.log(std_q / std_p) + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5,
                   axis=-1)
-
-
-def fitted_target(actions: np.ndarray, n: np.ndarray, min_std: float):
-    """Weighted mean and std of the K actions, weights n / sum(n) (n = visits + 1)."""
-    weights = n / n.sum()
-    mean = weights @ actions
-    var = weights @ (actions - mean) ** 2
-    return mean, np.maximum(np.sqrt(var), min_std)
 
 
 _ENVS: dict[tuple, SnapshotEnv] = {}
@@ -187,7 +180,7 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
     for _ in range(t):
         step = tree.step()
         # the paper's target: the visit-count Gaussian (Figure 3b's KL is to it)
-        mean_t, std_t = fitted_target(step.actions, step.visits + 1.0, settings.min_target_std)
+        mean_t, std_t = visit_target(step.actions, step.visits)
         policy_mean = policy.mean(step.obs)
         rows["obs"].append(step.obs)
         rows["actions"].append(step.actions)

@@ -28,6 +28,7 @@ from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.rollout import episodes, iter_rollout, rollout
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import run_segment
+from polish_dist.algorithm.learning.train_stats import TrainStats
 from polish_dist.algorithm.weights import PolicyWeights
 from polish_dist.config import Config
 from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentData,
@@ -130,17 +131,13 @@ class LearnerActor:
     def __init__(self, config: Config, files: dict | None = None):
         """``files``: a checkpoint's, to start from where it left off."""
         one_torch_thread()
-        from polish_dist.algorithm.learning.learner import Learner, initial_policy
-        from polish_dist.algorithm.policy import Policy
+        from polish_dist.algorithm.learning.learner import Learner, run_policy
 
         self.config = config
         env = make_env(config.env, config.run.emulate_step_s)
-        if files is not None:  # resuming: the checkpoint's policy, statistics included
-            policy = Policy.from_bytes(files["policy.zip"], files.get("policy_vecnormalize.pkl"))
-            policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
-        else:
-            policy = initial_policy(config, env)
-        self.learner = Learner(config, policy)
+        policy = run_policy(config.policy, env, config.run.seed, files)
+        self.learner = Learner(policy, config.train, config.search.discount,
+                               config.algo.aggregate, config.run.seed)
         if files is not None:
             self.learner.restore(files)
         self._prefetched: dict[str, list] = {}  # data object id -> its segments, until training
@@ -184,7 +181,7 @@ class LearnerActor:
                     pass
 
     def train(self, data: list[SegmentData], iteration: int, trajectories=None,
-              incarnation: str | None = None) -> dict | LearnerRestarted:
+              incarnation: str | None = None) -> TrainStats | LearnerRestarted:
         if self._stranger(incarnation):
             return LearnerRestarted()
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
@@ -199,7 +196,7 @@ class LearnerActor:
         began = time.perf_counter()
         stats = self.learner.train(segments, iteration, trajectories)
         # the driver counts the rest of the call's wall-clock as the hand-off
-        stats["compute_s"] = time.perf_counter() - began
+        stats.compute_s = time.perf_counter() - began
         return stats
 
     def revert(self, incarnation: str | None = None) -> LearnerRestarted | None:

@@ -32,7 +32,7 @@ from polish_dist.distributed.callbacks import Callback
 from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
 from polish_dist.algorithm.validation import initial_bar, validate
-from polish_dist.metrics import Display, MetricsLog, env_step_counts, initial_row, validation_row
+from polish_dist.metrics import Display, MetricsLog, initial_row
 from polish_dist.run_dir import CHECKPOINTS, RUN_FILE, RunPlan, checkpoint_state, holds_run, plan_run
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
@@ -90,16 +90,10 @@ class Driver:
 
     def _check_env_and_policy(self) -> None:
         """Fail before Ray starts: the env id, the initial policy and its shapes."""
-        from polish_dist.algorithm.learning.learner import initial_policy
-        from polish_dist.algorithm.policy import Policy
+        from polish_dist.algorithm.learning.learner import run_policy
 
         env = make_env(self.config.env, self.config.run.emulate_step_s)
-        if self.plan.files is not None:
-            Policy.from_bytes(self.plan.files["policy.zip"],
-                              self.plan.files.get("policy_vecnormalize.pkl")
-                              ).check_fits(env.obs_dim, env.act_dim, env.env_id)
-        else:
-            initial_policy(self.config, env)
+        run_policy(self.config.policy, env, self.config.run.seed, self.plan.files)
         self.obs_dim, self.act_dim = env.obs_dim, env.act_dim
 
     # ------------------------------------------------------------------ the run
@@ -213,8 +207,7 @@ class Driver:
         e = self.config.eval
         if e.episodes == 0:
             return float("nan"), float("nan")
-        returns = [r for r, _ in self._run_episodes(self.weights_ref, e.episodes, e.seed,
-                                                     e.deterministic)]
+        returns = [r for r, _ in self._run_episodes(self.weights_ref, e.episodes, e.seed)]
         return float(np.mean(returns)), float(np.std(returns))
 
     def _log_initial(self) -> None:
@@ -239,39 +232,36 @@ class Driver:
     def iteration(self, it: int) -> dict:
 
         c = self.config
-        tm = {"began": time.perf_counter()}
+        tm = telemetry.IterationTimes(began=time.perf_counter())
         collected = self.pipeline.collect(self.weights_ref, it, self._on_pipeline)
-        tm["search_done"] = collected.search_done
+        tm.search_done = collected.search_done
 
         # -- training (Line 15), publishing, keeping or undoing, the checkpoint's state --------
         self.display.status(f"iter {it}/{c.algo.iterations}  training on "
                             f"{len(collected.outcomes)} segments", force=True)
-        tm["train_began"] = time.perf_counter()
+        tm.train_began = time.perf_counter()
         self._emit("on_train_start", it)
         stats, self.weights_ref, verdict, self._state_files = self._learn(it, collected, tm)
         if verdict is not None:
             self.accepted_validation = verdict.bar
-        tm["validated"] = time.perf_counter()
+        tm.validated = time.perf_counter()
 
         # -- evaluation ----------------------------------------------------------------------
         ev = (float("nan"), float("nan"))
         if it % c.eval.every == 0 or it == c.algo.iterations:
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
             ev = self._evaluation()
-        tm["eval_done"] = time.perf_counter()
-        self.eval_total += tm["eval_done"] - tm["validated"]
+        tm.eval_done = time.perf_counter()
+        self.eval_total += tm.eval_done - tm.validated
 
         row, extra = telemetry.iteration_row(
-            it, collected, stats, ev, tm, len(self.workers), len(self.rollout_workers),
-            c.run.pipeline, self.training_elapsed(), self.elapsed())
-        row.update(validation_row(verdict))
-        row.update(env_step_counts(self.history[-1] if self.history else {},
-                                   row["env_steps/rollout"], row["env_steps/validation"],
-                                   row["env_steps/search"]))
+            it, collected, stats, ev, verdict, self.history[-1] if self.history else {}, tm,
+            telemetry.Layout(len(self.workers), len(self.rollout_workers), c.run.pipeline),
+            self.training_elapsed(), self.elapsed())
         self.metrics.log(it, row, segment_seconds=extra["segments/seconds"], extra=extra)
         return row
 
-    def _learn(self, it: int, collected, tm: dict):
+    def _learn(self, it: int, collected, tm: telemetry.IterationTimes):
         """The learner's part of an iteration: train on the segments, publish the candidate
         weights, keep them or undo them (validation), and hand over the state to checkpoint.
         If the learner dies anywhere in it, or died since the last iteration (a restarted
@@ -284,7 +274,7 @@ class Driver:
         c = self.config
         data = [o.data for o in collected.outcomes]
         rollout_data = None
-        if c.train.ppo_coef > 0 or c.train.value_data != "search":
+        if c.train.uses_rollouts:
             rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
         where = f"training in iteration {it}"
         for attempt in range(c.run.max_retries + 1):
@@ -299,7 +289,8 @@ class Driver:
                 log.warning("the learner died during iteration %d; restoring it from the last "
                             "checkpoint and training again", it)
 
-    def _learn_once(self, it: int, data, rollout_data, tm: dict, where: str):
+    def _learn_once(self, it: int, data, rollout_data, tm: telemetry.IterationTimes,
+                    where: str):
         c = self.config
         token = self.learner_incarnation
 
@@ -310,10 +301,10 @@ class Driver:
             return value
 
         stats = answer(self.learner.train.remote(data, it, rollout_data, token))
-        tm["train_done"] = time.perf_counter()
+        tm.train_done = time.perf_counter()
         candidate = self.learner.get_weights.remote(token)
         answer(candidate)
-        tm["broadcast_done"] = time.perf_counter()
+        tm.broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
         if c.algo.validation_episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)

@@ -24,6 +24,9 @@ from polish_dist.errors import PolishError
 from polish_dist.seeds import derive_seed
 
 log = logging.getLogger("polish_dist")
+# Segment calls in flight per MCTS worker: one running and one queued behind it, so a worker
+# never waits on the driver between two calls.
+MAX_IN_FLIGHT_PER_WORKER = 2
 
 
 @dataclass(frozen=True)
@@ -67,7 +70,7 @@ class SegmentPipeline:
     def _scheduler(self, weights_ref, t: int) -> SegmentScheduler:
         c = self.config.run
         self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
-                                          c.max_in_flight or 2 * len(self.mcts),
+                                          MAX_IN_FLIGHT_PER_WORKER * len(self.mcts),
                                           c.segment_timeout_s, c.max_retries,
                                           restart_worker=self.mcts.restart,
                                           batch=c.segment_batch)

@@ -10,9 +10,13 @@ to the learner and the broadcast of the new weights.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from polish_dist.algorithm.learning.train_stats import TrainStats
+from polish_dist.metrics import iteration_metrics
 
 if TYPE_CHECKING:  # (a type only: this module reads numbers and imports no Ray)
     from polish_dist.distributed.pipeline import Collected
@@ -52,55 +56,52 @@ def releases(collected: Collected, rollout_workers: int, pipeline: bool) -> list
     return out
 
 
-def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, float],
-                  tm: dict, workers: int, rollout_workers: int, pipeline: bool,
+@dataclass
+class IterationTimes:
+    """When each phase of an iteration ended (``time.perf_counter``), as the driver saw it."""
+
+    began: float
+    search_done: float = math.nan
+    train_began: float = math.nan
+    train_done: float = math.nan
+    broadcast_done: float = math.nan
+    validated: float = math.nan
+    eval_done: float = math.nan
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What the ideal schedule is computed for: the run's workers and whether it pipelines."""
+
+    workers: int
+    rollout_workers: int
+    pipeline: bool
+
+
+def iteration_row(it: int, collected: Collected, train: TrainStats, ev: tuple[float, float],
+                  verdict, previous: dict, tm: IterationTimes, layout: Layout,
                   wall_clock_s: float, run_clock_s: float) -> tuple[dict, dict]:
-    """(the scalars of iteration ``it``, the per-segment lists for ``metrics.jsonl``)."""
+    """(the scalars of iteration ``it``: ``metrics.iteration_metrics``' and the Ray run's
+    timing, scheduling and overhead; the per-segment lists for ``metrics.jsonl``)."""
     summaries = [o.summary for o in collected.outcomes]
-    trajectories = list(collected.trajectories.values())
+    row = iteration_metrics(it, list(collected.trajectories.values()), summaries, train, ev,
+                            verdict, previous)
     seg_seconds = np.array([s.seconds for s in summaries])
-    search_ret = np.array([s.search_return for s in summaries])
-    pol_ret = np.array([s.policy_return for s in summaries])
-    pol_mean_ret = np.array([s.policy_mean_return for s in summaries])
-    search_done = tm["search_done"]
-    rollout_s = (collected.rollouts_done_at or search_done) - tm["began"]
-    search_s = search_done - collected.search_began
-    train_s = tm["train_done"] - tm["train_began"]
-    broadcast_s = tm["broadcast_done"] - tm["train_done"]
-    iteration_s = tm["eval_done"] - tm["began"]
-    release = releases(collected, rollout_workers, pipeline)
-    ideal = release_schedule(release, seg_seconds.tolist(), workers)
+    rollout_s = (collected.rollouts_done_at or tm.search_done) - tm.began
+    search_s = tm.search_done - collected.search_began
+    train_s = tm.train_done - tm.train_began
+    broadcast_s = tm.broadcast_done - tm.train_done
+    iteration_s = tm.eval_done - tm.began
+    release = releases(collected, layout.rollout_workers, layout.pipeline)
+    ideal = release_schedule(release, seg_seconds.tolist(), layout.workers)
     # (the training call's wall-clock beyond the learner's compute: the round trip, the fetch
     # of data not yet prefetched, and any wait for the prefetches still queued)
-    handoff_s = max(0.0, train_s - stats.get("compute_s", train_s))
-    search_overhead = max(0.0, (search_done - tm["began"]) - ideal)
+    handoff_s = max(0.0, train_s - (train.compute_s if train.compute_s is not None
+                                    else train_s))
+    search_overhead = max(0.0, (tm.search_done - tm.began) - ideal)
     ray_overhead = search_overhead + handoff_s + broadcast_s
-    env_steps_search = int(sum(s.env_steps + s.guard_env_steps for s in summaries))
-    env_steps_rollout = int(sum(tr.length for tr in trajectories))
     sched = collected.stats
-    row = {
-        "iteration": it,
-        "eval/return_mean": ev[0], "eval/return_std": ev[1],
-        "rollout/return_mean": float(np.mean([tr.episode_return for tr in trajectories])),
-        "rollout/length_mean": float(np.mean([tr.length for tr in trajectories])),
-        "search/return_mean": float(search_ret.mean()),
-        "search/policy_return_mean": float(pol_ret.mean()),
-        "search/policy_mean_action_return_mean": float(pol_mean_ret.mean()),
-        "search/improvement_mean": float((search_ret - pol_ret).mean()),
-        "search/improvement_std": float((search_ret - pol_ret).std()),
-        "search/improvement_over_mean_action": float((search_ret - pol_mean_ret).mean()),
-        "search/kl_mean": float(np.mean([s.kl for s in summaries])),
-        "search/segment_advantage_mean": float(np.mean([s.segment_advantage
-                                                         for s in summaries])),
-        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in summaries])),
-        # the guard: the share of segments whose search it kept, and their return-to-go
-        # over the mean action's (nan when it is off)
-        "search/accepted_share": float(np.mean([s.accepted for s in summaries])),
-        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
-                                                   for s in summaries])),
-        "search/env_steps": int(sum(s.env_steps for s in summaries)),
-        "search/guard_env_steps": int(sum(s.guard_env_steps for s in summaries)),
-        "search/segments": len(summaries),
+    row.update({
         "search/calls": sched.calls,
         # the driver's serial work: its busy share of the search phase, and of that the time
         # spent submitting calls and reading their summaries
@@ -109,14 +110,10 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         "search/retries": sched.retries,
         "search/timeouts": sched.timeouts,
         "search/worker_failures": sched.worker_failures,
-        **{f"train/{k}": stats.get(k) for k in TRAIN_STATS},
-        "train/kl_old": stats.get("kl_old_final"),
-        "train/dataset_size": stats["dataset_size"],
-        "train/new_rows": stats["new_rows"],
         "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
         "time/broadcast_s": broadcast_s, "time/handoff_s": handoff_s,
-        "time/validation_s": tm["validated"] - tm["broadcast_done"],
-        "time/eval_s": tm["eval_done"] - tm["validated"],
+        "time/validation_s": tm.validated - tm.broadcast_done,
+        "time/eval_s": tm.eval_done - tm.validated,
         "time/iteration_s": iteration_s,
         "time/ideal_rollout_search_s": ideal,
         "time/ray_overhead_s": ray_overhead,
@@ -129,11 +126,7 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
         # training wall-clock so far (evaluations excluded); run_clock: everything
         "time/wall_clock_s": wall_clock_s,
         "time/run_clock_s": run_clock_s,
-        # this iteration's (the driver adds validation's and the run's totals:
-        # metrics.env_step_counts)
-        "env_steps/search": env_steps_search,
-        "env_steps/rollout": env_steps_rollout,
-    }
+    })
     extra = {"segments/seconds": [round(float(x), 6) for x in seg_seconds],
              "segments/release": [round(float(x), 6) for x in release],
              "segments/worker": [o.worker for o in collected.outcomes],
@@ -142,12 +135,6 @@ def iteration_row(it: int, collected: Collected, stats: dict, ev: tuple[float, f
              "segments/received": [round(s.received, 6) for s in summaries],
              "segments/finished": [round(s.finished, 6) for s in summaries]}
     return row, extra
-
-
-# the learner's statistics reported as train/<name>
-TRAIN_STATS = ("loss", "policy_loss", "kl", "entropy", "value_loss", "grad_norm", "updates",
-               "mean_shift_std", "target_shift_std", "policy_std", "learning_rate",
-               "target_shift", "trained_shift")
 
 
 def best_iteration(history: list[dict]) -> int | None:

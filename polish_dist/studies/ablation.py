@@ -111,7 +111,7 @@ def summarize_search(rows: list[dict]) -> list[dict]:
 def _learning_job(args) -> str:
     config_dict, name, seed, path = args
     from polish_dist.config import from_dict
-    from polish_dist.algorithm.reference import run_reference
+    from polish_dist.reference import run_reference
 
     path = Path(path)
     config = from_dict(config_dict)
@@ -189,25 +189,17 @@ def _data_job(args) -> str:
     config_dict, seed, path = args
     import pickle
 
-    from polish_dist.config import from_dict
-    from polish_dist.algorithm.learning.learner import initial_policy
     from polish_dist.algorithm.envs import make_env
-    from polish_dist.algorithm.rollout import rollout
-    from polish_dist.algorithm.segments import run_segment
+    from polish_dist.algorithm.learning.learner import run_policy
+    from polish_dist.config import from_dict
+    from polish_dist.reference import iteration_segments
 
     config = from_dict(config_dict)
     env = make_env(config.env)
-    policy = initial_policy(config, env).numpy()
-    t = config.algo.segment_length
-    trajectories = [rollout(env, policy, t, derive_seed(seed, "rollout", 1, j))
-                    for j in range(config.algo.rollouts)]
-    segments = []
-    for j, traj in enumerate(trajectories):
-        for i, start in enumerate(traj.starts):
-            seg = run_segment(start, policy, t, config.search,
-                              derive_seed(seed, "segment", 1, j, i), env=env)
-            seg.key = (1, j, i)
-            segments.append(seg)
+    policy = run_policy(config.policy, env, config.run.seed).numpy()
+    # iteration 1 of a run with this seed
+    trajectories, segments = iteration_segments(config.replace(**{"run.seed": seed}), env,
+                                                policy, 1)
     for traj in trajectories:
         traj.starts = []
     with open(path, "wb") as f:
@@ -220,21 +212,22 @@ def _step_job(args) -> dict:
     import pickle
 
     from polish_dist.config import from_dict
-    from polish_dist.algorithm.learning.learner import Learner, initial_policy
     from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learning.learner import run_policy
     from polish_dist.algorithm.rollout import episode_returns
+    from polish_dist.reference import learner_for
 
     config = from_dict(config_dict)
     env = make_env(config.env)
     with open(data_path, "rb") as f:
         data = pickle.load(f)
-    learner = Learner(config, initial_policy(config, env))
+    learner = learner_for(config, run_policy(config.policy, env, config.run.seed))
     stats = learner.train(data["segments"], 1, data["trajectories"])
     returns = episode_returns(env, learner.get_weights().numpy_policy(), config.eval.episodes,
                        config.eval.seed, True)
     return {"variant": name, "seed": seed, "eval": float(np.mean(returns)),
-            **{k: stats.get(k) for k in ("kl_old_final", "mean_shift_std", "target_shift_std",
-                                         "policy_std", "kl", "value_loss")}}
+            **{k: getattr(stats, k) for k in ("kl_old", "mean_shift_std", "target_shift_std",
+                                              "policy_std", "kl", "value_loss")}}
 
 
 def step_ablation(base: Config, variants: dict[str, list[str]], seeds, out: Path,
@@ -242,14 +235,14 @@ def step_ablation(base: Config, variants: dict[str, list[str]], seeds, out: Path
     """One training step per variant on the same search data (one iteration's, per seed, from
     the initial policy), each evaluated on the same episodes: the immediate effect of a target
     or a learning step, on many variants for the price of one search."""
-    from polish_dist.algorithm.learning.learner import initial_policy
     from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learning.learner import run_policy
     from polish_dist.algorithm.rollout import episode_returns
 
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
     env = make_env(base.env)
-    initial = float(np.mean(episode_returns(env, initial_policy(base, env).numpy(), base.eval.episodes,
+    initial = float(np.mean(episode_returns(env, run_policy(base.policy, env, base.run.seed).numpy(), base.eval.episodes,
                                      base.eval.seed, True)))
     data_jobs = [(base.to_dict(), s, str(out / "data" / f"seed_{s}.pkl")) for s in seeds
                  if not (out / "data" / f"seed_{s}.pkl").is_file()]
@@ -268,7 +261,7 @@ def step_ablation(base: Config, variants: dict[str, list[str]], seeds, out: Path
         summary.append({"variant": name, "initial": initial, "change": float(change.mean()),
                         "change_std": float(change.std()), "worst": float(change.min()),
                         **{k: float(np.mean([r[k] for r in sel if r[k] is not None]))
-                           for k in ("kl_old_final", "mean_shift_std", "target_shift_std",
+                           for k in ("kl_old", "mean_shift_std", "target_shift_std",
                                      "policy_std")}})
     write_csv(out / "step.csv", summary)
     return summary

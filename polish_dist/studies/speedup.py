@@ -461,7 +461,7 @@ def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
     a one-line refusal if some t has fewer than the most workers measured, because then the
     speedup says how short the trajectory is, not how well the search scales."""
     from polish_dist.errors import ConfigError
-    from polish_dist.algorithm.learning.learner import initial_policy
+    from polish_dist.algorithm.learning.learner import run_policy
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.seeds import derive_seed
@@ -469,7 +469,7 @@ def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
 
     cfg = spec.config(1, 1, True, "unused")
     env = make_env(cfg.env)
-    policy = initial_policy(cfg, env).numpy()
+    policy = run_policy(cfg.policy, env, cfg.run.seed).numpy()
     lengths = [rollout(env, policy, 1, derive_seed(spec.seed, "rollout", 1, j)).length
                for j in range(spec.rollouts)]
     counts = {t: sum(len(start_indices(n, t)) for n in lengths) for t in spec.t_values}

@@ -49,10 +49,11 @@ def scaled_targets(data, scale: float):
 def iteration_data(config: Config, env, np_policy, draw: int):
     """One iteration's search data from ``np_policy``, seeded as run iteration ``draw``."""
     from polish_dist.algorithm.learning.learner import search_dataset
-    from polish_dist.algorithm.reference import iteration_segments
+    from polish_dist.reference import iteration_segments
 
     _, segments = iteration_segments(config, env, np_policy, draw)
-    return search_dataset(config, segments, env.action_space), segments
+    return (search_dataset(config.train, config.search.discount, segments, env.action_space),
+            segments)
 
 
 def paired_summary(diffs: np.ndarray) -> tuple[float, float]:

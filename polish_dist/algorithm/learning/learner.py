@@ -13,38 +13,44 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from polish_dist.config import Config
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.errors import CheckpointError
 from polish_dist.algorithm.learning.dataset import Dataset, RolloutData
+from polish_dist.algorithm.learning.settings import TrainConfig
+from polish_dist.algorithm.learning.train_stats import TrainStats
 from polish_dist.algorithm.learning.update import PolicyUpdate
 from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
 from polish_dist.seeds import derive_seed
 
 POLICY_FILE = "policy.zip"
+VECNORMALIZE_FILE = "policy_vecnormalize.pkl"
 
 
-def initial_policy(config: Config, env: SnapshotEnv) -> Policy:
-    """The policy a run starts from: ``policy.init`` (an SB3 PPO .zip) or a fresh network."""
-    pc = config.policy
-    if pc.init:
+def run_policy(policy_config, env: SnapshotEnv, seed: int,
+               files: dict[str, bytes] | None = None) -> Policy:
+    """The policy a run holds: a checkpoint's (``files``, its VecNormalize statistics
+    included) when resuming, else the one it starts from, ``policy.init`` (an SB3 PPO .zip) or
+    a fresh network of ``policy.net_arch`` seeded from the run's seed; checked against the
+    env's shapes either way."""
+    pc = policy_config
+    if files is not None:
+        policy = Policy.from_bytes(files[POLICY_FILE], files.get(VECNORMALIZE_FILE))
+    elif pc.init:
         policy = Policy.load_sb3(pc.init, pc.vecnormalize, env_id=env.env_id)
     else:
         policy = Policy.create(env.observation_space, env.action_space, env.env_id,
                                net_arch=pc.net_arch, activation=pc.activation,
-                               log_std_init=pc.log_std_init,
-                               seed=derive_seed(config.run.seed, "init"))
+                               seed=derive_seed(seed, "init"))
     policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
     return policy
 
 
-def search_dataset(config: Config, segments, action_space) -> Dataset:
+def search_dataset(train: TrainConfig, discount: float, segments, action_space) -> Dataset:
     """The rows and targets the settings make of an iteration's segments (in key order)."""
-    c = config
-    return Dataset.from_segments(segments, c.search.discount, c.train.gae_lambda,
-                                 c.train.target_spec(), action_space.low.astype(np.float64),
+    return Dataset.from_segments(segments, discount, train.gae_lambda, train.target_spec(),
+                                 action_space.low.astype(np.float64),
                                  action_space.high.astype(np.float64),
-                                 only_better=c.train.segment_filter == "better")
+                                 only_better=train.segment_filter == "better")
 
 
 def target_shift(data: Dataset) -> float:
@@ -63,10 +69,15 @@ def noise_targets(data: Dataset, size: float, rng: np.random.Generator) -> Datas
 
 
 class Learner:
-    def __init__(self, config: Config, policy: Policy):
-        self.config = config
+    def __init__(self, policy: Policy, train: TrainConfig, discount: float,
+                 aggregate: bool = False, seed: int = 0):
+        """``discount``: the search's (its values and the GAE returns use one); ``aggregate``:
+        train on every kept iteration's data (DAgger), not only this one's; ``seed``: the
+        run's, from which the shuffling and the noise control's draws derive."""
         self.policy = policy
-        self.update = PolicyUpdate(policy, config.train, seed=derive_seed(config.run.seed, "train"))
+        self.train_config, self.discount = train, discount
+        self.aggregate, self.seed = aggregate, seed
+        self.update = PolicyUpdate(policy, train, seed=derive_seed(seed, "train"))
         self.datasets: list[tuple[int, Dataset]] = []  # (iteration, its data), when aggregating
         self.version = 0
 
@@ -74,20 +85,18 @@ class Learner:
         """The current weights, as the workers receive them."""
         return self.policy.to_weights(self.version)
 
-    def train(self, segments, iteration: int, trajectories=None) -> dict:
+    def train(self, segments, iteration: int, trajectories=None) -> TrainStats:
         """Train on the iteration's segments (already ordered by key) and, where the settings use
-        them, its rollouts (ordered by trajectory index); returns the loss stats."""
-        c = self.config
-        new = search_dataset(c, segments, self.policy.action_space)
+        them, its rollouts (ordered by trajectory index)."""
+        s = self.train_config
+        new = search_dataset(s, self.discount, segments, self.policy.action_space)
         shift = trained_shift = target_shift(new)
-        if c.train.target_noise > 0:
-            new = noise_targets(new, c.train.target_noise,
-                                np.random.default_rng(derive_seed(c.run.seed, "noise", iteration)))
+        if s.target_noise > 0:
+            new = noise_targets(new, s.target_noise,
+                                np.random.default_rng(derive_seed(self.seed, "noise", iteration)))
             trained_shift = target_shift(new)
-        if c.algo.aggregate:
+        if self.aggregate:
             self.datasets.append((iteration, new))
-            if c.algo.aggregate_window is not None:
-                self.datasets = self.datasets[-c.algo.aggregate_window:]
             data = self.datasets[0][1]
             for _, d in self.datasets[1:]:
                 data = data.concat(d)
@@ -95,19 +104,24 @@ class Learner:
             data = new
         current = np.arange(len(data)) >= len(data) - len(new)  # the rows this policy searched
         rollouts = None
-        if trajectories and (c.train.ppo_coef > 0 or c.train.value_data != "search"):
+        if trajectories and s.uses_rollouts:
             rollouts = RolloutData.from_trajectories(trajectories, self.policy.reward_scale,
-                                                     c.search.discount, c.train.gae_lambda)
+                                                     self.discount, s.gae_lambda)
         self._before = (self.policy.get_weights(), copy.deepcopy(self.update.state_dict()),
                         self.version, list(self.datasets))
-        lr = self.update.set_progress(iteration, c.algo.iterations)
-        stats = self.update.train(data, rollouts, current)
-        stats.update(dataset_size=len(data), new_rows=len(new), learning_rate=lr,
-                     segments_better=float(np.mean([s.segment_advantage > 0 for s in segments])),
-                     rollout_rows=len(rollouts) if rollouts is not None else 0,
-                     target_shift=shift, trained_shift=trained_shift)
+        losses = self.update.train(data, rollouts, current)
         self.version = iteration
-        return stats
+        return TrainStats(
+            # (a call whose every minibatch was skipped has no loss terms: nan)
+            **{k: losses.get(k, float("nan")) for k in ("loss", "policy_loss", "kl", "entropy",
+                                                        "value_loss", "grad_norm")},
+            **{k: losses[k] for k in ("updates", "skipped_batches", "kl_old", "mean_shift_std",
+                                      "target_shift_std", "policy_std")},
+            ppo_loss=losses.get("ppo_loss"), trust_kl=losses.get("trust_kl"),
+            dataset_size=len(data), new_rows=len(new),
+            rollout_rows=len(rollouts) if rollouts is not None else 0,
+            segments_better=float(np.mean([g.segment_advantage > 0 for g in segments])),
+            target_shift=shift, trained_shift=trained_shift, learning_rate=s.learning_rate)
 
     def revert(self) -> None:
         """Undo the last ``train``: the weights and optimizer state it started from (its

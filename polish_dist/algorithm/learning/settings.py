@@ -29,7 +29,6 @@ class TrainConfig:
     target_temperature: float = 1.0  # q weights: softmax(A / (temperature * std of root Q))
     target_clip: bool = True  # compare the searched actions as the env receives them (clipped)
     target_std: str = "fit"  # the target's std: from the weights, or the policy's own
-    min_target_std: float = 1e-3
     # Which segments' targets are trusted: all ("all"), or only those whose search trajectory
     # did better than the policy's mean action from the same start ("better": segment_advantage
     # > 0, real rewards plus the value of where each ended); the other segments' states get the
@@ -38,14 +37,12 @@ class TrainConfig:
     # Trust region: kl_coef * KL(pi_old || pi), pi_old the policy before this iteration's
     # training, on the searched states. 0 turns it off.
     kl_coef: float = 0.0
-    lr_schedule: str = "constant"  # or "linear": decays to 0 over algo.iterations
     # What the value network learns from: GAE returns along the search's trajectories
     # ("search"), along the policy's own rollouts ("rollouts", where the policy goes), or both.
     value_data: str = "search"
     # The authors' hybrid: PPO's clipped surrogate on the policy's own rollouts beside the
     # search target, with this weight (0: POLISH alone).
     ppo_coef: float = 0.0
-    ppo_clip: float = 0.2
     # The noise control (docs/results.md): every target replaced by the policy's mean plus
     # Gaussian noise of this size in units of the policy's std (its std kept), the search's
     # evidence ignored. Set it to a POLISH run's measured train/target_shift, the search's
@@ -72,23 +69,25 @@ class TrainConfig:
         need(self.target_form in ("fit", "shift"), "target_form", "must be 'fit' or 'shift'")
         need(self.target_temperature > 0, "target_temperature", "must be > 0")
         need(self.target_std in ("fit", "policy"), "target_std", "must be 'fit' or 'policy'")
-        need(self.min_target_std > 0, "min_target_std", "must be > 0")
         need(self.kl_coef >= 0, "kl_coef", "must be >= 0")
         need(self.segment_filter in ("all", "better"), "segment_filter",
              "must be 'all' or 'better'")
-        need(self.lr_schedule in ("constant", "linear"), "lr_schedule",
-             "must be 'constant' or 'linear'")
         need(self.value_data in ("search", "rollouts", "both"), "value_data",
              "must be 'search', 'rollouts' or 'both'")
         need(self.ppo_coef >= 0, "ppo_coef", "must be >= 0")
-        need(self.ppo_clip > 0, "ppo_clip", "must be > 0")
         need(self.target_noise >= 0, "target_noise", "must be >= 0")
+
+    @property
+    def uses_rollouts(self) -> bool:
+        """Whether training reads the policy's own rollouts (the hybrid's PPO term, or V fitted
+        on them), which the driver then sends the learner beside the search's data."""
+        return self.ppo_coef > 0 or self.value_data != "search"
 
     def target_spec(self):
         from polish_dist.algorithm.learning.targets import TargetSpec
 
         return TargetSpec(self.target, self.target_form, self.target_temperature,
-                          self.target_clip, self.target_std, self.min_target_std)
+                          self.target_clip, self.target_std)
 
     def to_dict(self) -> dict:
         return asdict(self)

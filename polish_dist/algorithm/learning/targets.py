@@ -32,12 +32,24 @@ import numpy as np
 
 WEIGHTS = ("visits", "q", "taken")
 FORMS = ("fit", "shift")
+# The floor on a target's std: keeps its log and every KL to it finite.
+MIN_STD = 1e-3
 
 
 def visit_weights(visits: np.ndarray) -> np.ndarray:
     """(N + 1) / sum(N + 1) over the last axis."""
     n = np.asarray(visits, dtype=np.float64) + 1.0
     return n / n.sum(axis=-1, keepdims=True)
+
+
+def visit_target(actions: np.ndarray, visits: np.ndarray, min_std: float = MIN_STD):
+    """The paper's target at one root: the mean and std of its K actions (as sampled) weighted
+    by (N + 1) / sum(N + 1), the std floored at ``min_std``."""
+    n = visits + 1.0
+    weights = n / n.sum()
+    mean = weights @ actions
+    var = weights @ (actions - mean) ** 2
+    return mean, np.maximum(np.sqrt(var), min_std)
 
 
 def q_weights(q: np.ndarray, temperature: float) -> np.ndarray:
@@ -63,7 +75,7 @@ class TargetSpec:
     temperature: float = 1.0  # for q weights, in units of the root's std of Q
     clip: bool = True  # compare actions as the env receives them
     std: str = "fit"  # the target's std: from the weights ("fit") or the policy's ("policy")
-    min_std: float = 1e-3
+    min_std: float = MIN_STD
 
 
 def search_target(spec: TargetSpec, actions: np.ndarray, visits: np.ndarray, q: np.ndarray,

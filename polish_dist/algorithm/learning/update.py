@@ -16,6 +16,9 @@ from polish_dist.algorithm.learning.losses import clipped_value_loss, gaussian_e
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.policy import Policy
 
+# PPO's clip of the probability ratio (the authors' hybrid, train.ppo_coef), as SB3's default.
+PPO_CLIP = 0.2
+
 
 class PolicyUpdate:
     """Owns the optimizer and the shuffling RNG; both go into checkpoints for an exact resume."""
@@ -26,15 +29,6 @@ class PolicyUpdate:
         self.optimizer = torch.optim.Adam(policy.torch.parameters(), lr=settings.learning_rate,
                                           eps=settings.adam_eps)
         self.rng = np.random.default_rng(seed)
-
-    def set_progress(self, iteration: int, iterations: int) -> float:
-        """The learning rate for ``iteration`` of ``iterations`` (1-based) under the schedule."""
-        lr = self.s.learning_rate
-        if self.s.lr_schedule == "linear":
-            lr *= max(0.0, 1.0 - (iteration - 1) / max(iterations, 1))
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        return lr
 
     def _forward(self, obs: torch.Tensor):
         p = self.policy.torch
@@ -60,7 +54,7 @@ class PolicyUpdate:
             trust = gaussian_kl(batch["old_mean"], batch["old_log_std"], mean,
                                 log_std.expand_as(mean)).mean()
             policy_loss = policy_loss + s.kl_coef * trust
-            out["kl_old"] = trust
+            out["trust_kl"] = trust
         values, old, targets = [], [], []
         if s.value_data in ("search", "both") or rollout is None:
             values.append(value), old.append(batch["old_value"])
@@ -79,7 +73,7 @@ class PolicyUpdate:
                 if len(adv) > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 surrogate = torch.min(ratio * adv,
-                                      torch.clamp(ratio, 1 - s.ppo_clip, 1 + s.ppo_clip) * adv)
+                                      torch.clamp(ratio, 1 - PPO_CLIP, 1 + PPO_CLIP) * adv)
                 ppo_loss = -surrogate.mean()
                 loss = loss + s.ppo_coef * ppo_loss
                 out["ppo_loss"] = ppo_loss
@@ -142,8 +136,7 @@ class PolicyUpdate:
                 if not np.isfinite(getattr(data, name)).all():
                     raise NumericalError(f"non-finite values in the dataset's {name!r}")
         tensors = self.tensors(data, current)
-        use_rollouts = rollouts is not None and len(rollouts) > 0 and (
-            s.ppo_coef > 0 or s.value_data != "search")
+        use_rollouts = rollouts is not None and len(rollouts) > 0 and s.uses_rollouts
         r_tensors = self.rollout_tensors(rollouts) if use_rollouts else None
         if s.on_nonfinite == "stop" and r_tensors is not None:
             for name, t in r_tensors.items():
@@ -201,7 +194,7 @@ class PolicyUpdate:
             old_std = torch.exp(old_log_std)
             kl_old = gaussian_kl(old_mean, old_log_std, mean, log_std.expand_as(mean))
             return {
-                "kl_old_final": float(kl_old.mean()),
+                "kl_old": float(kl_old.mean()),
                 "mean_shift_std": float(((mean - old_mean).abs() / old_std).mean()),
                 "target_shift_std": float(((tensors["target_mean"] - old_mean).abs()
                                            / old_std).mean()),

@@ -46,7 +46,8 @@ def mean_backup(q: np.ndarray, prior: np.ndarray) -> float:
     return float(np.dot(prior, q))
 
 
-BACKUPS = {"max": max_backup, "mean": mean_backup}
+# search.backup's names (settings.BACKUPS) and what each computes
+BACKUP_RULES = {"max": max_backup, "mean": mean_backup}
 
 
 def normalized_q(q: np.ndarray, lo: float, hi: float) -> np.ndarray | float:
@@ -167,7 +168,7 @@ class MCTS:
         node.child_value = values
         node.nodes = [None] * len(actions)
         self._update_bounds(q0)
-        return BACKUPS[self.s.backup](q0, prior)
+        return BACKUP_RULES[self.s.backup](q0, prior)
 
     def add_root_noise(self) -> None:
         s, root = self.s, self.root
@@ -262,15 +263,3 @@ class MCTS:
         self.root = self.root.child(k)
         return self.root
 
-
-def search_tree(env: SnapshotModel, policy: NumpyPolicy, settings: SearchConfig,
-                rng: np.random.Generator) -> MCTS:
-    """The search for one segment: the tree in arrays walked in C when the kernel is built
-    (the same search, bit for bit), else this module's Python tree."""
-    from polish_dist.algorithm import native
-
-    if native.enabled():
-        from polish_dist.algorithm.search.native_tree import NativeMCTS
-
-        return NativeMCTS(env, policy, settings, rng)
-    return MCTS(env, policy, settings, rng)

@@ -19,7 +19,7 @@ from polish_dist.algorithm import native
 from polish_dist.algorithm.envs.model import SnapshotModel
 from polish_dist.algorithm.envs.snapshot_env import Snapshot
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
-from polish_dist.algorithm.search.mcts import BACKUPS, MCTS
+from polish_dist.algorithm.search.mcts import BACKUP_RULES, MCTS
 from polish_dist.algorithm.search.settings import SearchConfig
 
 # Node flags, as _native.c reads them.
@@ -200,7 +200,7 @@ class NativeMCTS(MCTS):
         self.cflags[i] = (children.terminated * TERMINATED) | (children.truncated * TRUNCATED)
         self.flags[i] |= EXPANDED
         self._update_bounds(q0)
-        return BACKUPS[s.backup](q0, prior)
+        return BACKUP_RULES[s.backup](q0, prior)
 
     # ------------------------------------------------------------------ one simulation
     def simulate(self) -> None:

@@ -40,7 +40,6 @@ class SearchConfig:
     # the policy, but their plain average is the policy's mean, so the fitted target moves away
     # from the policy only where the visit counts do, not by the noise of K random draws.
     antithetic: bool = True
-    min_target_std: float = 1e-3  # floor on the fitted target's std (keeps the KL finite)
     # A floor on the std of the K actions the search samples (and on its prior's), in action
     # units. A PPO policy trained long enough has a std of ~0.1 on actions in [-1, 1]; samples
     # that close to its mean lead to states the search can't tell apart, so it finds nothing
@@ -75,7 +74,6 @@ class SearchConfig:
         need(self.q_normalization in Q_NORMALIZATIONS, "q_normalization",
              f"must be one of {Q_NORMALIZATIONS}")
         need(self.acting in ACTING, "acting", f"must be one of {ACTING}")
-        need(self.min_target_std > 0, "min_target_std", "must be > 0")
         need(self.sample_std >= 0, "sample_std", "must be >= 0")
 
     def to_dict(self) -> dict:

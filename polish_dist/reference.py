@@ -19,15 +19,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from polish_dist.config import Config
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-from polish_dist.algorithm.learning.learner import Learner, initial_policy
+from polish_dist.algorithm.learning.learner import Learner, run_policy
 from polish_dist.algorithm.rollout import episode_returns, episodes, rollout
-from polish_dist.algorithm.validation import initial_bar, validate
-from polish_dist.metrics import env_step_counts, initial_row, validation_row
-from polish_dist.seeds import derive_seed
 from polish_dist.algorithm.segments import run_segment
+from polish_dist.algorithm.validation import initial_bar, validate
+from polish_dist.config import Config
+from polish_dist.metrics import initial_row, iteration_metrics
+from polish_dist.seeds import derive_seed
+
+
+def learner_for(config: Config, policy) -> Learner:
+    """The learner of a run with this config, holding ``policy``."""
+    return Learner(policy, config.train, config.search.discount, config.algo.aggregate,
+                   config.run.seed)
 
 
 @dataclass
@@ -35,37 +41,6 @@ class ReferenceRun:
     config: Config
     learner: Learner
     history: list[dict] = field(default_factory=list)
-
-
-def iteration_row(it: int, trajectories, segments, stats: dict, ev: list[float]) -> dict:
-    """The numbers one iteration is judged by (the same names as the driver's metrics)."""
-    search = np.array([s.search_return for s in segments])
-    sampled = np.array([s.policy_return for s in segments])
-    mean_action = np.array([s.policy_mean_return for s in segments])
-    row = {
-        "iteration": it,
-        "eval/return_mean": float(np.mean(ev)) if ev else float("nan"),
-        "eval/return_std": float(np.std(ev)) if ev else float("nan"),
-        "rollout/return_mean": float(np.mean([t.episode_return for t in trajectories])),
-        "rollout/length_mean": float(np.mean([t.length for t in trajectories])),
-        "search/segments": len(segments),
-        "search/improvement_mean": float((search - sampled).mean()),
-        "search/improvement_over_mean_action": float((search - mean_action).mean()),
-        "search/improvement_over_mean_action_pct": float(
-            100 * (search - mean_action).sum() / max(abs(mean_action).sum(), 1e-9)),
-        "search/kl_mean": float(np.mean([s.kl for s in segments])),
-        "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
-        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
-        # the guard: the share of segments whose search it kept, and their return-to-go
-        # over the mean action's (nan when it is off)
-        "search/accepted_share": float(np.mean([s.accepted for s in segments])),
-        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
-                                                   for s in segments])),
-        "search/env_steps": int(sum(s.env_steps for s in segments)),
-        "search/guard_env_steps": int(sum(s.guard_env_steps for s in segments)),
-    }
-    row.update({f"train/{k}": v for k, v in stats.items()})
-    return row
 
 
 def iteration_segments(config: Config, env: SnapshotEnv, np_policy, it: int):
@@ -90,15 +65,15 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     """Run ``iterations`` (default ``algo.iterations``) of POLISH in this process."""
     c = config
     env = env or make_env(c.env)
-    policy = initial_policy(c, env)
-    learner = Learner(c, policy)
+    policy = run_policy(c.policy, env, c.run.seed)
+    learner = learner_for(c, policy)
     run = ReferenceRun(c, learner)
 
     def run_episodes(np_policy, count, seed):
         return episodes(env, np_policy, count, seed, True)
 
-    ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed,
-                  c.eval.deterministic) if c.eval.episodes else []
+    ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed) \
+        if c.eval.episodes else []
     bar, steps = initial_bar(c.algo.validation, run_episodes, policy.numpy(),
                              c.algo.validation_episodes, c.algo.validation_seed)
     ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
@@ -122,12 +97,9 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         ev = []
         if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
             ev = episode_returns(env, learner.get_weights().numpy_policy(), c.eval.episodes,
-                          c.eval.seed, c.eval.deterministic)
-        row = iteration_row(it, trajectories, segments, stats, ev)
-        row.update(validation_row(verdict))
-        row.update(env_step_counts(
-            run.history[-1], sum(tr.length for tr in trajectories), row["env_steps/validation"],
-            sum(s.env_steps + s.guard_env_steps for s in segments)))
+                                 c.eval.seed)
+        ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
+        row = iteration_metrics(it, trajectories, segments, stats, ev, verdict, run.history[-1])
         row["time/iteration_s"] = time.perf_counter() - began
         run.history.append(row)
         if log:
