@@ -9,7 +9,8 @@ import polish_dist.algorithm as algorithm
 names = [m.name for m in pkgutil.walk_packages(algorithm.__path__, "polish_dist.algorithm.")]
 names += ["polish_dist.config", "polish_dist.run_dir", "polish_dist.checkpoint",
           "polish_dist.metrics", "polish_dist.seeds", "polish_dist.errors", "polish_dist.runtime",
-          "polish_dist.distributed.telemetry"]
+          "polish_dist.distributed.telemetry", "polish_dist.reference", "polish_dist.testing",
+          "polish_dist.testing.faulty_env"]
 for name in names:
     importlib.import_module(name)
 ray = sorted(m for m in sys.modules if m == "ray" or m.startswith("ray."))
@@ -58,7 +59,7 @@ def _import_graph() -> dict[str, set[str]]:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 named = {f"{node.module}.{a.name}" for a in node.names} | {node.module}
-                graph[m] |= named & modules.keys()
+                graph[m] |= (named & modules.keys()) - {m}  # (a package's own submodules)
             elif isinstance(node, ast.Import):
                 graph[m] |= {a.name for a in node.names} & modules.keys()
     return graph

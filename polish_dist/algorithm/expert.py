@@ -20,8 +20,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import numpy as np
-
 from polish_dist.algorithm.envs.model import SnapshotModel
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.rollout import policy_steps

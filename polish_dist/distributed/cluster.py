@@ -1,9 +1,11 @@
-"""Connecting to Ray: a local instance sized to the machine, or a cluster made by ``ray up``."""
+"""Connecting to Ray: a local instance sized to the machine, a cluster made by ``ray up``, or an
+emulated cluster of several nodes on this machine (benchmarks, the soak)."""
 
 from __future__ import annotations
 
 import os
 import socket
+from contextlib import contextmanager
 
 from polish_dist.errors import PolishError, first_line
 
@@ -54,3 +56,32 @@ def connect(address: str | None, num_cpus: int | None = None,
 def on_cluster(address: str | None) -> bool:
     """Whether the run targets a cluster (whose autoscaler adds CPUs) rather than this machine."""
     return bool(address or os.environ.get("RAY_ADDRESS"))
+
+
+# Health checks every 0.5 s and a node declared dead after 3 missed ones: a removed node's
+# actors restart elsewhere within seconds instead of Ray's default half minute.
+FAST_FAILURE_DETECTION = {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
+                          "health_check_failure_threshold": 3}
+
+
+@contextmanager
+def emulated_cluster(nodes: int, cpus_per_node: int, head_cpus: int = 0,
+                     fast_failure_detection: bool = False):
+    """A Ray cluster of ``nodes`` worker nodes on this machine (``ray.cluster_utils.Cluster``)
+    with this process connected to it: what the speedup benchmark, the soak and the fault
+    benchmark run on. Yields (the cluster, its worker nodes); both are shut down after."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    head = {"num_cpus": head_cpus}
+    if fast_failure_detection:
+        head["_system_config"] = FAST_FAILURE_DETECTION
+    cluster = Cluster(initialize_head=True, head_node_args=head)
+    try:
+        workers = [cluster.add_node(num_cpus=cpus_per_node) for _ in range(nodes)]
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address)
+        yield cluster, workers
+    finally:
+        ray.shutdown()
+        cluster.shutdown()

@@ -61,7 +61,7 @@ def run_faults(display: Display | None = None) -> list[dict]:
     import ray
 
     from polish_dist.api import train
-    from polish_dist.testing import KillLearner, KillRolloutWorker, SignalBusyWorker
+    from polish_dist.testing.live_faults import KillLearner, KillRolloutWorker, SignalBusyWorker
 
     display = display or Display()
     rows = []
@@ -106,20 +106,11 @@ def run_faults(display: Display | None = None) -> list[dict]:
 
 
 def _node_removed(tmp: Path, display: Display) -> dict:
-    import ray
-    from ray.cluster_utils import Cluster
-
     from polish_dist.api import train
-    from polish_dist.testing import RemoveBusyNode
+    from polish_dist.distributed.cluster import emulated_cluster
+    from polish_dist.testing.live_faults import RemoveBusyNode
 
-    fast = {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
-            "health_check_failure_threshold": 3}
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0,
-                                                            "_system_config": fast})
-    nodes = [cluster.add_node(num_cpus=2) for _ in range(2)]
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address)
-    try:
+    with emulated_cluster(2, 2, fast_failure_detection=True) as (cluster, nodes):
         over = {"run.address": cluster.address}
         ref = train(_config(tmp / "node-ref", **over), display=False)
         cb = RemoveBusyNode(cluster, nodes)
@@ -129,9 +120,6 @@ def _node_removed(tmp: Path, display: Display) -> dict:
         return _row("worker node removed mid-iteration (3 Ray nodes, health check 0.5 s x 3)",
                     "its actors restart on the surviving node; lost calls re-run", faulty, ref,
                     1, cb.removed)
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
 
 
 def format_rows(rows: list[dict]) -> str:

@@ -51,23 +51,14 @@ def soak_config(spec: SoakSpec, logdir: Path, iterations: int, address: str) -> 
 
 
 def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
-    import ray
-    from ray.cluster_utils import Cluster
-
     from polish_dist.api import train
-    from polish_dist.testing import FaultSchedule
+    from polish_dist.distributed.cluster import emulated_cluster
+    from polish_dist.testing.live_faults import FaultSchedule
     from polish_dist.studies.faults import _same
 
     display = display or Display()
-    fast = {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
-            "health_check_failure_threshold": 3}
     per_node = math.ceil(spec.workers / spec.nodes)
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0,
-                                                            "_system_config": fast})
-    nodes = [cluster.add_node(num_cpus=per_node) for _ in range(spec.nodes)]
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address)
-    try:
+    with emulated_cluster(spec.nodes, per_node, fast_failure_detection=True) as (cluster, nodes):
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             iterations = spec.iterations
@@ -107,9 +98,6 @@ def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
                 "timeouts": sum(r.get("search/timeouts", 0) for r in faulty.history[1:]),
                 "undisturbed_s": ref_s, "faulty_s": faulty_s, "time_lost_s": faulty_s - ref_s,
             }
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
 
 
 def format_soak(r: dict) -> str:

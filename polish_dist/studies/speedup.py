@@ -326,11 +326,9 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
 
 def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float]:
     """Measured runs on an emulated cluster; returns them and the calibrated physics step."""
-    import ray
-    from ray.cluster_utils import Cluster
-
-    from polish_dist.distributed import actors
     from polish_dist.algorithm.envs.emulated import calibrate_step_seconds
+    from polish_dist.distributed import actors
+    from polish_dist.distributed.cluster import emulated_cluster
 
     step = spec.physics_step_s or calibrate_step_seconds(spec.env)
     emulate = step * spec.emulate_scale
@@ -340,13 +338,8 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
                  f"{'(given)' if spec.physics_step_s else 'here'}; "
                  f"emulated step sleeps {emulate * 1e6:.0f} us (x{spec.emulate_scale:g}); "
                  f"{spec.emulated_nodes} nodes x {per_node} worker CPUs")
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    for _ in range(spec.emulated_nodes):
-        cluster.add_node(num_cpus=per_node)
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address)
     runs = []
-    try:
+    with emulated_cluster(spec.emulated_nodes, per_node, head_cpus=1) as (cluster, _):
         cfg = spec.config(spec.t_values[0], W_max, True, "unused", emulate)
         cfg = cfg.replace(**{"run.address": cluster.address})
         pool = actors.mcts_actors(cfg, W_max, cpus=1.0)
@@ -368,9 +361,6 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
                                  f"{r['worker_cpu_cores']:.2f} cores, machine "
                                  f"{r['machine_cpu_cores']:.2f} cores, search loops "
                                  f"{'C' if r['native'] else 'Python'}")
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
     return runs, step
 
 

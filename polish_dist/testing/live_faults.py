@@ -1,52 +1,21 @@
-"""Fault injection for checking a setup end to end (used by the test suite; usable by anyone
-who wants to see what a run does when its env misbehaves).
-
-``gym.make("polish_dist.testing:FaultyHopper-v0", nan_obs_after_time=0.05)`` is Hopper-v5 whose
-observations (or rewards) turn NaN once the simulated time passes a threshold. The trigger is
-the physics time, which snapshots carry, so it fires identically in rollouts and in searches,
-on any worker.
-"""
+"""Faults injected into a live run through its callbacks: a worker killed or hung, the learner
+or a rollout worker killed, a node removed, or all of them on a drawn schedule (the reliability
+tests, ``polish-dist bench faults`` and the soak use them)."""
 
 from __future__ import annotations
 
-import gymnasium as gym
+import os
+import signal
+import time
+
 import numpy as np
-from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+import ray
 
-
-class FaultyHopper(HopperEnv):
-    def __init__(self, nan_obs_after_time: float | None = None,
-                 nan_reward_after_time: float | None = None, **kwargs):
-        super().__init__(**kwargs)
-        self.nan_obs_after_time = nan_obs_after_time
-        self.nan_reward_after_time = nan_reward_after_time
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        t = self.data.time
-        if self.nan_obs_after_time is not None and t >= self.nan_obs_after_time:
-            obs = obs.copy()
-            obs[0] = np.nan
-        if self.nan_reward_after_time is not None and t >= self.nan_reward_after_time:
-            reward = float("nan")
-        return obs, reward, terminated, truncated, info
-
-
-if "FaultyHopper-v0" not in gym.registry:
-    gym.register("FaultyHopper-v0", entry_point=FaultyHopper, max_episode_steps=1000)
-
-
-# ---------------------------------------------------------------------- faults in a live run
-import os  # noqa: E402
-import time  # noqa: E402
-import signal  # noqa: E402
-
-from polish_dist.distributed.callbacks import Callback  # noqa: E402
+from polish_dist.distributed.callbacks import Callback
 
 
 def _busy_worker(driver, exclude=()) -> int | None:
     """An MCTS worker with a call whose result isn't back yet (so a fault there loses it)."""
-    import ray
 
     calls = list(driver.scheduler.calls.values())
     if not calls:
@@ -62,8 +31,6 @@ class _KnowsWorkers(Callback):
     behind its segment calls, which run in order)."""
 
     def on_start(self, driver):
-        import ray
-
         self.pids = ray.get([w.pid.remote() for w in driver.workers], timeout=60)
         self.nodes = ray.get([w.node_id.remote() for w in driver.workers], timeout=60)
 
@@ -93,8 +60,6 @@ class KillRolloutWorker(Callback):
         self.iteration, self.fired = iteration, False
 
     def on_start(self, driver):
-        import ray
-
         self.pid = ray.get(driver.rollout_workers[0].pid.remote(), timeout=30)
 
     def on_rollouts_submitted(self, driver, iteration):
@@ -112,8 +77,6 @@ class KillLearner(Callback):
         self.iteration, self.during, self.fired = iteration, during, False
 
     def on_start(self, driver):
-        import ray
-
         self.pid = ray.get(driver.learner.pid.remote(), timeout=30)
 
     def _kill(self, iteration):
@@ -123,8 +86,6 @@ class KillLearner(Callback):
 
     def on_search_progress(self, driver, iteration, done, total):
         if self.during == "search" and done >= 1 and not self.fired:
-            import ray
-
             self._kill(iteration)
             while self.fired:  # until Ray has it back, so the next call meets the new one
                 try:
@@ -208,8 +169,6 @@ class FaultSchedule(_KnowsWorkers):
             return
 
     def _fire(self, driver, kind: str, index: int) -> None:
-        import ray
-
         if kind == "kill":
             ray.kill(driver.workers[index], no_restart=False)
             self.killed.add(index)
