@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from polish_dist.checkpoint import describe_skipped, newest_intact_checkpoint, read_checkpoint
-from polish_dist.config import Config, from_dict, load_config, resume_config, with_overrides
+from polish_dist.config import (Config, dump_config, from_dict, load_config, resume_config,
+                                with_overrides)
 from polish_dist.errors import CheckpointError, PolishError
 
 RUN_FILE = "run.json"
@@ -37,6 +40,20 @@ class RunPlan:
     @property
     def start_iteration(self) -> int:
         return int(self.state["iteration"]) + 1 if self.state else 1
+
+
+def open_run_dir(plan: RunPlan, obs_dim: int, act_dim: int) -> None:
+    """Make the plan's directory ready for the run (once every check has passed): the run
+    already there removed if the plan overwrites it, ``config.yaml`` written, and for a new run
+    ``run.json`` (what it is, for the figure and eval commands)."""
+    if plan.overwrite and holds_run(plan.logdir):
+        shutil.rmtree(plan.logdir)
+    plan.logdir.mkdir(parents=True, exist_ok=True)
+    (plan.logdir / "config.yaml").write_text(dump_config(plan.config))
+    if plan.resume_from is None:
+        (plan.logdir / RUN_FILE).write_text(json.dumps(
+            {"env": plan.config.env.id, "created": time.time(),
+             "obs_dim": obs_dim, "act_dim": act_dim}, indent=1))
 
 
 def holds_run(logdir: Path) -> bool:

@@ -1,8 +1,8 @@
 """Hooks into a run: logging elsewhere, monitoring, fault injection (``polish_dist.testing.live_faults``).
 
 Every method is optional; each gets the driver, whose ``workers`` (MCTS), ``rollout_workers``
-and ``learner`` are the Ray actor handles and ``scheduler`` the current iteration's segment
-scheduler."""
+and ``learner`` are the Ray actor handles and ``pipeline.scheduler`` the current iteration's
+segment scheduler."""
 
 from __future__ import annotations
 

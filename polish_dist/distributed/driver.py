@@ -3,44 +3,35 @@
     per iteration:  pipeline.collect(weights)    rollouts stream start states; their segments
                                                  are searched on the MCTS workers as they appear
                     learner.train(segments)      in key order, never arrival order
-                    learner.get_weights()        published once, through the object store
+                    learner.publish()            once, through the object store
                     validate (keep or undo)      algo.validation_episodes
                     evaluate                     eval.episodes, the same episodes every time
                     checkpoint                   atomic; the newest few and the best are kept
 
 Where the pieces live: ``run_dir`` (log-directory and resume rules, resolved before Ray
-starts), ``pipeline`` (the event loop), ``group`` (restarts and retries), ``telemetry`` (the
-metrics row), ``actors`` (the roles).
+starts), ``pipeline`` (the event loop), ``group`` (restarts and retries, every role's),
+``learner_client`` (the learner's calls and recovery), ``telemetry`` (the metrics row and the
+lines printed), ``actors`` (the roles).
 """
 
 from __future__ import annotations
 
 import json
-import logging
-import shutil
 import time
 
 import numpy as np
 
 from polish_dist.algorithm.envs import make_env
-from polish_dist.checkpoint import (latest_checkpoint, prune_checkpoints, set_aside,
-                                    write_checkpoint)
-from polish_dist.config import Config, dump_config
-from polish_dist.errors import PolishError
+from polish_dist.algorithm.validation import initial_bar, validate
+from polish_dist.checkpoint import prune_checkpoints, set_aside, write_checkpoint
+from polish_dist.config import Config
 from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
-from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
-from polish_dist.algorithm.validation import initial_bar, validate
 from polish_dist.metrics import Display, MetricsLog, initial_row
-from polish_dist.run_dir import CHECKPOINTS, RUN_FILE, RunPlan, checkpoint_state, holds_run, plan_run
+from polish_dist.run_dir import CHECKPOINTS, RunPlan, open_run_dir, plan_run
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
-log = logging.getLogger("polish_dist")
-
-
-class _LearnerLost(Exception):
-    """The learner answered as a restarted incarnation: its state is not the run's."""
 release_schedule = telemetry.release_schedule
 
 
@@ -74,7 +65,7 @@ class Driver:
         self.train_clock_before = float(state.get("train_clock_s", 0.0))
         self.accepted_validation: float | None = state.get("accepted_validation")
         self.started_ray = False
-        self.workers = self.rollout_workers = self.learner = self.scheduler = None
+        self.workers = self.rollout_workers = self.learner = self.pipeline = None
         self.metrics: MetricsLog | None = None
         self.began = self.ready_at = time.perf_counter()
         self.eval_total = 0.0  # evaluation time, left out of the training clock
@@ -103,14 +94,7 @@ class Driver:
             self.display.line(f"run in {self.logdir} already finished: {c.algo.iterations} "
                               f"iterations done (raise --iterations to continue it)")
             return RunResult(self.logdir, self.history, self.resume_from, finished=True)
-        if self.plan.overwrite and holds_run(self.logdir):
-            shutil.rmtree(self.logdir)  # only now: every check has passed
-        self.logdir.mkdir(parents=True, exist_ok=True)
-        (self.logdir / "config.yaml").write_text(dump_config(c))
-        if self.resume_from is None:
-            (self.logdir / RUN_FILE).write_text(json.dumps(
-                {"env": c.env.id, "created": time.time(), "obs_dim": self.obs_dim,
-                 "act_dim": self.act_dim}, indent=1))
+        open_run_dir(self.plan, self.obs_dim, self.act_dim)  # only now: every check has passed
         self.metrics = MetricsLog(self.logdir, purge_step=self.start_iteration
                                   if self.resume_from is not None else None)
         self.began = time.perf_counter()
@@ -119,7 +103,7 @@ class Driver:
             self._start()
             self._emit("on_start")
             self.ready_at = time.perf_counter()
-            self.weights_ref = self.learner.get_weights.remote()
+            self.weights_ref = self.learning.published()
             if self.resume_from is None:
                 self._log_initial()
             checkpoint = self.resume_from
@@ -139,9 +123,12 @@ class Driver:
                 ray.shutdown()
 
     def _start(self) -> None:
+        import ray
+
         from polish_dist.distributed import actors
         from polish_dist.distributed.cluster import connect
         from polish_dist.distributed.group import ActorGroup
+        from polish_dist.distributed.learner_client import LearnerClient
         from polish_dist.distributed.pipeline import SegmentPipeline
 
         c = self.config.run
@@ -153,19 +140,20 @@ class Driver:
         groups = dict(call_timeout_s=c.call_timeout_s, max_retries=c.max_retries)
         self.mcts = ActorGroup(self.workers, role="MCTS worker", **groups)
         self.rollouts = ActorGroup(self.rollout_workers, role="rollout worker", **groups)
-        self.learners = ActorGroup([self.learner], role="learner", **groups)
         self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
         actors.wait_until_up(self.workers + self.rollout_workers + [self.learner],
                              c.call_timeout_s)
-        self.learner_incarnation = self.learners.get(self.learner.incarnation.remote())
-        self._banner_cluster()
+        self.learning = LearnerClient(self.learner, c.call_timeout_s, c.max_retries,
+                                      self.logdir / CHECKPOINTS)
+        self.display.line(telemetry.cluster_line(
+            c, int(ray.cluster_resources().get("CPU", 0)), c.workers, c.rollout_workers))
         self._warm_up()
 
     def _warm_up(self) -> None:
         """Let each MCTS worker build its numpy policy once (a one-step search)."""
         env = make_env(self.config.env, self.config.run.emulate_step_s)
         env.reset(seed=0)
-        start, weights = env.snapshot(), self.learner.get_weights.remote()
+        start, weights = env.snapshot(), self.learning.published()
         self.mcts.get([w.run_segments.options(num_returns=2).remote(
             [start], weights, 1, self.config.search, [0], [(0, 0, 0)])[0] for w in self.workers])
 
@@ -178,7 +166,6 @@ class Driver:
         if isinstance(event, RolloutsSubmitted):
             self._emit("on_rollouts_submitted", event.iteration)
         elif isinstance(event, Progress):
-            self.scheduler = self.pipeline.scheduler
             self._emit("on_search_progress", event.iteration, event.done, event.known)
             self.display.status(telemetry.progress_line(
                 event.iteration, c.algo.iterations, event.rollouts_done, event.rollouts,
@@ -269,41 +256,20 @@ class Driver:
         iteration started from) is put back, and the whole part runs again on the same data:
         every step is a pure function of that state and data, so the result is the same.
         Returns (stats, weights in use, the validation's Verdict or None, files)."""
-        import ray
-
-        c = self.config
         data = [o.data for o in collected.outcomes]
         rollout_data = None
-        if c.train.uses_rollouts:
+        if self.config.train.uses_rollouts:
             rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
         where = f"training in iteration {it}"
-        for attempt in range(c.run.max_retries + 1):
-            try:
-                if attempt:
-                    self._restore_learner()
-                return self._learn_once(it, data, rollout_data, tm, where)
-            except (ray.exceptions.RayActorError, _LearnerLost):
-                if attempt == c.run.max_retries:
-                    raise PolishError(f"{where}: the learner died {attempt + 1} times; giving "
-                                      f"up (run.max_retries = {c.run.max_retries})") from None
-                log.warning("the learner died during iteration %d; restoring it from the last "
-                            "checkpoint and training again", it)
+        return self.learning.retrying(
+            where, lambda: self._learn_once(it, data, rollout_data, tm, where))
 
     def _learn_once(self, it: int, data, rollout_data, tm: telemetry.IterationTimes,
                     where: str):
-        c = self.config
-        token = self.learner_incarnation
-
-        def answer(ref):
-            value = self.learners.get(ref, where)
-            if isinstance(value, LearnerRestarted):  # restarted since the last call
-                raise _LearnerLost
-            return value
-
-        stats = answer(self.learner.train.remote(data, it, rollout_data, token))
+        c, learning = self.config, self.learning
+        stats = learning.call("train", data, it, rollout_data, where=where)
         tm.train_done = time.perf_counter()
-        candidate = self.learner.get_weights.remote(token)
-        answer(candidate)
+        candidate = learning.publish(where)
         tm.broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
         if c.algo.validation_episodes:
@@ -314,20 +280,8 @@ class Driver:
                                c.algo.validation_z)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
-                answer(self.learner.revert.remote(token))
-        files = answer(self.learner.state_files.remote(token))
-        return stats, weights, verdict, files
-
-    def _restore_learner(self) -> None:
-        """A restarted learner gets the last checkpoint's state (the state this iteration
-        started from); without a checkpoint, the state it was constructed with is that."""
-        self.learners.until_alive(0)
-        ckpt = latest_checkpoint(self.logdir / CHECKPOINTS)
-        if ckpt is not None:
-            self.learner_incarnation = self.learners.get(
-                self.learner.restore.remote(checkpoint_state(ckpt)[0]), "restoring the learner")
-        else:
-            self.learner_incarnation = self.learners.get(self.learner.incarnation.remote())
+                learning.call("revert", where=where)
+        return stats, weights, verdict, learning.call("state_files", where=where)
 
     def _checkpoint(self, it: int) -> object:
         began = time.perf_counter()
@@ -344,49 +298,16 @@ class Driver:
         self.metrics.writer.add_scalar("time/checkpoint_s", time.perf_counter() - began, it)
         return path
 
-    # ------------------------------------------------------------------ what it says
     def _banner(self) -> None:
-        """What this run is, before anything slow starts."""
-        c = self.config
-        init = c.policy.init or "a fresh network (no --init)"
-        state = (f"resuming from iteration {self.start_iteration} (checkpoint "
-                 f"{self.resume_from})" if self.resume_from is not None else "a new run")
+        """What this run is, before anything slow starts (and damaged checkpoints a resume
+        passed over, set aside)."""
         for path, why in self.plan.skipped or []:
             kept = set_aside(path)
             self.display.line(f"resume: skipped the damaged checkpoint {path} ({why}); kept "
                               f"as {kept}")
-        self.display.line(
-            f"POLISH on {c.env.id}: T = {c.env.max_episode_steps} steps, t = "
-            f"{c.algo.segment_length}, {c.algo.rollouts} rollout(s) per iteration, "
-            f"{c.algo.iterations} iterations; {state}")
-        trust = f", trust region {c.train.kl_coef:g}" if c.train.kl_coef else ""
-        kept = ""
-        if c.algo.validation_episodes and c.algo.validation == "paired":
-            kept = (f"; updates kept if better than the policy in use by >= "
-                    f"{c.algo.validation_z:g} standard errors on {c.algo.validation_episodes} "
-                    "fresh validation episodes")
-        elif c.algo.validation_episodes:
-            kept = (f"; updates kept if {c.algo.validation_episodes} fixed validation "
-                    "episodes do no worse than the best kept")
-        self.display.line(
-            f"  search: K = {c.search.num_actions} actions, {c.search.simulations} simulations "
-            f"per step; target: {c.train.target} weights ({c.train.target_form}){trust}{kept}")
-        self.display.line(f"  initial policy: {init}")
-        self.display.line(f"  log directory: {self.logdir}  (tensorboard --logdir "
-                          f"{self.logdir})")
-
-    def _banner_cluster(self) -> None:
-        import ray
-
-        c = self.config.run
-        cpus = int(ray.cluster_resources().get("CPU", 0))
-        where = f"the Ray cluster at {c.address}" if c.address else "a local Ray instance"
-        share = ""
-        if cpus and c.workers > cpus:
-            share = (f"; {c.workers} MCTS workers time-share {cpus} CPUs, so expect about "
-                     f"{cpus}x, not {c.workers}x, one worker's speed")
-        self.display.line(f"  Ray: {c.workers} MCTS workers, {c.rollout_workers} rollout "
-                          f"worker(s) and the learner on {where} with {cpus} CPUs{share}")
+        for line in telemetry.banner_lines(self.config, self.logdir, self.start_iteration,
+                                           self.resume_from):
+            self.display.line(line)
 
 
 def _json_default(o):

@@ -1,11 +1,20 @@
-"""Actors of one role, and what to do when one fails: the one place for timeouts, restarts and
-retries of calls other than segments (whose re-runs the segment scheduler owns).
+"""Actors of one role, and what to do when one fails: the one place for timeouts, restarts,
+retry budgets and their messages, for every role.
 
-Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A call that dies
-with its actor is submitted again once the actor answers (after an optional ``on_restart``
-that puts state back, e.g. the learner's last checkpoint); a call that *raised* is a real
-error and stops the run with one line; a call with no answer within ``run.call_timeout_s``
-stops the run, its checkpoints intact.
+Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A lost call is run
+again, at most ``run.max_retries`` times (then the run stops with one line):
+
+- synchronous work (``call``, ``call_all``, ``retrying``: the learner's part of an iteration,
+  evaluation and validation episodes) runs again once the actor answers, after an optional
+  ``on_restart`` that puts state back (the learner's last checkpoint). A stateful actor that
+  Ray restarted *between* two calls answers the next one as a stranger (``LearnerRestarted``);
+  ``get_stateful`` turns that answer into the same lost-actor case;
+- the event loops' calls (a segment, a rollout stream) are re-submitted by the loop that owns
+  them, which reports each failure here (``failed``): counting, the warning and the giving-up
+  line are the group's.
+
+A call that *raised* is a real error and stops the run with one line; a call with no answer
+within ``run.call_timeout_s`` stops the run, its checkpoints intact.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ import time
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
+from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.errors import PolishError, first_line
 
 log = logging.getLogger("polish_dist")
@@ -31,12 +41,20 @@ def raise_if_code_error(exc: BaseException, where: str) -> None:
         raise PolishError(f"{where} failed: {type(cause).__name__}: {first_line(cause)}") from None
 
 
+class ActorRestarted(Exception):
+    """A stateful actor answered as a new incarnation: the state the call needed is gone."""
+
+
+LOST = (RayActorError, ActorRestarted)
+
+
 class ActorGroup:
     def __init__(self, actors: list, call_timeout_s: float, max_retries: int, role: str):
         self.actors = list(actors)
         self.call_timeout_s = call_timeout_s
         self.max_retries = max_retries
         self.role = role
+        self._failures: dict = {}  # key -> failures so far (``failed``)
 
     def __len__(self) -> int:
         return len(self.actors)
@@ -44,6 +62,7 @@ class ActorGroup:
     def __getitem__(self, index: int):
         return self.actors[index]
 
+    # ------------------------------------------------------------------ answers
     def get(self, refs, where: str = "a remote call", timeout: float | None = None):
         """``ray.get`` that never waits forever and turns an error raised inside an actor into
         a one-line ``PolishError``; a lost actor's ``RayActorError`` passes through."""
@@ -57,23 +76,36 @@ class ActorGroup:
             raise PolishError(f"{where}: no answer within run.call_timeout_s = {timeout:g}s; "
                               "the run stops (its checkpoints are intact)") from None
 
-    def call(self, method: str, *args, index: int = 0, where: str | None = None,
-             on_restart=None):
-        """``actor.method(*args)`` and its result, submitted again if the actor dies (after it
-        is back and ``on_restart(actor)`` ran)."""
-        where = where or f"{self.role}.{method}"
+    def get_stateful(self, ref, where: str):
+        """``get`` for a call that carried the incarnation it was meant for: an actor Ray
+        restarted since answers ``LearnerRestarted``, which is raised as ``ActorRestarted``."""
+        value = self.get(ref, where)
+        if isinstance(value, LearnerRestarted):
+            raise ActorRestarted(where)
+        return value
+
+    # ------------------------------------------------------------------ synchronous work
+    def retrying(self, where: str, work, on_restart=None, index: int = 0):
+        """``work()`` (any calls on this group's actor ``index``) and its result; if the actor
+        is lost in it, once it is back and ``on_restart()`` ran, ``work()`` again."""
         for attempt in range(self.max_retries + 1):
-            actor = self.actors[index]
             try:
-                return self.get(getattr(actor, method).remote(*args), where)
-            except RayActorError:
-                if attempt == self.max_retries:
-                    raise PolishError(f"{where}: the {self.role} died {attempt + 1} times; "
-                                      f"giving up (run.max_retries = {self.max_retries})") from None
-                log.warning("%s died during %s; calling again once it is back", self.role, where)
+                return work()
+            except LOST:
+                self._give_up_after(attempt + 1, where)
+                log.warning("the %s was lost during %s; running it again once it is back",
+                            self.role, where)
                 self.until_alive(index)
                 if on_restart is not None:
-                    on_restart(actor)
+                    on_restart()
+
+    def call(self, method: str, *args, index: int = 0, where: str | None = None,
+             on_restart=None):
+        """``actor.method(*args)`` and its result, submitted again if the actor dies."""
+        where = where or f"{self.role}.{method}"
+        return self.retrying(
+            where, lambda: self.get(getattr(self.actors[index], method).remote(*args), where),
+            on_restart, index)
 
     def call_all(self, method: str, args: list[tuple], where: str | None = None) -> list:
         """``method(*args[i])`` on actor ``i % len``, all at once; if one of them dies, the
@@ -85,11 +117,28 @@ class ActorGroup:
             try:
                 return self.get(refs, where)
             except RayActorError:
-                if attempt == self.max_retries:
-                    raise PolishError(f"{where}: a {self.role} died {attempt + 1} times; "
-                                      f"giving up (run.max_retries = {self.max_retries})") from None
+                self._give_up_after(attempt + 1, where)
                 log.warning("a %s died during %s; running the calls again", self.role, where)
 
+    # ------------------------------------------------------------------ the event loops' calls
+    def failed(self, key, where: str, exc: BaseException, again: str = "running it again"
+               ) -> int:
+        """A call of an event loop (a segment, a rollout stream) was lost: count it against
+        ``key``'s budget, warn, and return how many times it failed; over the budget, the
+        one-line error that stops the run."""
+        failures = self._failures[key] = self._failures.get(key, 0) + 1
+        if failures > self.max_retries:
+            raise PolishError(f"{where} failed {failures} times (last: {type(exc).__name__}); "
+                              f"giving up (run.max_retries = {self.max_retries})")
+        log.warning("%s: %s; %s (attempt %d)", where, type(exc).__name__, again, failures + 1)
+        return failures
+
+    def _give_up_after(self, failures: int, where: str) -> None:
+        if failures > self.max_retries:
+            raise PolishError(f"{where}: the {self.role} was lost {failures} times; giving up "
+                              f"(run.max_retries = {self.max_retries})") from None
+
+    # ------------------------------------------------------------------ restarts
     def restart(self, index: int) -> None:
         """Kill the actor (a hung one); Ray starts it again."""
         ray.kill(self.actors[index], no_restart=False)

@@ -9,7 +9,6 @@ returns what it collected; the telemetry module turns that into the iteration's 
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass
 
@@ -20,10 +19,8 @@ from polish_dist.distributed.group import ActorGroup, raise_if_code_error
 from polish_dist.distributed.messages import RolloutSummary, StartsReached
 from polish_dist.distributed.scheduler import (SchedulerStats, SegmentOutcome, SegmentScheduler,
                                                SegmentTask)
-from polish_dist.errors import PolishError
 from polish_dist.seeds import derive_seed
 
-log = logging.getLogger("polish_dist")
 # Segment calls in flight per MCTS worker: one running and one queued behind it, so a worker
 # never waits on the driver between two calls.
 MAX_IN_FLIGHT_PER_WORKER = 2
@@ -72,8 +69,7 @@ class SegmentPipeline:
         self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
                                           MAX_IN_FLIGHT_PER_WORKER * len(self.mcts),
                                           c.segment_timeout_s, c.max_retries,
-                                          restart_worker=self.mcts.restart,
-                                          batch=c.segment_batch)
+                                          batch=c.segment_batch, group=self.mcts)
         return self.scheduler
 
     # ------------------------------------------------------------------ a training iteration
@@ -94,7 +90,6 @@ class SegmentPipeline:
                                derive_seed(c.run.seed, "segment", iteration, j, index))
 
         streams: dict = {}  # streaming generator -> trajectory index
-        retries: dict[int, int] = {}
 
         def stream(j: int, worker: int) -> None:
             actor = self.rollout[worker % len(self.rollout)]
@@ -136,16 +131,11 @@ class SegmentPipeline:
                     del streams[ref]
                     continue
                 except ray.exceptions.RayError as exc:
-                    raise_if_code_error(exc, f"rollout {j} of iteration {iteration}")
+                    where = f"rollout {j} of iteration {iteration}"
+                    raise_if_code_error(exc, where)
                     # The rollout worker died: roll out the same trajectory again (same seed,
-                    # same start states; segments already handed out are kept).
-                    retries[j] = retries.get(j, 0) + 1
-                    if retries[j] > c.run.max_retries:
-                        raise PolishError(f"rollout {j} of iteration {iteration} failed "
-                                          f"{retries[j]} times ({type(exc).__name__}); giving "
-                                          f"up (run.max_retries = {c.run.max_retries})") from None
-                    log.warning("rollout %d failed (%s); rolling it out again", j,
-                                type(exc).__name__)
+                    # same start states; segments already handed out are kept), elsewhere.
+                    self.rollout.failed((iteration, j), where, exc, "rolling it out again")
                     del streams[ref]
                     stream(j, j + 1)
                     continue

@@ -29,9 +29,8 @@ from dataclasses import dataclass
 import ray
 from ray.exceptions import ActorUnavailableError, RayActorError, RayError
 
-from polish_dist.distributed.group import raise_if_code_error
+from polish_dist.distributed.group import ActorGroup, raise_if_code_error
 from polish_dist.distributed.messages import Key, SegmentData, SegmentSummary
-from polish_dist.errors import PolishError
 
 log = logging.getLogger("polish_dist")
 
@@ -86,16 +85,18 @@ class SchedulerStats:
 
 class SegmentScheduler:
     def __init__(self, workers: list, weights_ref, t: int, settings, max_in_flight: int,
-                 segment_timeout_s: float, max_retries: int, restart_worker=None,
-                 batch: int | None = None):
+                 segment_timeout_s: float, max_retries: int, batch: int | None = None,
+                 group: ActorGroup | None = None):
+        """``group``: the MCTS workers' ``ActorGroup``, which restarts a hung worker and keeps
+        every segment's retry budget (by default a group of ``workers``)."""
         self.workers = workers
+        self.group = group or ActorGroup(workers, segment_timeout_s, max_retries, "MCTS worker")
         self.weights_ref = weights_ref
         self.t = t
         self.settings = settings
         self.max_in_flight = max_in_flight
         self.segment_timeout_s = segment_timeout_s
         self.max_retries = max_retries
-        self.restart_worker = restart_worker  # callable(index) -> None, kills a hung actor
         self.queue: deque[SegmentTask] = deque()
         self.calls: dict = {}  # summary_ref -> _Call
         self.queued: list[list] = [[] for _ in workers]  # each worker's calls, in its order
@@ -237,8 +238,7 @@ class SegmentScheduler:
                 self.stats.timeouts += 1
                 log.warning("segment %s exceeded %.0f s on worker %d: restarting the worker and "
                             "running the segment again", _keys(call), limit, call.worker)
-                if self.restart_worker is not None:
-                    self.restart_worker(call.worker)
+                self.group.restart(call.worker)
                 # Its result, if it ever comes, is dropped as a duplicate or ignored.
                 self.calls.pop(ref)
                 self._dequeue(call, now)
@@ -269,14 +269,9 @@ class SegmentScheduler:
             self.queue.appendleft(task)
             self.stats.retries += 1
             return
-        task.attempts += 1
-        if task.attempts > self.max_retries:
-            raise PolishError(f"segment {task.key} failed {task.attempts} times "
-                              f"(last: {type(exc).__name__}); giving up (run.max_retries = "
-                              f"{self.max_retries})")
+        task.attempts = self.group.failed(task.key, f"segment {task.key}", exc,
+                                          f"running it again (it was on worker {worker})")
         self.stats.retries += 1
-        log.warning("segment %s: %s on worker %d; running it again (attempt %d)", task.key,
-                    type(exc).__name__, worker, task.attempts + 1)
         self.queue.appendleft(task)
 
 

@@ -170,3 +170,39 @@ def summary_line(row: dict, total: int, horizon: int) -> str:
             f"  {row['time/iteration_s']:.1f}s (rollout {row['time/rollout_s']:.1f}"
             f" search {row['time/search_s']:.1f} train {row['time/train_s']:.1f}"
             f" broadcast {row['time/broadcast_s']:.2f} eval {row['time/eval_s']:.1f})")
+
+
+# ---------------------------------------------------------------- what a run says before it starts
+def banner_lines(c, logdir, start_iteration: int, resume_from) -> list[str]:
+    """What the run is (``c``: its ``Config``), before anything slow starts."""
+    init = c.policy.init or "a fresh network (no --init)"
+    state = (f"resuming from iteration {start_iteration} (checkpoint {resume_from})"
+             if resume_from is not None else "a new run")
+    trust = f", trust region {c.train.kl_coef:g}" if c.train.kl_coef else ""
+    kept = ""
+    if c.algo.validation_episodes and c.algo.validation == "paired":
+        kept = (f"; updates kept if better than the policy in use by >= "
+                f"{c.algo.validation_z:g} standard errors on {c.algo.validation_episodes} "
+                "fresh validation episodes")
+    elif c.algo.validation_episodes:
+        kept = (f"; updates kept if {c.algo.validation_episodes} fixed validation "
+                "episodes do no worse than the best kept")
+    return [
+        f"POLISH on {c.env.id}: T = {c.env.max_episode_steps} steps, t = "
+        f"{c.algo.segment_length}, {c.algo.rollouts} rollout(s) per iteration, "
+        f"{c.algo.iterations} iterations; {state}",
+        f"  search: K = {c.search.num_actions} actions, {c.search.simulations} simulations "
+        f"per step; target: {c.train.target} weights ({c.train.target_form}){trust}{kept}",
+        f"  initial policy: {init}",
+        f"  log directory: {logdir}  (tensorboard --logdir {logdir})"]
+
+
+def cluster_line(run, cpus: int, workers: int, rollout_workers: int) -> str:
+    """Where the run's actors are (``run``: its ``RunConfig``; ``cpus``: the cluster's)."""
+    where = f"the Ray cluster at {run.address}" if run.address else "a local Ray instance"
+    share = ""
+    if cpus and workers > cpus:
+        share = (f"; {workers} MCTS workers time-share {cpus} CPUs, so expect about "
+                 f"{cpus}x, not {workers}x, one worker's speed")
+    return (f"  Ray: {workers} MCTS workers, {rollout_workers} rollout worker(s) and the "
+            f"learner on {where} with {cpus} CPUs{share}")

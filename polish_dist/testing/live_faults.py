@@ -17,7 +17,7 @@ from polish_dist.distributed.callbacks import Callback
 def _busy_worker(driver, exclude=()) -> int | None:
     """An MCTS worker with a call whose result isn't back yet (so a fault there loses it)."""
 
-    calls = list(driver.scheduler.calls.values())
+    calls = list(driver.pipeline.scheduler.calls.values())
     if not calls:
         return None
     _, pending = ray.wait([c.summary_ref for c in calls], num_returns=len(calls), timeout=0)

@@ -1,0 +1,58 @@
+"""The driver's side of the learner: its calls, and its recovery.
+
+The learner holds state (weights, optimizer, aggregated data), so a restarted one is not the
+run's: every stateful call carries the incarnation the driver knows, and a learner Ray
+restarted since answers as a stranger. Either way (it died in the call, or before it), the
+actor group waits for it, the last checkpoint's state (the one the iteration started from) is
+put back, and the iteration's learning part runs again on the same data: every step of it is a
+pure function of that state and data, so the result is the same.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from polish_dist.checkpoint import latest_checkpoint
+from polish_dist.distributed.group import ActorGroup
+from polish_dist.run_dir import checkpoint_state
+
+
+class LearnerClient:
+    def __init__(self, actor, call_timeout_s: float, max_retries: int, checkpoints: Path):
+        self.actor = actor
+        self.group = ActorGroup([actor], call_timeout_s, max_retries, "learner")
+        self.checkpoints = checkpoints
+        self.incarnation = self.group.get(actor.incarnation.remote(), "starting the learner")
+
+    def published(self):
+        """The weights as they are now, as an object every worker reads (not checked: the
+        run's first, before any state can be lost)."""
+        return self.actor.get_weights.remote()
+
+    def call(self, method: str, *args, where: str):
+        """``method(*args)`` for this incarnation; a lost or restarted learner raises (inside
+        ``retrying``, that runs the part again)."""
+        return self.group.get_stateful(
+            getattr(self.actor, method).remote(*args, self.incarnation), where)
+
+    def publish(self, where: str):
+        """The weights the learner holds, published for this incarnation: the object itself
+        (the workers read it), once it is known to be this learner's."""
+        ref = self.actor.get_weights.remote(self.incarnation)
+        self.group.get_stateful(ref, where)
+        return ref
+
+    def retrying(self, where: str, work):
+        """``work()``, run again after a restore whenever the learner is lost in it."""
+        return self.group.retrying(where, work, on_restart=self._restore)
+
+    def _restore(self) -> None:
+        """A restarted learner gets the last checkpoint's state; without a checkpoint, the
+        state it was constructed with is that."""
+        ckpt = latest_checkpoint(self.checkpoints)
+        if ckpt is not None:
+            self.incarnation = self.group.get(
+                self.actor.restore.remote(checkpoint_state(ckpt)[0]), "restoring the learner")
+        else:
+            self.incarnation = self.group.get(self.actor.incarnation.remote(),
+                                              "restarting the learner")
