@@ -30,11 +30,16 @@ class EnvConfig:
     id: str = "Hopper-v5"
     kwargs: dict = field(default_factory=dict)  # passed to gymnasium.make
     max_episode_steps: int = 1000  # T
+    # Benchmarks only (the emulated cluster): the physics replaced by a calibrated wait of
+    # this many seconds per step, so that many workers can share two cores; null: real physics.
+    emulate_step_s: float | None = None
 
     def __post_init__(self):
         need(bool(self.id), "env.id", self.id, "must name a gymnasium env")
         need(self.max_episode_steps >= 1, "env.max_episode_steps", self.max_episode_steps,
              "must be >= 1")
+        need(self.emulate_step_s is None or self.emulate_step_s > 0, "env.emulate_step_s",
+             self.emulate_step_s, "must be > 0 or null")
 
 
 @dataclass(frozen=True)
@@ -120,7 +125,6 @@ class RunConfig:
     segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
     call_timeout_s: float = 900.0  # the longest any other remote call may take
     max_retries: int = 3  # re-runs of a failed or timed-out call before the run stops
-    emulate_step_s: float | None = None  # benchmark only: replace physics by a calibrated wait
     # Checkpoints kept: the newest keep_checkpoints and the best evaluated one (null: all).
     keep_checkpoints: int | None = 3
 
@@ -142,8 +146,6 @@ class RunConfig:
         need(self.max_retries >= 0, "run.max_retries", self.max_retries, "must be >= 0")
         need(self.keep_checkpoints is None or self.keep_checkpoints >= 1,
              "run.keep_checkpoints", self.keep_checkpoints, "must be >= 1 or null (keep all)")
-        need(self.emulate_step_s is None or self.emulate_step_s > 0, "run.emulate_step_s",
-             self.emulate_step_s, "must be > 0 or null")
 
 
 @dataclass(frozen=True)
@@ -270,6 +272,25 @@ REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
                 "train.min_target_std": 1e-3}
 
 
+# Keys that moved to another section: the old name still reads (saved runs' configs hold it).
+MOVED_KEYS = {"run.emulate_step_s": "env.emulate_step_s"}
+
+
+def _move_renamed(data: dict) -> None:
+    for old, new in MOVED_KEYS.items():
+        (old_section, old_key), (section, key) = old.split("."), new.split(".")
+        values = data.get(old_section)
+        if not isinstance(values, dict) or old_key not in values:
+            continue
+        value = values.pop(old_key)
+        target = data.setdefault(section, {})
+        if isinstance(target, dict) and key in target and target[key] != value:
+            raise ConfigError(f"config keys {old} = {value!r} and {new} = {target[key]!r} "
+                              f"differ ({old} is the old name of {new})")
+        if isinstance(target, dict):
+            target[key] = value
+
+
 def _drop_removed(data: dict) -> None:
     for dotted, value in REMOVED_KEYS.items():
         section, key = dotted.split(".")
@@ -299,6 +320,7 @@ def from_dict(data: dict | None, overrides=()) -> Config:
         if not isinstance(data[section], dict):
             raise ConfigError(f"config section {section!r} must be a mapping")
         data[section][key] = value
+    _move_renamed(data)
     _drop_removed(data)
     for section in data:
         if section not in SECTIONS:

@@ -55,7 +55,7 @@ class _EnvActor:
 
     def __init__(self, config: Config):
         self.config = config
-        self.env = make_env(config.env, config.run.emulate_step_s)
+        self.env = make_env(config.env)
         self.policies = _PolicyCache()
 
     def pid(self) -> int:
@@ -134,7 +134,7 @@ class LearnerActor:
         from polish_dist.algorithm.learning.learner import Learner, run_policy
 
         self.config = config
-        env = make_env(config.env, config.run.emulate_step_s)
+        env = make_env(config.env)
         policy = run_policy(config.policy, env, config.run.seed, files)
         self.learner = Learner(policy, config.train, config.search.discount,
                                config.algo.aggregate, config.run.seed)

@@ -83,7 +83,7 @@ class Driver:
         """Fail before Ray starts: the env id, the initial policy and its shapes."""
         from polish_dist.algorithm.learning.learner import run_policy
 
-        env = make_env(self.config.env, self.config.run.emulate_step_s)
+        env = make_env(self.config.env)
         run_policy(self.config.policy, env, self.config.run.seed, self.plan.files)
         self.obs_dim, self.act_dim = env.obs_dim, env.act_dim
 
@@ -151,7 +151,7 @@ class Driver:
 
     def _warm_up(self) -> None:
         """Let each MCTS worker build its numpy policy once (a one-step search)."""
-        env = make_env(self.config.env, self.config.run.emulate_step_s)
+        env = make_env(self.config.env)
         env.reset(seed=0)
         start, weights = env.snapshot(), self.learning.published()
         self.mcts.get([w.run_segments.options(num_returns=2).remote(

@@ -86,7 +86,7 @@ def run_faults(display: Display | None = None) -> list[dict]:
                              "worker killed and restarted at the deadline; segment re-run "
                              "elsewhere", f, r, 1, cb.fired_at))
             cb = KillRolloutWorker()
-            f, r = pair("rollout", cb, **{"run.emulate_step_s": 0.002})
+            f, r = pair("rollout", cb, **{"env.emulate_step_s": 0.002})
             rows.append(_row("rollout worker killed during the rollout (emulated 2 ms steps)",
                              "trajectory rolled out again, same seed; segments already handed "
                              "out kept", f, r, 1, cb.fired))

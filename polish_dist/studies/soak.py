@@ -37,14 +37,14 @@ class SoakSpec:
 def soak_config(spec: SoakSpec, logdir: Path, iterations: int, address: str) -> Config:
     return from_dict({
         "env": {"id": "Hopper-v5", "max_episode_steps": spec.episode_steps,
-                "kwargs": {"terminate_when_unhealthy": False}},
+                "kwargs": {"terminate_when_unhealthy": False},
+                "emulate_step_s": spec.emulate_step_s},
         "algo": {"iterations": iterations, "segment_length": 8, "rollouts": spec.rollouts,
                  "validation_episodes": 4},
         "search": {"num_actions": 16, "simulations": 8},
         "train": {"epochs": 2, "batch_size": 256},
         "eval": {"episodes": 2},
         "run": {"workers": spec.workers, "logdir": str(logdir), "address": address,
-                "emulate_step_s": spec.emulate_step_s,
                 "segment_timeout_s": spec.segment_timeout_s, "max_retries": 5,
                 "keep_checkpoints": 1},
     })

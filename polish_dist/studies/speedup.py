@@ -82,7 +82,7 @@ class SpeedupSpec:
                emulate_step_s: float | None = None, batch: int | None = None) -> Config:
         return from_dict({
             "env": {"id": self.env, "max_episode_steps": self.episode_steps,
-                    "kwargs": self.env_kwargs},
+                    "kwargs": self.env_kwargs, "emulate_step_s": emulate_step_s},
             "policy": {"init": self.policy},
             "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts,
                      "validation_episodes": self.validation_episodes},
@@ -92,7 +92,7 @@ class SpeedupSpec:
                        "q_normalization": self.q_normalization},
             "eval": {"episodes": 0},
             "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
-                    "pipeline": pipeline, "emulate_step_s": emulate_step_s,
+                    "pipeline": pipeline,
                     "stream_interval_s": self.stream_interval_s,
                     "segment_batch": batch},
         })

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 
-def make_env(env_config, emulate_step_s: float | None = None):
+def make_env(env_config):
     """The env an ``EnvConfig`` describes: a ``SnapshotEnv``, or for the emulated-cluster
-    benchmark an ``EmulatedEnv`` whose physics is a calibrated wait of ``emulate_step_s``."""
-    if emulate_step_s is not None:
+    benchmark (``env.emulate_step_s``) an ``EmulatedEnv`` whose physics is a calibrated
+    wait."""
+    if getattr(env_config, "emulate_step_s", None) is not None:
         from polish_dist.algorithm.envs.emulated import EmulatedEnv
 
         return EmulatedEnv(env_config.id, env_config.kwargs, env_config.max_episode_steps,
-                           step_seconds=emulate_step_s)
+                           step_seconds=env_config.emulate_step_s)
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 
     return SnapshotEnv(env_config.id, env_config.kwargs, env_config.max_episode_steps)

@@ -1,0 +1,75 @@
+"""The config a person can hold in their head: every knob set somewhere that runs, old names of
+moved knobs still read, removed knobs refused unless they state their old default."""
+
+import dataclasses
+import re
+import typing
+from pathlib import Path
+
+import pytest
+import yaml
+
+from polish_dist.config import (MOVED_KEYS, REMOVED_KEYS, SECTIONS, Config, from_dict,
+                                load_config)
+from polish_dist.errors import ConfigError
+
+
+def _knobs() -> list[str]:
+    hints = typing.get_type_hints(Config)
+    return [f"{s}.{f.name}" for s in SECTIONS for f in dataclasses.fields(hints[s])]
+
+
+def _set_in_yaml(data, out: set) -> None:
+    """Dotted keys a config file sets (sections of keys), or an ablation lists (overrides)."""
+    if isinstance(data, dict):
+        for section, values in data.items():
+            if section in SECTIONS and isinstance(values, dict):
+                out |= {f"{section}.{k}" for k in values}
+            else:
+                _set_in_yaml(values, out)
+    elif isinstance(data, list):
+        for item in data:
+            if isinstance(item, str) and "=" in item:
+                out.add(item.split("=", 1)[0].strip())
+            else:
+                _set_in_yaml(item, out)
+
+
+def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
+    used: set[str] = set()
+    for path in Path("configs").rglob("*.yaml"):
+        _set_in_yaml(yaml.safe_load(path.read_text()), used)
+    code = "\n".join(p.read_text() for p in [*Path("tests").glob("*.py"),
+                                             *Path("polish_dist/studies").glob("*.py"),
+                                             Path("polish_dist/cli.py")]
+                     if p.name != "test_config.py")
+    unused = []
+    for knob in _knobs():
+        section, key = knob.split(".")
+        # a dotted override, a section's dict ("run": {... "key": ...}), or a keyword of the
+        # section's settings class (SearchConfig(key=...))
+        if knob in used or knob in code or re.search(rf"[\"']{key}[\"']\s*:|\b{key}=", code):
+            continue
+        unused.append(knob)
+    assert not unused, f"knobs nothing sets: {unused}"
+    assert len(_knobs()) <= 66
+
+
+def test_a_moved_knob_reads_under_its_old_name():
+    old = from_dict({"run": {"emulate_step_s": 0.003}})
+    assert old.env.emulate_step_s == 0.003
+    assert from_dict({}, ["run.emulate_step_s=0.004"]).env.emulate_step_s == 0.004
+    with pytest.raises(ConfigError, match="run.emulate_step_s .* differ"):
+        from_dict({"run": {"emulate_step_s": 0.003}, "env": {"emulate_step_s": 0.002}})
+    assert set(MOVED_KEYS.values()) <= set(_knobs())
+
+
+def test_a_removed_knob_loads_at_its_old_default_and_is_refused_otherwise(tmp_path):
+    # a saved run's config.yaml from before the knob went
+    saved = tmp_path / "config.yaml"
+    saved.write_text(yaml.safe_dump({"train": {"lr_schedule": "constant", "ppo_clip": 0.2},
+                                     "algo": {"aggregate_window": None}}))
+    assert load_config(saved) == load_config(None)
+    with pytest.raises(ConfigError, match="train.lr_schedule = 'linear' was removed"):
+        from_dict({}, ["train.lr_schedule=linear"])
+    assert not set(REMOVED_KEYS) & set(_knobs())
