@@ -272,8 +272,13 @@ REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
                 "train.min_target_std": 1e-3}
 
 
-# Keys that moved to another section: the old name still reads (saved runs' configs hold it).
+# Keys that moved to another section: the old name still reads (saved runs' configs hold it,
+# and a file written from a current config plus an old key holds both).
 MOVED_KEYS = {"run.emulate_step_s": "env.emulate_step_s"}
+
+
+def _new_name(dotted: str) -> str:
+    return MOVED_KEYS.get(dotted, dotted)
 
 
 def _move_renamed(data: dict) -> None:
@@ -284,11 +289,15 @@ def _move_renamed(data: dict) -> None:
             continue
         value = values.pop(old_key)
         target = data.setdefault(section, {})
-        if isinstance(target, dict) and key in target and target[key] != value:
-            raise ConfigError(f"config keys {old} = {value!r} and {new} = {target[key]!r} "
-                              f"differ ({old} is the old name of {new})")
-        if isinstance(target, dict):
-            target[key] = value
+        if not isinstance(target, dict):
+            continue  # (reported when the section is built)
+        default = {f.name: f.default for f in dataclasses.fields(_section_types()[section])}[key]
+        if key in target and target[key] not in (value, default):
+            if value != default:
+                raise ConfigError(f"config keys {old} = {value!r} and {new} = "
+                                  f"{target[key]!r} differ ({old} is the old name of {new})")
+            continue  # the old key at the default says nothing
+        target[key] = value
 
 
 def _drop_removed(data: dict) -> None:
@@ -308,11 +317,13 @@ def from_dict(data: dict | None, overrides=()) -> Config:
     strings (the value parsed as YAML) and ``("section.key", value)`` pairs (typed values, as
     the CLI's flags give them)."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in (data or {}).items()}
+    _move_renamed(data)
     for item in overrides:
         if isinstance(item, str):
             (section, key), value = parse_override(item)
         else:
             (section, key), value = _split_key(item[0]), item[1]
+        section, key = _new_name(f"{section}.{key}").split(".")
         if section not in SECTIONS:
             raise ConfigError(f"unknown config section {section!r} in override "
                               f"{section}.{key} (known: {', '.join(SECTIONS)})")
@@ -320,7 +331,6 @@ def from_dict(data: dict | None, overrides=()) -> Config:
         if not isinstance(data[section], dict):
             raise ConfigError(f"config section {section!r} must be a mapping")
         data[section][key] = value
-    _move_renamed(data)
     _drop_removed(data)
     for section in data:
         if section not in SECTIONS:

@@ -73,3 +73,13 @@ def test_a_removed_knob_loads_at_its_old_default_and_is_refused_otherwise(tmp_pa
     with pytest.raises(ConfigError, match="train.lr_schedule = 'linear' was removed"):
         from_dict({}, ["train.lr_schedule=linear"])
     assert not set(REMOVED_KEYS) & set(_knobs())
+
+
+def test_an_old_name_beside_the_new_one_at_its_default_wins():
+    # a file written from a current config (env.emulate_step_s: null) plus the old key, and an
+    # override of the old name on a whole config: both mean the old key's value
+    both = from_dict({"env": {"emulate_step_s": None}, "run": {"emulate_step_s": 0.003}})
+    assert both.env.emulate_step_s == 0.003
+    assert from_dict({}).replace(**{"run.emulate_step_s": 0.002}).env.emulate_step_s == 0.002
+    stale = from_dict({"env": {"emulate_step_s": 0.003}, "run": {"emulate_step_s": None}})
+    assert stale.env.emulate_step_s == 0.003
