@@ -66,6 +66,14 @@ def initial_bar(mode: str, run: RunEpisodes, policy, episodes: int, seed: int
     return float(returns.mean()), steps
 
 
+def mean_and_standard_error(diffs) -> tuple[float, float]:
+    """The mean of paired differences and its standard error (sample std / sqrt(n); nan with
+    one difference): what ``paired_test`` compares, as the studies report it."""
+    d = np.asarray(diffs, dtype=np.float64)
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+    return float(d.mean()), se
+
+
 def paired_test(candidate: np.ndarray, incumbent: np.ndarray, z: float) -> bool:
     """mean(d) >= z * std(d) / sqrt(n), d the per-episode differences (sample std); with no
     spread, mean(d) >= 0."""

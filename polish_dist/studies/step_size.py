@@ -26,12 +26,12 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from polish_dist.algorithm.validation import mean_and_standard_error
 from polish_dist.config import Config
 from polish_dist.seeds import derive_seed
 from polish_dist.studies.tables import write_csv
@@ -56,13 +56,6 @@ def iteration_data(config: Config, env, np_policy, draw: int):
             segments)
 
 
-def paired_summary(diffs: np.ndarray) -> tuple[float, float]:
-    """Mean and standard error of paired differences."""
-    diffs = np.asarray(diffs, dtype=np.float64)
-    se = float(diffs.std(ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else float("nan")
-    return float(diffs.mean()), se
-
-
 def summarise(rows: list[dict]) -> list[dict]:
     """One line per (epochs, scale, kind): the paired difference to the untrained policy pooled
     over draws (and noise draws), per-draw means, and how far the policy moved."""
@@ -73,7 +66,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         sel = [r for r in rows
                if r["kind"] == kind and r["scale"] == scale and r["epochs"] == epochs]
         diffs = np.concatenate([r["diffs"] for r in sel])
-        mean, se = paired_summary(diffs)
+        mean, se = mean_and_standard_error(diffs)
         per_draw = [float(np.mean(np.concatenate([r["diffs"] for r in sel if r["draw"] == d])))
                     for d in sorted({r["draw"] for r in sel})]
         out.append({"kind": kind, "epochs": epochs, "scale": scale, "runs": len(sel),
