@@ -31,6 +31,53 @@ def _field(dotted: str):
     return kind, default
 
 
+def _bool(text: str) -> bool:
+    if text.lower() in ("true", "yes", "1", "on"):
+        return True
+    if text.lower() in ("false", "no", "0", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
+
+
+def add_section_flags(parser: argparse.ArgumentParser, section: str,
+                      defaults: dict | None = None) -> None:
+    """A ``--name`` flag for every key of a config section, generated from its fields (so a
+    study's flags never drift from the config), plus ``--config`` and ``--set``; each flag
+    sets ``section.name``. ``defaults``: the study's own starting values where they differ
+    from the config's, shown in the help."""
+    import dataclasses
+    import typing
+
+    from polish_dist.config import Config
+
+    cls = typing.get_type_hints(Config)[section]
+    hints = typing.get_type_hints(cls)
+    # (SUPPRESS: absent unless given, so the help shows no "default: None")
+    parser.add_argument("--config", default=argparse.SUPPRESS,
+                        help=f"a YAML config whose {section} section the study starts from")
+    parser.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                        default=argparse.SUPPRESS, help="override a config value (repeatable)")
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        kind = _bool if hint is bool else next(
+            (t for t in (int, float, str) if t is hint or t in typing.get_args(hint)), str)
+        default = (defaults or {}).get(f.name, f.default)
+        parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind,
+                            default=argparse.SUPPRESS, dest=f"{section}__{f.name}", metavar=f.name.upper(),
+                            help=f"sets {section}.{f.name} (here: {default})")
+
+
+def section_overrides(args, section: str, defaults: dict | None = None) -> list:
+    """The study's defaults, then ``--set``, then the generated flags (which win), as
+    overrides for ``load_config``."""
+    out = [(f"{section}.{k}", v) for k, v in (defaults or {}).items()]
+    out += list(getattr(args, "set", None) or [])
+    prefix = f"{section}__"
+    out += [(f"{section}.{name[len(prefix):]}", value) for name, value in vars(args).items()
+            if name.startswith(prefix) and value is not None]
+    return out
+
+
 def add_run_flags(parser: argparse.ArgumentParser) -> None:
     for flag, key in RUN_FLAGS.items():
         kind, default = _field(key)
@@ -262,11 +309,12 @@ def cmd_ablation(args) -> int:
 def cmd_bench_search(args) -> int:
     from polish_dist.studies.bench_search import bench_search, format_result, write_json
     from polish_dist.algorithm.policy import Policy
-    from polish_dist.algorithm.search.settings import SearchConfig
+
+    from polish_dist.config import load_config
 
     policy = Policy.load_sb3(args.policy) if args.policy else None
-    settings = SearchConfig(num_actions=args.num_actions, simulations=args.simulations,
-                            rollout_steps=args.rollout_steps)
+    settings = load_config(getattr(args, "config", None),
+                           section_overrides(args, "search")).search
     results = []
     for env_id in args.env:
         r = bench_search(env_id, policy, settings, segment_length=args.segment_length,
@@ -346,7 +394,8 @@ def cmd_bench_step(args) -> int:
 def cmd_bench_speedup(args) -> int:
     import json
 
-    from polish_dist.studies.speedup import SpeedupSpec, run_speedup
+    from polish_dist.config import load_config
+    from polish_dist.studies.speedup import SEARCH_DEFAULTS, SpeedupSpec, run_speedup
 
     import yaml
 
@@ -365,8 +414,8 @@ def cmd_bench_speedup(args) -> int:
     spec = SpeedupSpec(env=args.env, policy=args.policy, t_values=args.t, workers=args.workers,
                        env_kwargs=env_kwargs,
                        episode_steps=args.episode_steps, rollouts=args.trajectories,
-                       num_actions=args.num_actions, simulations=args.simulations,
-                       rollout_steps=args.rollout_steps, guard=args.guard,
+                       search=load_config(getattr(args, "config", None), section_overrides(
+                           args, "search", SEARCH_DEFAULTS)).search,
                        seed=args.seed, pipeline=[True, False] if args.pipeline == "both"
                        else [args.pipeline == "on"], modes=args.mode,
                        emulated_workers=args.emulated_workers, emulated_nodes=args.emulated_nodes,
@@ -376,7 +425,6 @@ def cmd_bench_speedup(args) -> int:
                        out=Path(args.out), address=args.address,
                        segment_batch=args.segment_batch,
                        validation_episodes=args.validation_episodes,
-                       q_normalization=args.q_normalization,
                        stream_interval_s=args.stream_interval_ms * 1e-3)
     result = run_speedup(spec)
     print(result["table"])
@@ -445,7 +493,6 @@ def cmd_bench_soak(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from polish_dist.algorithm.search.settings import Q_NORMALIZATIONS
     from polish_dist.config import RunConfig
 
     parser = argparse.ArgumentParser(
@@ -614,10 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--segment-length", type=int, default=32, help="t: search steps per segment")
     bs.add_argument("--segments", type=int, default=2, help="segments per round")
     bs.add_argument("--rounds", type=int, default=3, help="rounds (the median is reported)")
-    bs.add_argument("--num-actions", type=int, default=32, help="K")
-    bs.add_argument("--simulations", type=int, default=8, help="simulations per step")
-    bs.add_argument("--rollout-steps", type=int, default=0,
-                    help="h: value each child by h steps of the mean action plus V (0: V alone)")
+    add_section_flags(bs, "search")
     bs.add_argument("--plain-rollouts", action="store_true",
                     help="run the rollout leaves one by one through env.step (the reference "
                          "loop) instead of in lockstep")
@@ -693,21 +737,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--physics-step-us", type=float, default=None,
                     help="emulated mode: the physics step (us) to scale instead of measuring it "
                          "here, so that runs compared side by side sleep the same")
-    sp.add_argument("--q-normalization", choices=Q_NORMALIZATIONS, default="tree",
-                    help="the search's Q bounds (tree: the authors', so the global search and "
-                         "the segments do the same work per step; node: polish-dist's default, "
-                         "whose global search ends most simulations at the time limit)")
     sp.add_argument("--validation-episodes", type=int, default=0,
                     help="validation episodes after each update (0: the paper's iteration, "
                          "rollout + search + training; their time is reported apart)")
-    sp.add_argument("--num-actions", type=int, default=32, help="K")
-    sp.add_argument("--simulations", type=int, default=8, help="simulations per step")
-    sp.add_argument("--rollout-steps", type=int, default=0,
-                    help="h: candidates valued by h mean-action steps + V (the default "
-                         "expert: --num-actions 8 --simulations 0 --rollout-steps 64 --guard "
-                         "return_to_go)")
-    sp.add_argument("--guard", choices=["none", "return_to_go"], default="none",
-                    help="keep a segment's search only where it does no worse")
+    # the search measured: --config's search section, then these (the default expert:
+    # --num-actions 8 --simulations 0 --rollout-steps 64 --guard return_to_go); the Q bounds
+    # start tree-wide (the authors'), so the global search and the segments do the same work
+    from polish_dist.studies.speedup import SEARCH_DEFAULTS
+
+    add_section_flags(sp, "search", SEARCH_DEFAULTS)
     sp.add_argument("--seed", type=int, default=0, help="seed of the rollouts and searches")
     sp.add_argument("--pipeline", choices=["on", "off", "both"], default="both",
                     help="start each segment as its start state is reached (on), after the "

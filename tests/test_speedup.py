@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.studies.speedup import SpeedupSpec, run_speedup
 from polish_dist.distributed.driver import release_schedule
 from polish_dist.algorithm.envs.emulated import EmulatedEnv, calibrate_step_seconds
@@ -90,7 +91,8 @@ def test_model_schedules_pipelined_and_unpipelined_from_the_same_segment_times()
 @pytest.mark.slow
 def test_speedup_benchmark_runs_and_writes_its_table(ray_local, tmp_path):
     spec = SpeedupSpec(env="Hopper-v5", t_values=[4, 20], workers=[1, 2], episode_steps=20,
-                       num_actions=4, simulations=2, pipeline=[True], modes=["real", "model"],
+                       search=SearchConfig(num_actions=4, simulations=2, q_normalization="tree"),
+                       pipeline=[True], modes=["real", "model"],
                        model_workers=[8, 32], out=tmp_path / "speedup",
                        env_kwargs={"terminate_when_unhealthy": False})
     result = run_speedup(spec)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.config import Config, RunConfig, from_dict
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
@@ -40,6 +41,10 @@ FIELDS = ["mode", "env", "t", "workers", "pipeline", "segments", "datagen_s", "i
           "machine_cpu_cores", "segment_batch", "calls"]
 
 
+# Where the benchmark's search starts from, against the config's defaults.
+SEARCH_DEFAULTS = {"q_normalization": "tree"}
+
+
 @dataclass
 class SpeedupSpec:
     env: str = "Hopper-v5"
@@ -48,10 +53,13 @@ class SpeedupSpec:
     workers: list[int] = field(default_factory=lambda: [1, 2])
     episode_steps: int = 1000  # T
     rollouts: int = 1  # trajectories per iteration
-    num_actions: int = 32
-    simulations: int = 8
-    rollout_steps: int = 0  # h: the rollout expert's leaves (the default expert: 64)
-    guard: str = "none"  # the default expert: return_to_go
+    # The search measured. Its Q bounds are the authors' tree-wide ones (SEARCH_DEFAULTS), so
+    # that the global search and the segments do the same work per step: with bounds per node
+    # (polish-dist's default) a node's best child dominates UCT and the tree grows along one
+    # line, so a global search reaches the time limit early and most of its later simulations
+    # end there without expanding (docs/speedup.md). The default expert: num_actions 8,
+    # simulations 0, rollout_steps 64, guard return_to_go.
+    search: SearchConfig = field(default_factory=lambda: SearchConfig(**SEARCH_DEFAULTS))
     seed: int = 0
     pipeline: list[bool] = field(default_factory=lambda: [True, False])
     modes: list[str] = field(default_factory=lambda: ["real", "model"])
@@ -71,11 +79,6 @@ class SpeedupSpec:
     # Validation episodes after the update (algo.validation_episodes): 0 times the paper's
     # iteration (rollout, search, training); polish-dist's validation is timed apart when on.
     validation_episodes: int = 0
-    # The authors' tree-wide Q bounds, so that the global search and the segments do the same
-    # work per step. With bounds per node (polish-dist's default) a node's best child dominates
-    # UCT and the tree grows along one line: a global search reaches the time limit early and
-    # most of its later simulations end there without expanding (docs/speedup.md).
-    q_normalization: str = "tree"
     stream_interval_s: float = RunConfig.stream_interval_s
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
@@ -86,10 +89,9 @@ class SpeedupSpec:
             "policy": {"init": self.policy},
             "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts,
                      "validation_episodes": self.validation_episodes},
-            "search": {"num_actions": self.num_actions, "simulations": self.simulations,
-                       "rollout_steps": self.rollout_steps, "guard": self.guard,
-                       "dirichlet_weight": 0.5 if self.simulations else 0.0,
-                       "q_normalization": self.q_normalization},
+            # (no root noise where no simulation would read the prior it perturbs)
+            "search": {**self.search.to_dict(), "dirichlet_weight":
+                       self.search.dirichlet_weight if self.search.simulations else 0.0},
             "eval": {"episodes": 0},
             "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
                     "pipeline": pipeline,
