@@ -4,7 +4,7 @@ retry budgets and their messages, for every role.
 Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A lost call is run
 again, at most ``run.max_retries`` times (then the run stops with one line):
 
-- synchronous work (``call``, ``call_all``, ``retrying``: the learner's part of an iteration,
+- synchronous work (``call_all``, ``retrying``: the learner's part of an iteration,
   evaluation and validation episodes) runs again once the actor answers, after an optional
   ``on_restart`` that puts state back (the learner's last checkpoint). A stateful actor that
   Ray restarted *between* two calls answers the next one as a stranger (``LearnerRestarted``);
@@ -98,14 +98,6 @@ class ActorGroup:
                 self.until_alive(index)
                 if on_restart is not None:
                     on_restart()
-
-    def call(self, method: str, *args, index: int = 0, where: str | None = None,
-             on_restart=None):
-        """``actor.method(*args)`` and its result, submitted again if the actor dies."""
-        where = where or f"{self.role}.{method}"
-        return self.retrying(
-            where, lambda: self.get(getattr(self.actors[index], method).remote(*args), where),
-            on_restart, index)
 
     def call_all(self, method: str, args: list[tuple], where: str | None = None) -> list:
         """``method(*args[i])`` on actor ``i % len``, all at once; if one of them dies, the

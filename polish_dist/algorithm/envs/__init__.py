@@ -7,7 +7,7 @@ def make_env(env_config):
     """The env an ``EnvConfig`` describes: a ``SnapshotEnv``, or for the emulated-cluster
     benchmark (``env.emulate_step_s``) an ``EmulatedEnv`` whose physics is a calibrated
     wait."""
-    if getattr(env_config, "emulate_step_s", None) is not None:
+    if env_config.emulate_step_s is not None:
         from polish_dist.algorithm.envs.emulated import EmulatedEnv
 
         return EmulatedEnv(env_config.id, env_config.kwargs, env_config.max_episode_steps,
