@@ -493,7 +493,7 @@ def cmd_bench_soak(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from polish_dist.config import RunConfig
+    from polish_dist.config import SchedulingConfig
 
     parser = argparse.ArgumentParser(
         prog="polish-dist",
@@ -731,8 +731,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "run their full length; '{}' for the env as it is)")
     sp.add_argument("--trajectories", type=int, default=1, help="trajectories per iteration")
     sp.add_argument("--stream-interval-ms", type=float,
-                    default=RunConfig.stream_interval_s * 1e3,
-                    help="run.stream_interval_s in ms: how often a rollout streams its start "
+                    default=SchedulingConfig.stream_interval_s * 1e3,
+                    help="scheduling.stream_interval_s in ms: how often a rollout streams its start "
                          "states (0: each its own stream item)")
     sp.add_argument("--physics-step-us", type=float, default=None,
                     help="emulated mode: the physics step (us) to scale instead of measuring it "
@@ -761,7 +761,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--emulate-scale", type=float, default=10.0,
                     help="emulated physics sleeps this many times the measured step time")
     sp.add_argument("--segment-batch", nargs="+", default=[None], type=_segment_batch,
-                    help="run.segment_batch values measured side by side for each t and W in "
+                    help="scheduling.segment_batch values measured side by side for each t and W in "
                          "real and emulated mode (auto: sized from the segment time; 1: one "
                          "call per segment)")
     sp.add_argument("--model-workers", type=int, nargs="+", default=[8, 32, 128],
@@ -799,7 +799,7 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--episode-steps", type=int, default=200, help="T")
     so.add_argument("--rollouts", type=int, default=4, help="trajectories per iteration")
     so.add_argument("--segment-timeout", type=float, default=20.0,
-                    help="run.segment_timeout_s: how soon the hung segment is found")
+                    help="fault_tolerance.segment_timeout_s: how soon the hung segment is found")
     so.add_argument("--out", help="write the markdown table (and a .json) here")
     so.set_defaults(func=cmd_bench_soak)
     return parser

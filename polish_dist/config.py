@@ -1,6 +1,6 @@
 """Experiment configuration: YAML files, ``section.key=value`` overrides, validation, resume.
 
-A config has seven sections. Every key has a default (the paper's scale on Hopper-v5), a YAML
+A config has nine sections. Every key has a default (the paper's scale on Hopper-v5), a YAML
 file overrides some, ``section.key=value`` overrides (the CLI's flags and ``--set``, the API's
 ``overrides``: one path, ``with_overrides``) override those. Each section validates itself and
 ``Config`` checks what spans sections, before any Ray process starts: an unknown key, a value of
@@ -108,23 +108,13 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """Where a run goes and how wide it runs: the settings a user changes from run to run."""
     workers: int = 2  # MCTS worker actors
     rollout_workers: int = 1
     seed: int = 0
     logdir: str = "runs/polish"
     address: str | None = None  # Ray cluster address; None starts a local instance
     num_cpus: int | None = None  # CPUs of the local instance (None: the machine's)
-    # Segments per call: null sizes batches from the measured segment time so Ray's per-call
-    # cost stays a few percent of the search (short segments); 1: one call per segment.
-    segment_batch: int | None = None
-    pipeline: bool = True  # start a segment's search as soon as the rollout reaches its start
-    # A rollout streams its start states at most this often, several per item when they come
-    # faster (t = 1 reaches one every step, and each stream item costs Ray ~0.5 ms); 0: each
-    # start state its own item.
-    stream_interval_s: float = 0.005
-    segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
-    call_timeout_s: float = 900.0  # the longest any other remote call may take
-    max_retries: int = 3  # re-runs of a failed or timed-out call before the run stops
     # Checkpoints kept: the newest keep_checkpoints and the best evaluated one (null: all).
     keep_checkpoints: int | None = 3
 
@@ -136,16 +126,44 @@ class RunConfig:
         need(bool(self.logdir), "run.logdir", self.logdir, "must be a directory path")
         need(self.num_cpus is None or self.num_cpus >= 1, "run.num_cpus", self.num_cpus,
              "must be >= 1 or null")
-        need(self.segment_batch is None or self.segment_batch >= 1, "run.segment_batch",
-             self.segment_batch, "must be >= 1 or null")
-        need(self.stream_interval_s >= 0, "run.stream_interval_s", self.stream_interval_s,
-             "must be >= 0")
-        need(self.segment_timeout_s > 0, "run.segment_timeout_s", self.segment_timeout_s,
-             "must be > 0")
-        need(self.call_timeout_s > 0, "run.call_timeout_s", self.call_timeout_s, "must be > 0")
-        need(self.max_retries >= 0, "run.max_retries", self.max_retries, "must be >= 0")
         need(self.keep_checkpoints is None or self.keep_checkpoints >= 1,
              "run.keep_checkpoints", self.keep_checkpoints, "must be >= 1 or null (keep all)")
+
+
+@dataclass(frozen=True)
+class SchedulingConfig:
+    """How segments and start states travel between the roles (results are the same for any
+    of these; only the time changes)."""
+    # Segments per call: null sizes batches from the measured segment time so Ray's per-call
+    # cost stays a few percent of the search (short segments); 1: one call per segment.
+    segment_batch: int | None = None
+    pipeline: bool = True  # start a segment's search as soon as the rollout reaches its start
+    # A rollout streams its start states at most this often, several per item when they come
+    # faster (t = 1 reaches one every step, and each stream item costs Ray ~0.5 ms); 0: each
+    # start state its own item.
+    stream_interval_s: float = 0.005
+
+    def __post_init__(self):
+        need(self.segment_batch is None or self.segment_batch >= 1, "scheduling.segment_batch",
+             self.segment_batch, "must be >= 1 or null")
+        need(self.stream_interval_s >= 0, "scheduling.stream_interval_s",
+             self.stream_interval_s, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class FaultToleranceConfig:
+    """When a lost or hung call is re-run, and when the run gives up (docs/reliability.md)."""
+    segment_timeout_s: float = 900.0  # a segment running longer is cancelled and re-run
+    call_timeout_s: float = 900.0  # the longest any other remote call may take
+    max_retries: int = 3  # re-runs of a failed or timed-out call before the run stops
+
+    def __post_init__(self):
+        need(self.segment_timeout_s > 0, "fault_tolerance.segment_timeout_s",
+             self.segment_timeout_s, "must be > 0")
+        need(self.call_timeout_s > 0, "fault_tolerance.call_timeout_s", self.call_timeout_s,
+             "must be > 0")
+        need(self.max_retries >= 0, "fault_tolerance.max_retries", self.max_retries,
+             "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -157,6 +175,8 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    scheduling: SchedulingConfig = field(default_factory=SchedulingConfig)
+    fault_tolerance: FaultToleranceConfig = field(default_factory=FaultToleranceConfig)
 
     def __post_init__(self):  # what no single section can check
         T = self.env.max_episode_steps
@@ -274,7 +294,11 @@ REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
 
 # Keys that moved to another section: the old name still reads (saved runs' configs hold it,
 # and a file written from a current config plus an old key holds both).
-MOVED_KEYS = {"run.emulate_step_s": "env.emulate_step_s"}
+MOVED_KEYS = {"run.emulate_step_s": "env.emulate_step_s",
+              **{f"run.{k}": f"scheduling.{k}"
+                 for k in ("segment_batch", "pipeline", "stream_interval_s")},
+              **{f"run.{k}": f"fault_tolerance.{k}"
+                 for k in ("segment_timeout_s", "call_timeout_s", "max_retries")}}
 
 
 def _new_name(dotted: str) -> str:
@@ -386,8 +410,9 @@ def dump_config(c: Config) -> str:
 
 # What a resumed run may change: how long it runs and where/how wide, not what it computes.
 RESUMABLE_KEYS = ("algo.iterations", "run.logdir", "run.address", "run.num_cpus", "run.workers",
-                  "run.rollout_workers", "run.segment_timeout_s",
-                  "run.call_timeout_s", "run.max_retries", "run.keep_checkpoints")
+                  "run.rollout_workers", "run.keep_checkpoints",
+                  "fault_tolerance.segment_timeout_s", "fault_tolerance.call_timeout_s",
+                  "fault_tolerance.max_retries")
 
 
 def resume_config(saved: Config, given: Config) -> Config:

@@ -64,6 +64,24 @@ def test_a_moved_knob_reads_under_its_old_name():
     assert set(MOVED_KEYS.values()) <= set(_knobs())
 
 
+def test_a_saved_run_from_before_the_grouping_reads_the_same(tmp_path):
+    # run.json/config.yaml of runs made when scheduling and fault tolerance sat in `run`
+    saved = tmp_path / "config.yaml"
+    saved.write_text(yaml.safe_dump({"run": {
+        "workers": 4, "seed": 3, "segment_batch": 2, "pipeline": False,
+        "stream_interval_s": 0.01, "segment_timeout_s": 30.0, "call_timeout_s": 60.0,
+        "max_retries": 1}}))
+    c = load_config(saved)
+    assert (c.run.workers, c.run.seed) == (4, 3)
+    assert (c.scheduling.segment_batch, c.scheduling.pipeline,
+            c.scheduling.stream_interval_s) == (2, False, 0.01)
+    assert (c.fault_tolerance.segment_timeout_s, c.fault_tolerance.call_timeout_s,
+            c.fault_tolerance.max_retries) == (30.0, 60.0, 1)
+    assert from_dict({}, ["run.max_retries=5"]).fault_tolerance.max_retries == 5
+    with pytest.raises(ConfigError, match="scheduling.segment_batch = 0"):
+        from_dict({}, ["run.segment_batch=0"])
+
+
 def test_a_removed_knob_loads_at_its_old_default_and_is_refused_otherwise(tmp_path):
     # a saved run's config.yaml from before the knob went
     saved = tmp_path / "config.yaml"

@@ -2,7 +2,6 @@
 a killed driver, torn checkpoint writes, bad input and numerical faults."""
 
 import io
-import json
 import os
 import signal
 import subprocess
@@ -17,7 +16,7 @@ import ray
 import torch
 import yaml
 
-from polish_dist import PolishError, train
+from polish_dist import train
 from polish_dist.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from polish_dist.cli import main
 from polish_dist.metrics import read_metrics
@@ -72,7 +71,7 @@ def test_mcts_worker_killed_mid_iteration(ray_local, reference, tmp_path):
 @pytest.mark.slow
 def test_hung_segment_is_cancelled_and_run_elsewhere(ray_local, reference, tmp_path):
     freezer = SignalBusyWorker(sig=signal.SIGSTOP)
-    cfg = tiny_config(tmp_path / "run", **SLOW, **{"run.segment_timeout_s": 3.0})
+    cfg = tiny_config(tmp_path / "run", **SLOW, **{"fault_tolerance.segment_timeout_s": 3.0})
     began = time.time()
     run = train(cfg, display=False, callbacks=[freezer])
     assert freezer.fired_at is not None
@@ -152,7 +151,7 @@ def _write_tiny_yaml(path: Path, logdir: Path, **run):
     data["algo"]["iterations"] = 3
     # Emulated physics (3 ms per step, no termination): iterations of about 2 s, to kill inside.
     data["env"]["max_episode_steps"] = 80
-    data["run"]["emulate_step_s"] = 0.003
+    data["env"]["emulate_step_s"] = 0.003
     data["run"].update(run)
     path.write_text(yaml.safe_dump(data))
 
@@ -274,7 +273,7 @@ def test_wrong_type(existing_run, capsys):
     ("algo.segment_length=5000", "algo.segment_length = 5000"),
     ("run.workers=0", "run.workers = 0"),
     ("search.simulations=-1", "search.simulations = -1"),
-    ("run.segment_batch=0", "run.segment_batch = 0"),
+    ("scheduling.segment_batch=0", "scheduling.segment_batch = 0"),
 ])
 def test_impossible_values(existing_run, capsys, override, needle):
     _fails(capsys, ["run", "--set", override, "--logdir", str(existing_run)], needle)

@@ -100,8 +100,8 @@ def test_same_seed_same_weights_with_1_2_or_4_workers(ray_local, tiny):
 
 @pytest.mark.slow
 def test_pipelining_does_not_change_the_result(ray_local, tiny):
-    a = train(tiny("piped", **{"run.pipeline": True}), display=False)
-    b = train(tiny("batched", **{"run.pipeline": False}), display=False)
+    a = train(tiny("piped", **{"scheduling.pipeline": True}), display=False)
+    b = train(tiny("batched", **{"scheduling.pipeline": False}), display=False)
     wa, wb = _weights(a.logdir), _weights(b.logdir)
     for key in wa:
         np.testing.assert_array_equal(wa[key], wb[key])
@@ -112,9 +112,9 @@ def test_pipelining_does_not_change_the_result(ray_local, tiny):
 def test_segments_batched_into_calls_give_the_same_result(ray_local, tiny):
     # t = 2: short segments, many per iteration; the pipeline is off so the queue is full
     # when segments are dispatched and batches really form.
-    short = {"algo.segment_length": 2, "run.pipeline": False}
-    one = train(tiny("one", **short, **{"run.segment_batch": 1}), display=False)
-    four = train(tiny("four", **short, **{"run.segment_batch": 4}), display=False)
+    short = {"algo.segment_length": 2, "scheduling.pipeline": False}
+    one = train(tiny("one", **short, **{"scheduling.segment_batch": 1}), display=False)
+    four = train(tiny("four", **short, **{"scheduling.segment_batch": 4}), display=False)
     auto = train(tiny("auto", **short), display=False)
     segments = one.final["search/segments"]
     assert one.final["search/calls"] == segments
@@ -137,7 +137,7 @@ def test_a_call_puts_all_its_segments_data_in_one_object(ray_local, tiny):
     from polish_dist.algorithm.rollout import rollout
     from polish_dist.distributed.pool import SearchPool, SegmentTask
 
-    cfg = tiny("pool", **{"run.segment_batch": 4})
+    cfg = tiny("pool", **{"scheduling.segment_batch": 4})
     env = make_env(cfg.env)
     policy = run_policy(cfg.policy, env, cfg.run.seed)
     starts = rollout(env, policy.numpy(), 1, seed=0).starts[:12]

@@ -1,5 +1,5 @@
-"""A rollout streams its start states in groups when they come faster than run.stream_interval_s,
-and the run is the same as with one stream item per start state."""
+"""A rollout streams its start states in groups when they come faster than
+scheduling.stream_interval_s, and the run is the same as with one stream item per start state."""
 
 import numpy as np
 import pytest
@@ -41,8 +41,10 @@ def test_start_states_travel_in_groups_and_arrive_all_in_order(ray_local, tiny):
 @pytest.mark.slow
 def test_grouped_start_states_give_the_same_run(ray_local, tiny):
     short = {"algo.segment_length": 1, "algo.validation_episodes": 0}
-    alone = train(tiny("alone", **short, **{"run.stream_interval_s": 0.0}), display=False)
-    grouped = train(tiny("grouped", **short, **{"run.stream_interval_s": 10.0}), display=False)
+    alone = train(tiny("alone", **short, **{"scheduling.stream_interval_s": 0.0}),
+                  display=False)
+    grouped = train(tiny("grouped", **short, **{"scheduling.stream_interval_s": 10.0}),
+                    display=False)
     assert alone.final["search/segments"] == grouped.final["search/segments"] > 20
     for key in ("train/dataset_size", "eval/return_mean", "search/return_mean"):
         assert alone.final[key] == grouped.final[key], key

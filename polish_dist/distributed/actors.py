@@ -170,7 +170,7 @@ class LearnerActor:
         learner while the search goes on rather than all at once after it. An object that
         can't be fetched is left to ``train``, which fetches it again and reports the error
         there."""
-        timeout = self.config.run.call_timeout_s
+        timeout = self.config.fault_tolerance.call_timeout_s
         try:
             self._prefetched.update(zip((r.hex() for r in refs), ray.get(refs, timeout=timeout)))
         except ray.exceptions.RayError:
@@ -188,8 +188,9 @@ class LearnerActor:
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
         try:
             missing = {d.ref.hex(): d.ref for d in data if d.ref.hex() not in self._prefetched}
+            timeout = self.config.fault_tolerance.call_timeout_s
             self._prefetched.update(zip(missing, ray.get(list(missing.values()),
-                                                         timeout=self.config.run.call_timeout_s)))
+                                                         timeout=timeout)))
             segments = [self._prefetched[d.ref.hex()][d.index] for d in data]
         finally:
             self._prefetched.clear()

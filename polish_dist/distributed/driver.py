@@ -137,13 +137,14 @@ class Driver:
         self.rollout_workers = self.given_rollout_workers or actors.rollout_actors(
             self.config, c.rollout_workers)
         self.learner = actors.learner_actor(self.config, self.plan.files)
-        groups = dict(call_timeout_s=c.call_timeout_s, max_retries=c.max_retries)
+        f = self.config.fault_tolerance
+        groups = dict(call_timeout_s=f.call_timeout_s, max_retries=f.max_retries)
         self.mcts = ActorGroup(self.workers, role="MCTS worker", **groups)
         self.rollouts = ActorGroup(self.rollout_workers, role="rollout worker", **groups)
         self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
         actors.wait_until_up(self.workers + self.rollout_workers + [self.learner],
-                             c.call_timeout_s)
-        self.learning = LearnerClient(self.learner, c.call_timeout_s, c.max_retries,
+                             f.call_timeout_s)
+        self.learning = LearnerClient(self.learner, f.call_timeout_s, f.max_retries,
                                       self.logdir / CHECKPOINTS)
         self.display.line(telemetry.cluster_line(
             c, int(ray.cluster_resources().get("CPU", 0)), c.workers, c.rollout_workers))
@@ -243,7 +244,7 @@ class Driver:
 
         row, extra = telemetry.iteration_row(
             it, collected, stats, ev, verdict, self.history[-1] if self.history else {}, tm,
-            telemetry.Layout(len(self.workers), len(self.rollout_workers), c.run.pipeline),
+            telemetry.Layout(len(self.workers), len(self.rollout_workers), c.scheduling.pipeline),
             self.training_elapsed(), self.elapsed())
         self.metrics.log(it, row, segment_seconds=extra["segments/seconds"], extra=extra)
         return row

@@ -2,7 +2,7 @@
 retry budgets and their messages, for every role.
 
 Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A lost call is run
-again, at most ``run.max_retries`` times (then the run stops with one line):
+again, at most ``fault_tolerance.max_retries`` times (then the run stops with one line):
 
 - synchronous work (``call_all``, ``retrying``: the learner's part of an iteration,
   evaluation and validation episodes) runs again once the actor answers, after an optional
@@ -14,7 +14,7 @@ again, at most ``run.max_retries`` times (then the run stops with one line):
   line are the group's.
 
 A call that *raised* is a real error and stops the run with one line; a call with no answer
-within ``run.call_timeout_s`` stops the run, its checkpoints intact.
+within ``fault_tolerance.call_timeout_s`` stops the run, its checkpoints intact.
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ class ActorGroup:
             raise_if_code_error(exc, where)
             raise
         except GetTimeoutError:
-            raise PolishError(f"{where}: no answer within run.call_timeout_s = {timeout:g}s; "
-                              "the run stops (its checkpoints are intact)") from None
+            raise PolishError(f"{where}: no answer within fault_tolerance.call_timeout_s = "
+                              f"{timeout:g}s; the run stops (its checkpoints are intact)") from None
 
     def get_stateful(self, ref, where: str):
         """``get`` for a call that carried the incarnation it was meant for: an actor Ray
@@ -121,14 +121,14 @@ class ActorGroup:
         failures = self._failures[key] = self._failures.get(key, 0) + 1
         if failures > self.max_retries:
             raise PolishError(f"{where} failed {failures} times (last: {type(exc).__name__}); "
-                              f"giving up (run.max_retries = {self.max_retries})")
+                              f"giving up (fault_tolerance.max_retries = {self.max_retries})")
         log.warning("%s: %s; %s (attempt %d)", where, type(exc).__name__, again, failures + 1)
         return failures
 
     def _give_up_after(self, failures: int, where: str) -> None:
         if failures > self.max_retries:
             raise PolishError(f"{where}: the {self.role} was lost {failures} times; giving up "
-                              f"(run.max_retries = {self.max_retries})") from None
+                              f"(fault_tolerance.max_retries = {self.max_retries})") from None
 
     # ------------------------------------------------------------------ restarts
     def restart(self, index: int) -> None:
@@ -136,7 +136,7 @@ class ActorGroup:
         ray.kill(self.actors[index], no_restart=False)
 
     def until_alive(self, index: int) -> None:
-        """Wait for a restarting actor to answer again (at most run.call_timeout_s)."""
+        """Wait for a restarting actor to answer again (at most fault_tolerance.call_timeout_s)."""
         deadline = time.time() + self.call_timeout_s
         while True:
             try:
@@ -145,5 +145,5 @@ class ActorGroup:
             except RayActorError:
                 if time.time() > deadline:
                     raise PolishError(f"the {self.role} did not come back after a restart "
-                                      "within run.call_timeout_s") from None
+                                      "within fault_tolerance.call_timeout_s") from None
                 time.sleep(0.5)

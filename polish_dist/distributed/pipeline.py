@@ -65,11 +65,12 @@ class SegmentPipeline:
         self.scheduler: SegmentScheduler | None = None  # the current job's
 
     def _scheduler(self, weights_ref, t: int) -> SegmentScheduler:
-        c = self.config.run
+        f = self.config.fault_tolerance
         self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
                                           MAX_IN_FLIGHT_PER_WORKER * len(self.mcts),
-                                          c.segment_timeout_s, c.max_retries,
-                                          batch=c.segment_batch, group=self.mcts)
+                                          f.segment_timeout_s, f.max_retries,
+                                          batch=self.config.scheduling.segment_batch,
+                                          group=self.mcts)
         return self.scheduler
 
     # ------------------------------------------------------------------ a training iteration
@@ -94,9 +95,9 @@ class SegmentPipeline:
         def stream(j: int, worker: int) -> None:
             actor = self.rollout[worker % len(self.rollout)]
             streams[actor.rollout_stream.remote(weights_ref, t, seeds[j],
-                                                c.run.stream_interval_s)] = j
+                                                c.scheduling.stream_interval_s)] = j
 
-        if c.run.pipeline:
+        if c.scheduling.pipeline:
             for j in range(n):
                 stream(j, j)
         else:
@@ -126,7 +127,7 @@ class SegmentPipeline:
                     continue
                 j = streams[ref]
                 try:
-                    item = ray.get(next(ref), timeout=c.run.call_timeout_s)
+                    item = ray.get(next(ref), timeout=c.fault_tolerance.call_timeout_s)
                 except StopIteration:
                     del streams[ref]
                     continue

@@ -27,8 +27,9 @@ class SearchPool:
         c = config.run
         self.started = connect(c.address, c.num_cpus)
         self.workers = actors.mcts_actors(config, workers or c.workers, cpus)
-        actors.wait_until_up(self.workers, c.call_timeout_s)
-        group = ActorGroup(self.workers, c.call_timeout_s, c.max_retries, "MCTS worker")
+        f = config.fault_tolerance
+        actors.wait_until_up(self.workers, f.call_timeout_s)
+        group = ActorGroup(self.workers, f.call_timeout_s, f.max_retries, "MCTS worker")
         self.pipeline = SegmentPipeline(config, group)
 
     def put(self, weights):

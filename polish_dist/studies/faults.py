@@ -23,7 +23,8 @@ BASE = {
     "search": {"num_actions": 16, "simulations": 8},
     "train": {"epochs": 2, "batch_size": 64},
     "eval": {"episodes": 1},
-    "run": {"workers": 2, "segment_timeout_s": 3.0},
+    "run": {"workers": 2},
+    "fault_tolerance": {"segment_timeout_s": 3.0},
 }
 
 

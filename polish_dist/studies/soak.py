@@ -45,8 +45,8 @@ def soak_config(spec: SoakSpec, logdir: Path, iterations: int, address: str) -> 
         "train": {"epochs": 2, "batch_size": 256},
         "eval": {"episodes": 2},
         "run": {"workers": spec.workers, "logdir": str(logdir), "address": address,
-                "segment_timeout_s": spec.segment_timeout_s, "max_retries": 5,
                 "keep_checkpoints": 1},
+        "fault_tolerance": {"segment_timeout_s": spec.segment_timeout_s, "max_retries": 5},
     })
 
 

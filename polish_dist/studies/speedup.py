@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from polish_dist.algorithm.search.settings import SearchConfig
-from polish_dist.config import Config, RunConfig, from_dict
+from polish_dist.config import Config, SchedulingConfig, from_dict
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
 
@@ -73,13 +73,13 @@ class SpeedupSpec:
     out: Path = Path("runs/bench_speedup")
     env_kwargs: dict = field(default_factory=dict)
     address: str | None = None  # real mode: a running Ray cluster ("auto" on a ray up cluster)
-    # run.segment_batch values measured side by side for every (t, W) (None: sized
+    # scheduling.segment_batch values measured side by side for every (t, W) (None: sized
     # automatically; 1: one call per segment)
     segment_batch: list = field(default_factory=lambda: [None])
     # Validation episodes after the update (algo.validation_episodes): 0 times the paper's
     # iteration (rollout, search, training); polish-dist's validation is timed apart when on.
     validation_episodes: int = 0
-    stream_interval_s: float = RunConfig.stream_interval_s
+    stream_interval_s: float = SchedulingConfig.stream_interval_s
 
     def config(self, t: int, workers: int, pipeline: bool, logdir: str,
                emulate_step_s: float | None = None, batch: int | None = None) -> Config:
@@ -93,10 +93,9 @@ class SpeedupSpec:
             "search": {**self.search.to_dict(), "dirichlet_weight":
                        self.search.dirichlet_weight if self.search.simulations else 0.0},
             "eval": {"episodes": 0},
-            "run": {"workers": workers, "seed": self.seed, "logdir": logdir,
-                    "pipeline": pipeline,
-                    "stream_interval_s": self.stream_interval_s,
-                    "segment_batch": batch},
+            "run": {"workers": workers, "seed": self.seed, "logdir": logdir},
+            "scheduling": {"pipeline": pipeline, "stream_interval_s": self.stream_interval_s,
+                           "segment_batch": batch},
         })
 
 
@@ -292,7 +291,7 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
         pool = actors.mcts_actors(cfg, max(spec.workers))
         rollout = actors.rollout_actors(cfg, 1)
-        actors.wait_until_up(pool + rollout, cfg.run.call_timeout_s)
+        actors.wait_until_up(pool + rollout, cfg.fault_tolerance.call_timeout_s)
         local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
         settings = cfg.search
         steps = min(64, spec.episode_steps)
@@ -346,7 +345,7 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
         cfg = cfg.replace(**{"run.address": cluster.address})
         pool = actors.mcts_actors(cfg, W_max, cpus=1.0)
         rollout = actors.rollout_actors(cfg, 1)
-        actors.wait_until_up(pool + rollout, cfg.run.call_timeout_s)
+        actors.wait_until_up(pool + rollout, cfg.fault_tolerance.call_timeout_s)
         for W in sorted(set(spec.emulated_workers) | {1}):
             for t in spec.t_values:
                 if (W == 1) != (t == spec.episode_steps):
