@@ -16,7 +16,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from polish_dist.checkpoint import describe_skipped, newest_intact_checkpoint, read_checkpoint
+import numpy as np
+
+from polish_dist.checkpoint import (describe_skipped, newest_intact_checkpoint, prune_checkpoints,
+                                    read_checkpoint, write_checkpoint)
 from polish_dist.config import (Config, dump_config, from_dict, load_config, resume_config,
                                 with_overrides)
 from polish_dist.errors import CheckpointError, PolishError
@@ -67,6 +70,23 @@ def checkpoint_state(ckpt: Path) -> tuple[dict, dict]:
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {ckpt} has no readable state.json: {exc}") from None
     return files, state
+
+
+def save_checkpoint(logdir: Path, iteration: int, files: dict[str, bytes], state: dict,
+                    keep: int | None, best: int | None) -> Path:
+    """The iteration's checkpoint: the learner's ``files`` and the driver's ``state`` (read back
+    by ``checkpoint_state``), written atomically; then all but the newest ``keep`` and the
+    ``best`` iteration's are removed."""
+    files = {**files, "state.json": json.dumps(state, default=_json_default).encode()}
+    path = write_checkpoint(logdir / CHECKPOINTS, iteration, files)
+    prune_checkpoints(logdir / CHECKPOINTS, keep, best)
+    return path
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o).__name__)
 
 
 def check_writable(logdir: Path) -> None:

@@ -10,26 +10,24 @@
 
 Where the pieces live: ``run_dir`` (log-directory and resume rules, resolved before Ray
 starts), ``pipeline`` (the event loop), ``group`` (restarts and retries, every role's),
-``learner_client`` (the learner's calls and recovery), ``telemetry`` (the metrics row and the
+``learner_client`` (the learner's calls and recovery), ``episodes`` (validation's and
+evaluation's episodes on the rollout workers), ``telemetry`` (the metrics row and the
 lines printed), ``actors`` (the roles).
 """
 
 from __future__ import annotations
 
-import json
 import time
-
-import numpy as np
 
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.validation import initial_bar, validate
-from polish_dist.checkpoint import prune_checkpoints, set_aside, write_checkpoint
+from polish_dist.checkpoint import set_aside
 from polish_dist.config import Config
 from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
 from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
 from polish_dist.metrics import Display, MetricsLog, initial_row
-from polish_dist.run_dir import CHECKPOINTS, RunPlan, open_run_dir, plan_run
+from polish_dist.run_dir import CHECKPOINTS, RunPlan, open_run_dir, plan_run, save_checkpoint
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
 release_schedule = telemetry.release_schedule
@@ -127,6 +125,7 @@ class Driver:
 
         from polish_dist.distributed import actors
         from polish_dist.distributed.cluster import connect
+        from polish_dist.distributed.episodes import Episodes
         from polish_dist.distributed.group import ActorGroup
         from polish_dist.distributed.learner_client import LearnerClient
         from polish_dist.distributed.pipeline import SegmentPipeline
@@ -142,6 +141,7 @@ class Driver:
         self.mcts = ActorGroup(self.workers, role="MCTS worker", **groups)
         self.rollouts = ActorGroup(self.rollout_workers, role="rollout worker", **groups)
         self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
+        self.episodes = Episodes(self.rollouts)
         actors.wait_until_up(self.workers + self.rollout_workers + [self.learner],
                              f.call_timeout_s)
         self.learning = LearnerClient(self.learner, f.call_timeout_s, f.max_retries,
@@ -172,7 +172,7 @@ class Driver:
                 event.iteration, c.algo.iterations, event.rollouts_done, event.rollouts,
                 event.done, event.known, event.elapsed))
 
-    # ------------------------------------------------------------------ clocks and episodes
+    # ------------------------------------------------------------------ clocks
     def elapsed(self) -> float:
         return self.elapsed_before + (time.perf_counter() - self.began)
 
@@ -181,31 +181,14 @@ class Driver:
         across methods (PPO's clock likewise leaves out its start-up and evaluations)."""
         return self.train_clock_before + (time.perf_counter() - self.ready_at) - self.eval_total
 
-    def _run_episodes(self, weights_ref, episodes: int, seed: int, deterministic: bool = True
-                      ) -> list[tuple[float, int]]:
-        """(return, length) of ``episodes`` episodes from reset(seed + e), spread over the
-        rollout workers."""
-        chunks = [ch for ch in np.array_split(np.arange(episodes), len(self.rollouts)) if len(ch)]
-        parts = self.rollouts.call_all(
-            "episodes", [(weights_ref, len(ch), seed + int(ch[0]), deterministic)
-                         for ch in chunks], where="an evaluation")
-        return [r for part in parts for r in part]
-
-    def _evaluation(self) -> tuple[float, float]:
-        e = self.config.eval
-        if e.episodes == 0:
-            return float("nan"), float("nan")
-        returns = [r for r, _ in self._run_episodes(self.weights_ref, e.episodes, e.seed)]
-        return float(np.mean(returns)), float(np.std(returns))
-
     def _log_initial(self) -> None:
         """Iteration 0: the initial policy's evaluation, the start of every curve."""
         c = self.config
         began = time.perf_counter()
-        ev = self._evaluation()
+        ev = self.episodes.evaluate(self.weights_ref, c.eval)
         self.eval_total += time.perf_counter() - began
         self.accepted_validation, steps = initial_bar(
-            c.algo.validation, self._run_episodes, self.weights_ref, c.algo.validation_episodes,
+            c.algo.validation, self.episodes, self.weights_ref, c.algo.validation_episodes,
             c.algo.validation_seed)
         row = {**initial_row(ev, self.accepted_validation, steps),
                "time/eval_s": time.perf_counter() - began, "time/wall_clock_s": 0.0,
@@ -218,7 +201,6 @@ class Driver:
 
     # ------------------------------------------------------------------ one iteration
     def iteration(self, it: int) -> dict:
-
         c = self.config
         tm = telemetry.IterationTimes(began=time.perf_counter())
         collected = self.pipeline.collect(self.weights_ref, it, self._on_pipeline)
@@ -238,7 +220,7 @@ class Driver:
         ev = (float("nan"), float("nan"))
         if it % c.eval.every == 0 or it == c.algo.iterations:
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
-            ev = self._evaluation()
+            ev = self.episodes.evaluate(self.weights_ref, c.eval)
         tm.eval_done = time.perf_counter()
         self.eval_total += tm.eval_done - tm.validated
 
@@ -275,7 +257,7 @@ class Driver:
         weights, verdict = candidate, None
         if c.algo.validation_episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
-            verdict = validate(c.algo.validation, self._run_episodes, candidate,
+            verdict = validate(c.algo.validation, self.episodes, candidate,
                                self.weights_ref, c.algo.validation_episodes,
                                c.algo.validation_seed, it, self.accepted_validation,
                                c.algo.validation_z)
@@ -286,16 +268,14 @@ class Driver:
 
     def _checkpoint(self, it: int) -> object:
         began = time.perf_counter()
-        files = dict(self._state_files)
         state = {"iteration": it, "config": self.config.to_dict(),
                  "history": self.history, "elapsed_s": self.elapsed(),
                  "train_clock_s": self.training_elapsed(),
                  "accepted_validation": self.accepted_validation,
                  "env_id": self.config.env.id, "obs_dim": self.obs_dim, "act_dim": self.act_dim}
-        files["state.json"] = json.dumps(state, default=_json_default).encode()
-        path = write_checkpoint(self.logdir / CHECKPOINTS, it, files)
-        prune_checkpoints(self.logdir / CHECKPOINTS, self.config.run.keep_checkpoints,
-                          telemetry.best_iteration(self.history))
+        path = save_checkpoint(self.logdir, it, self._state_files, state,
+                               self.config.run.keep_checkpoints,
+                               telemetry.best_iteration(self.history))
         self.metrics.writer.add_scalar("time/checkpoint_s", time.perf_counter() - began, it)
         return path
 
@@ -310,8 +290,3 @@ class Driver:
                                            self.resume_from):
             self.display.line(line)
 
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(type(o).__name__)
