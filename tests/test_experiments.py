@@ -29,6 +29,27 @@ def test_pretrain_writes_a_policy_with_its_normalisation(pretrained):
     assert policy.reward_scale != 1.0  # reward normalisation carried into the value's units
 
 
+def test_ppo_evaluates_by_training_time_under_a_wall_clock_budget():
+    from polish_dist.metrics import Display
+    from polish_dist.studies.ppo import ProgressCallback
+
+    def due(cb, clock):
+        out = []
+        for t in clock:
+            cb.train_seconds = lambda t=t: t
+            cb.updates += 1
+            out.append(cb._eval_due())
+        return out
+
+    # once per 5 s of training, at the first update past each multiple (a long update that
+    # spans several multiples gives one evaluation, not a burst)
+    by_time = ProgressCallback(10**6, Display(), lambda m: (0.0, 0.0), eval_every_s=5.0)
+    assert due(by_time, [1, 4.9, 5.2, 7, 11, 30, 31, 35.5]) == [False, False, True, False, True,
+                                                                True, False, True]
+    by_updates = ProgressCallback(10**6, Display(), lambda m: (0.0, 0.0), eval_every=3)
+    assert due(by_updates, [1, 2, 3, 4, 5, 6]) == [False, False, True, False, False, True]
+
+
 def _tiny_base(tmp_path):
     cfg = {"env": {"id": "Hopper-v5", "max_episode_steps": 30},
            "algo": {"iterations": 2, "segment_length": 8, "rollouts": 1},

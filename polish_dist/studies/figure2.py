@@ -49,6 +49,8 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
           "noise": "tab:brown"}
+# PPO continued is evaluated about this many times a run (each evaluation is 30 whole episodes)
+EVALUATIONS = 40
 AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
         ("env_steps/real_total", "real env steps (rollouts + validation)"),
         ("env_steps/total", "env steps, the search's simulated ones included")]
@@ -128,12 +130,14 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     base = load_config(spec.configs[env_id], spec.overrides)
     budget = f"{budget_s:.0f}s of training" if budget_s else f"{timesteps:,} env steps"
     display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: {budget}")
-    # about 40 evaluations a run (each costs as many steps as several updates)
-    every = max(1, (timesteps or 0) // 2048 // 40)
+    # about 40 evaluations a run (each costs as many steps as several updates): by steps for a
+    # step budget, by training time for a wall-clock one
+    every = max(1, (timesteps or 0) // 2048 // EVALUATIONS)
+    every_s = budget_s / EVALUATIONS if budget_s and timesteps is None else None
     continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
                  n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
                  max_episode_steps=base.env.max_episode_steps, display=display,
-                 eval_seed=base.eval.seed, eval_every=every)
+                 eval_seed=base.eval.seed, eval_every=every, eval_every_s=every_s)
     return logdir
 
 

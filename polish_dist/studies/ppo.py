@@ -38,13 +38,16 @@ def _make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs=None, max_epis
 
 
 class ProgressCallback(BaseCallback):
-    """Live status, an evaluation every ``eval_every`` updates, and a wall-clock budget
+    """Live status, an evaluation every ``eval_every`` updates (or, with ``eval_every_s``, after
+    the first update past each multiple of that much training time), and a wall-clock budget
     (training time: evaluations are excluded, as they are from POLISH's comparisons)."""
 
     def __init__(self, total: int, display: Display, evaluate=None, eval_every: int = 0,
                  seconds: float | None = None, metrics: MetricsLog | None = None,
-                 stop_at_total: bool = False):
+                 stop_at_total: bool = False, eval_every_s: float | None = None):
         super().__init__()
+        self.eval_every_s = eval_every_s
+        self.next_eval_s = eval_every_s
         self.stop_at_total = stop_at_total
         self.total = total
         self.display = display
@@ -87,9 +90,20 @@ class ProgressCallback(BaseCallback):
         steps = f"{self.num_timesteps:,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
         self.display.status(f"PPO update {self.updates}  {steps} steps  episode return "
                             f"{self.last_return:.1f}  {self.train_seconds():.0f}s")
-        if self.evaluate_fn and self.eval_every and self.updates % self.eval_every == 0:
+        if self.evaluate_fn and self._eval_due():
             self.log_eval()
         self.rollout_began = time.perf_counter()  # (the evaluation is in neither part)
+
+    def _eval_due(self) -> bool:
+        if self.eval_every_s:
+            # by training time: a wall-clock budget's update count isn't known in advance, and an
+            # evaluation (30 whole episodes) costs as many steps as 10-15 updates
+            if self.train_seconds() < self.next_eval_s:
+                return False
+            while self.next_eval_s <= self.train_seconds():
+                self.next_eval_s += self.eval_every_s
+            return True
+        return bool(self.eval_every) and self.updates % self.eval_every == 0
 
     def log_eval(self) -> None:
         if self.logged_at == self.updates:
@@ -149,9 +163,10 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
                  seconds: float | None = None, timesteps: int | None = None, n_envs: int = 1,
                  eval_every: int = 1, eval_episodes: int = 10, seed: int = 0,
                  max_episode_steps: int | None = None, display: Display | None = None,
-                 eval_seed: int = 1_000_000) -> Path:
+                 eval_seed: int = 1_000_000, eval_every_s: float | None = None) -> Path:
     """PPO from the same initial policy, for a wall-clock budget (training time, evaluations
-    excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``."""
+    excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``, every
+    ``eval_every`` updates or, given ``eval_every_s``, every that many seconds of training."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -190,7 +205,7 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     metrics = MetricsLog(logdir)
     budget = timesteps if timesteps is not None else 10**12
     cb = ProgressCallback(budget, display, evaluate_model, eval_every, seconds, metrics,
-                          stop_at_total=timesteps is not None)
+                          stop_at_total=timesteps is not None, eval_every_s=eval_every_s)
     # Iteration 0: the initial policy, as POLISH runs log it.
     mean, std = evaluate_model(model)
     metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
