@@ -49,7 +49,8 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
           "noise": "tab:brown"}
-# PPO continued is evaluated about this many times a run (each evaluation is 30 whole episodes)
+# PPO continued is evaluated about this many times a run (each evaluation: eval.episodes whole
+# episodes, as many steps as several updates)
 EVALUATIONS = 40
 AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
         ("env_steps/real_total", "real env steps (rollouts + validation)"),

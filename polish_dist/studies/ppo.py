@@ -47,7 +47,7 @@ class ProgressCallback(BaseCallback):
                  stop_at_total: bool = False, eval_every_s: float | None = None):
         super().__init__()
         self.eval_every_s = eval_every_s
-        self.next_eval_s = eval_every_s
+        self.eval_slot = 0  # the last multiple of eval_every_s that had its evaluation
         self.stop_at_total = stop_at_total
         self.total = total
         self.display = display
@@ -98,10 +98,10 @@ class ProgressCallback(BaseCallback):
         if self.eval_every_s:
             # by training time: a wall-clock budget's update count isn't known in advance, and an
             # evaluation (30 whole episodes) costs as many steps as 10-15 updates
-            if self.train_seconds() < self.next_eval_s:
+            slot = int(self.train_seconds() // self.eval_every_s)
+            if slot <= self.eval_slot:
                 return False
-            while self.next_eval_s <= self.train_seconds():
-                self.next_eval_s += self.eval_every_s
+            self.eval_slot = slot
             return True
         return bool(self.eval_every) and self.updates % self.eval_every == 0
 
