@@ -24,13 +24,14 @@ from polish_dist.algorithm.policy import Policy
 
 def train(config: Config | str | os.PathLike | None = None, overrides=(), *,
           resume: bool = False, overwrite: bool = False, display: bool | Display = True,
-          callbacks=()):
+          callbacks=(), ray_output: bool = False):
     """Run POLISH as configured; returns a ``RunResult`` (history, last checkpoint, log dir).
 
     ``config``: a ``Config``, a YAML file, or None (the defaults; with ``resume``, the run's own
     config, found in ``run.logdir``), or a ``run_dir.RunPlan`` already made. ``overrides``: ``"section.key=value"`` strings or
     ``("section.key", value)`` pairs. Starts a local Ray instance (and shuts it down after)
-    unless Ray is already initialised or ``run.address`` / $RAY_ADDRESS names a cluster."""
+    unless Ray is already initialised or ``run.address`` / $RAY_ADDRESS names a cluster.
+    Ray's own messages go to ``<logdir>/ray.log`` unless ``ray_output``."""
     from polish_dist.distributed.driver import Driver
     from polish_dist.run_dir import RunPlan, plan_run
 
@@ -38,7 +39,7 @@ def train(config: Config | str | os.PathLike | None = None, overrides=(), *,
         config, overrides, resume=resume, overwrite=overwrite)
     if not isinstance(display, Display):
         display = Display(enabled=bool(display))
-    return Driver(plan, display=display, callbacks=callbacks).run()
+    return Driver(plan, display=display, callbacks=callbacks, ray_output=ray_output).run()
 
 
 def find_checkpoint(path: str | os.PathLike) -> tuple[Path, list]:

@@ -105,7 +105,7 @@ def cmd_run(args) -> int:
               f"Hopper-v5 scale, {config.algo.iterations} iterations); configs/smoke.yaml "
               "is a one-minute run")
     try:
-        result = train(plan)
+        result = train(plan, ray_output=args.ray_output)
     except KeyboardInterrupt:
         _say_how_to_resume(plan.logdir)
         raise
@@ -202,11 +202,15 @@ def cmd_pretrain(args) -> int:
 
 
 def cmd_ppo(args) -> int:
-    from polish_dist.studies.ppo import continue_ppo
+    from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
 
+    gate = None
+    if args.gate_episodes:
+        gate = GateSpec(args.gate_episodes, z=args.gate_z, every=args.gate_every)
     continue_ppo(args.init, args.env, args.logdir, seconds=args.seconds,
                  timesteps=args.timesteps, n_envs=args.envs, eval_every=args.eval_every,
-                 eval_episodes=args.eval_episodes, seed=args.seed)
+                 eval_episodes=args.eval_episodes, seed=args.seed,
+                 ppo_kwargs=parse_ppo_kwargs(args.ppo_set), gate=gate)
     return 0
 
 
@@ -233,6 +237,8 @@ def cmd_figure2(args) -> int:
                        seeds=args.seeds, configs=configs, overrides=list(args.set or []),
                        methods=args.methods, ppo_envs=args.ppo_envs, reuse_only=args.reuse_only,
                        baseline_seeds=args.baseline_seeds)
+    if args.ppo_small:
+        spec.ppo_small = list(args.ppo_small)
     result = run_figure2(spec)
     print(result["table"])
     print(f"wrote {result['png']} and {result['csv']}")
@@ -461,14 +467,26 @@ def _full_length_kwargs(env_id: str) -> dict:
 
 
 def cmd_bench_faults(args) -> int:
-    from polish_dist.studies.faults import format_rows, run_faults
+    from polish_dist.config import load_config
+    from polish_dist.studies import faults
 
-    table = format_rows(run_faults())
+    config = load_config(args.config, args.set) if args.config else None
+    if args.phases is not None:
+        rows = faults.run_phase_faults(args.phases or None, args.roles or None, config)
+        table = faults.format_phase_rows(rows)
+        ok = all(r["killed"] and r["finished"] and r["same weights as undisturbed"]
+                 for r in rows)
+    elif args.random:
+        rows = faults.run_random_faults(args.random, args.kills, args.seed, config)
+        table = faults.format_random_rows(rows)
+        ok = all(r["finished"] and r["same weights as undisturbed"] for r in rows)
+    else:
+        table, ok = faults.format_rows(faults.run_faults()), True
     print(table)
     if args.out:
         Path(args.out).write_text(table)
         print(f"wrote {args.out}")
-    return 0
+    return 0 if ok else 1
 
 
 def cmd_bench_soak(args) -> int:
@@ -494,6 +512,7 @@ def cmd_bench_soak(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from polish_dist.config import SchedulingConfig
+    from polish_dist.distributed.callbacks import PHASES, ROLES
 
     parser = argparse.ArgumentParser(
         prog="polish-dist",
@@ -512,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="continue the run in --logdir from its latest checkpoint")
     run.add_argument("--overwrite", action="store_true",
                      help="replace a run already in --logdir")
+    run.add_argument("--ray-output", action="store_true",
+                     help="show Ray's own messages among the run's lines (by default they go "
+                     "to <logdir>/ray.log)")
     run.set_defaults(func=cmd_run)
 
     ev = sub.add_parser("eval", help="evaluate a checkpoint",
@@ -575,6 +597,15 @@ def build_parser() -> argparse.ArgumentParser:
     ppo.add_argument("--eval-episodes", type=int, default=10,
                      help="episodes per evaluation (the same start states as POLISH's)")
     ppo.add_argument("--seed", type=int, default=0, help="PPO's seed")
+    ppo.add_argument("--ppo-set", action="append", metavar="NAME=VALUE",
+                     help="a PPO hyperparameter to change (learning_rate, target_kl, "
+                     "clip_range, n_epochs, batch_size, ent_coef; repeatable)")
+    ppo.add_argument("--gate-episodes", type=int, default=0,
+                     help="keep an update only if it beats the policy kept on this many fresh "
+                     "paired validation episodes (POLISH's check; counted as real steps; 0: off)")
+    ppo.add_argument("--gate-every", type=int, default=1, help="updates between checks")
+    ppo.add_argument("--gate-z", type=float, default=1.0,
+                     help="standard errors the mean difference must reach")
     ppo.set_defaults(func=cmd_ppo)
 
     exp = sub.add_parser("figure", help="reproduce the paper's figures (runs and plots)")
@@ -592,18 +623,24 @@ def build_parser() -> argparse.ArgumentParser:
     f2.add_argument("--methods", nargs="+", default=["polish", "bc", "dagger", "noise",
                                                       "ppo_steps", "ppo"],
                     help="methods to run or read (ppo: PPO for POLISH's wall-clock; ppo_steps: "
-                    "for POLISH's real env steps, rollouts and validation; noise: the mean "
+                    "for POLISH's real env steps, rollouts and validation; ppo_gated: the same "
+                    "under POLISH's validation gate on every update; ppo_small: the same with "
+                    "--ppo-small's smaller step; noise: the mean "
                     "action's segments with Gaussian targets the size of POLISH's shift, no "
                     "search; polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
                     choices=["polish", "bc", "dagger", "noise", "polish_unvalidated", "hybrid",
-                             "ppo_steps", "ppo"])
+                             "ppo_steps", "ppo_gated", "ppo_small", "ppo"])
+    f2.add_argument("--ppo-small", nargs="+", metavar="NAME=VALUE",
+                    help="ppo_small's hyperparameters (default: the sweep's choice, "
+                    "studies/figure2.PPO_SMALL)")
     f2.add_argument("--ppo-envs", type=int, default=2,
                     help="PPO's parallel envs (use the cores POLISH's workers use)")
     f2.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                     help="config override for every POLISH/BC/DAgger run (repeatable)")
     f2.add_argument("--out", required=True, help="directory for the runs, PNG, CSV and table")
     f2.add_argument("--reuse-only", action="store_true",
-                    help="only read finished runs under --out; run nothing")
+                    help="run nothing: the figure and tables of every finished run under --out "
+                    "for the envs (any method and seed)")
     f2.set_defaults(func=cmd_figure2)
     f3 = exp_sub.add_parser("3", help="search improvement and KL against t, from one policy",
         description="Figure 3a/3b: the search's return over the policy's (mean action and sampled) and the KL, against t. On 2 cores, about 1 min per t and seed with 2 Hopper-v5 rollouts.",
@@ -778,6 +815,21 @@ def build_parser() -> argparse.ArgumentParser:
                               help="inject each fault into a small run; recovery "
                               "figures beside the undisturbed run")
     bf.add_argument("--out", help="write the markdown table here")
+    bf.add_argument("--phases", nargs="*", choices=PHASES, metavar="PHASE",
+                    help="instead: a process of each role killed at the start of each of these "
+                    f"phases ({', '.join(PHASES)}; none named: all), one kill a run, each "
+                    "beside the undisturbed run (about 20 s a run); exits 1 if any differs")
+    bf.add_argument("--roles", nargs="*", choices=ROLES, metavar="ROLE",
+                    help="with --phases: only these roles (default: all)")
+    bf.add_argument("--random", type=int, default=0, metavar="N",
+                    help="instead: N runs, each with --kills kills at moments drawn from "
+                    "--seed (+ the run's index); exits 1 if any differs")
+    bf.add_argument("--kills", type=int, default=3, help="with --random: kills a run")
+    bf.add_argument("--seed", type=int, default=0, help="with --random: the first seed")
+    bf.add_argument("--config", help="with --phases or --random: the run to disturb (default: "
+                    "Hopper-v5, T = 40, t = 8, 2 iterations)")
+    bf.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="with --config: an override")
     bf.set_defaults(func=cmd_bench_faults)
 
     so = bench_sub.add_parser(

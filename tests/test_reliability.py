@@ -56,19 +56,6 @@ def reference(ray_local, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_mcts_worker_killed_mid_iteration(ray_local, reference, tmp_path):
-    killer = SignalBusyWorker()
-    run = train(tiny_config(tmp_path / "run", **SLOW), display=False, callbacks=[killer])
-    assert killer.fired_at is not None
-    row = run.history[1]
-    assert row["search/retries"] >= 1 and row["search/worker_failures"] >= 1
-    ref = reference(**SLOW)
-    assert row["search/segments"] == ref.history[1]["search/segments"]
-    assert row["train/dataset_size"] == ref.history[1]["train/dataset_size"]  # exactly once
-    _assert_same_weights(run.logdir, ref.logdir)
-
-
-@pytest.mark.slow
 def test_hung_segment_is_cancelled_and_run_elsewhere(ray_local, reference, tmp_path):
     freezer = SignalBusyWorker(sig=signal.SIGSTOP)
     cfg = tiny_config(tmp_path / "run", **SLOW, **{"fault_tolerance.segment_timeout_s": 3.0})

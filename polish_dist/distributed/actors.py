@@ -21,6 +21,7 @@ import math
 import os
 import time
 import uuid
+from pathlib import Path
 
 import ray
 
@@ -89,6 +90,11 @@ class MCTSActor(_EnvActor):
             results.append(result)
         return summaries, results
 
+    def warm_up(self, start, weights: PolicyWeights, settings: SearchConfig) -> None:
+        """A one-step search, so that the run's first calls don't pay for building the numpy
+        policy and the search's buffers."""
+        run_segment(start, self.policies.get(weights), 1, settings, 0, env=self.env)
+
 
 @ray.remote
 class RolloutActor(_EnvActor):
@@ -128,12 +134,19 @@ class RolloutActor(_EnvActor):
 
 @ray.remote
 class LearnerActor:
-    def __init__(self, config: Config, files: dict | None = None):
-        """``files``: a checkpoint's, to start from where it left off."""
+    def __init__(self, config: Config, checkpoints: str | None = None):
+        """``checkpoints``: the run's checkpoint directory; the learner starts from its newest
+        checkpoint if it holds one (a resumed run, or a learner Ray restarted), else from the
+        run's initial policy. Read from disk here rather than passed in: Ray keeps a large
+        constructor argument in the object store, where a restart may no longer find it."""
         one_torch_thread()
         from polish_dist.algorithm.learning.learner import Learner, run_policy
+        from polish_dist.checkpoint import latest_checkpoint
+        from polish_dist.run_dir import checkpoint_state
 
         self.config = config
+        ckpt = latest_checkpoint(checkpoints) if checkpoints is not None else None
+        files = checkpoint_state(ckpt)[0] if ckpt is not None else None
         env = make_env(config.env)
         policy = run_policy(config.policy, env, config.run.seed, files)
         self.learner = Learner(policy, config.train, config.search.discount,
@@ -250,11 +263,9 @@ def rollout_actors(config: Config, workers: int) -> list:
                                  **RESTARTS).remote(config) for _ in range(workers)]
 
 
-def learner_actor(config: Config, files: dict | None = None):
+def learner_actor(config: Config, checkpoints=None):
+    """The learner, on the driver's node (``checkpoints``: the run's checkpoint directory,
+    read there)."""
+    checkpoints = None if checkpoints is None else str(Path(checkpoints).resolve())
     return LearnerActor.options(num_cpus=0, max_restarts=-1,
-                                scheduling_strategy=_on_driver_node()).remote(config, files)
-
-
-def wait_until_up(actors: list, timeout: float) -> None:
-    """Every actor constructed (imports, env) before anyone times anything."""
-    ray.get([a.pid.remote() for a in actors], timeout=timeout)
+                                scheduling_strategy=_on_driver_node()).remote(config, checkpoints)

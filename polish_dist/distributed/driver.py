@@ -25,7 +25,7 @@ from polish_dist.checkpoint import set_aside
 from polish_dist.config import Config
 from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
-from polish_dist.distributed.pipeline import Progress, RolloutsSubmitted
+from polish_dist.distributed.pipeline import PhaseStarted, Progress, RolloutsSubmitted
 from polish_dist.metrics import Display, MetricsLog, initial_row
 from polish_dist.run_dir import CHECKPOINTS, RunPlan, open_run_dir, plan_run, save_checkpoint
 
@@ -46,10 +46,12 @@ class RunResult:
 class Driver:
     def __init__(self, config: Config | RunPlan, resume: bool = False, overwrite: bool = False,
                  display: Display | None = None, workers: list | None = None,
-                 rollout_workers: list | None = None, callbacks: list[Callback] = ()):
+                 rollout_workers: list | None = None, callbacks: list[Callback] = (),
+                 ray_output: bool = False):
         """``config``: a ``Config`` (planned here) or a ``run_dir.RunPlan``. ``workers`` /
         ``rollout_workers``: actors to reuse (benchmarks running many short runs of one env);
-        by default the driver starts its own."""
+        by default the driver starts its own. ``ray_output``: leave Ray's own messages among
+        the run's lines (by default they go to ``<logdir>/ray.log``)."""
         self.plan = config if isinstance(config, RunPlan) else plan_run(
             config, resume=resume, overwrite=overwrite)
         self.config = self.plan.config
@@ -63,6 +65,8 @@ class Driver:
         self.train_clock_before = float(state.get("train_clock_s", 0.0))
         self.accepted_validation: float | None = state.get("accepted_validation")
         self.started_ray = False
+        self.show_ray_output = ray_output
+        self.ray_output = None  # Ray's lines, diverted to <logdir>/ray.log while the run lasts
         self.workers = self.rollout_workers = self.learner = self.pipeline = None
         self.metrics: MetricsLog | None = None
         self.began = self.ready_at = time.perf_counter()
@@ -100,8 +104,11 @@ class Driver:
             self._banner()
             self._start()
             self._emit("on_start")
+            where = "publishing the initial weights"
+            self.weights_ref = self.learning.retrying(where,
+                                                      lambda: self.learning.publish(where))
+            self._warm_up()
             self.ready_at = time.perf_counter()
-            self.weights_ref = self.learning.published()
             if self.resume_from is None:
                 self._log_initial()
             checkpoint = self.resume_from
@@ -119,8 +126,11 @@ class Driver:
                 import ray
 
                 ray.shutdown()
+            if self.ray_output is not None:
+                self.ray_output.close()
 
     def _start(self) -> None:
+        """Ray, the actors of every role, each up (however often one is lost meanwhile)."""
         import ray
 
         from polish_dist.distributed import actors
@@ -129,42 +139,54 @@ class Driver:
         from polish_dist.distributed.group import ActorGroup
         from polish_dist.distributed.learner_client import LearnerClient
         from polish_dist.distributed.pipeline import SegmentPipeline
+        from polish_dist.distributed.ray_output import RAY_LOG, RayOutput
 
         c = self.config.run
         self.started_ray = connect(c.address, c.num_cpus)
+        if not self.show_ray_output:
+            self.ray_output = RayOutput(self.logdir / RAY_LOG).open()
         self.workers = self.given_workers or actors.mcts_actors(self.config, c.workers)
         self.rollout_workers = self.given_rollout_workers or actors.rollout_actors(
             self.config, c.rollout_workers)
-        self.learner = actors.learner_actor(self.config, self.plan.files)
+        # the learner reads its starting state from the run directory (a resume's checkpoint)
+        self.learner = actors.learner_actor(self.config, self.logdir / CHECKPOINTS)
+        self._phase("start-up", self.start_iteration)
         f = self.config.fault_tolerance
         groups = dict(call_timeout_s=f.call_timeout_s, max_retries=f.max_retries)
         self.mcts = ActorGroup(self.workers, role="MCTS worker", **groups)
         self.rollouts = ActorGroup(self.rollout_workers, role="rollout worker", **groups)
-        self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
-        self.episodes = Episodes(self.rollouts)
-        actors.wait_until_up(self.workers + self.rollout_workers + [self.learner],
-                             f.call_timeout_s)
+        self.mcts.wait_up()
+        self.rollouts.wait_up()
         self.learning = LearnerClient(self.learner, f.call_timeout_s, f.max_retries,
                                       self.logdir / CHECKPOINTS)
+        self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learning)
+        self.episodes = Episodes(self.rollouts)
         self.display.line(telemetry.cluster_line(
             c, int(ray.cluster_resources().get("CPU", 0)), c.workers, c.rollout_workers))
-        self._warm_up()
+        if self.ray_output is not None:
+            self.display.line(f"  Ray's own messages: {self.ray_output.path} (--ray-output to "
+                              "show them here)")
 
     def _warm_up(self) -> None:
         """Let each MCTS worker build its numpy policy once (a one-step search)."""
+        self._phase("warm-up", self.start_iteration)
         env = make_env(self.config.env)
         env.reset(seed=0)
-        start, weights = env.snapshot(), self.learning.published()
-        self.mcts.get([w.run_segments.options(num_returns=2).remote(
-            [start], weights, 1, self.config.search, [0], [(0, 0, 0)])[0] for w in self.workers])
+        self.mcts.call_all("warm_up", [(env.snapshot(), self.weights_ref, self.config.search)]
+                           * len(self.mcts), where="the warm-up")
 
     def _emit(self, event: str, *args) -> None:
         for cb in self.callbacks:
             getattr(cb, event, lambda *a: None)(self, *args)
 
+    def _phase(self, phase: str, iteration: int) -> None:
+        self._emit("on_phase", phase, iteration)
+
     def _on_pipeline(self, event) -> None:
         c = self.config
-        if isinstance(event, RolloutsSubmitted):
+        if isinstance(event, PhaseStarted):
+            self._phase(event.phase, event.iteration)
+        elif isinstance(event, RolloutsSubmitted):
             self._emit("on_rollouts_submitted", event.iteration)
         elif isinstance(event, Progress):
             self._emit("on_search_progress", event.iteration, event.done, event.known)
@@ -220,6 +242,7 @@ class Driver:
         ev = (float("nan"), float("nan"))
         if it % c.eval.every == 0 or it == c.algo.iterations:
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
+            self._phase("evaluation", it)
             ev = self.episodes.evaluate(self.weights_ref, c.eval)
         tm.eval_done = time.perf_counter()
         self.eval_total += tm.eval_done - tm.validated
@@ -250,13 +273,16 @@ class Driver:
     def _learn_once(self, it: int, data, rollout_data, tm: telemetry.IterationTimes,
                     where: str):
         c, learning = self.config, self.learning
+        self._phase("train", it)
         stats = learning.call("train", data, it, rollout_data, where=where)
         tm.train_done = time.perf_counter()
+        self._phase("broadcast", it)
         candidate = learning.publish(where)
         tm.broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
         if c.algo.validation_episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
+            self._phase("validation", it)
             verdict = validate(c.algo.validation, self.episodes, candidate,
                                self.weights_ref, c.algo.validation_episodes,
                                c.algo.validation_seed, it, self.accepted_validation,
@@ -267,6 +293,7 @@ class Driver:
         return stats, weights, verdict, learning.call("state_files", where=where)
 
     def _checkpoint(self, it: int) -> object:
+        self._phase("checkpoint", it)
         began = time.perf_counter()
         state = {"iteration": it, "config": self.config.to_dict(),
                  "history": self.history, "elapsed_s": self.elapsed(),

@@ -1,17 +1,20 @@
 """Actors of one role, and what to do when one fails: the one place for timeouts, restarts,
-retry budgets and their messages, for every role.
+retry budgets and their messages, for every role and every moment of a run.
 
 Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A lost call is run
-again, at most ``fault_tolerance.max_retries`` times (then the run stops with one line):
+again, at most ``fault_tolerance.max_retries`` times (then the run stops with one line), and
+never before the actor it goes to answers again (a call sent to an actor still restarting
+would only fail again and spend the budget):
 
-- synchronous work (``call_all``, ``retrying``: the learner's part of an iteration,
-  evaluation and validation episodes) runs again once the actor answers, after an optional
-  ``on_restart`` that puts state back (the learner's last checkpoint). A stateful actor that
-  Ray restarted *between* two calls answers the next one as a stranger (``LearnerRestarted``);
-  ``get_stateful`` turns that answer into the same lost-actor case;
+- start-up (``wait_up``): every actor constructed, however often one was lost meanwhile;
+- synchronous work (``call_all``, ``retrying``: the warm-up, the learner's part of an
+  iteration, evaluation and validation episodes) runs again once the actors answer, after an
+  optional ``on_restart`` that puts state back (the learner's last checkpoint). A stateful
+  actor that Ray restarted *between* two calls answers the next one as a stranger
+  (``LearnerRestarted``); ``get_stateful`` turns that answer into the same lost-actor case;
 - the event loops' calls (a segment, a rollout stream) are re-submitted by the loop that owns
-  them, which reports each failure here (``failed``): counting, the warning and the giving-up
-  line are the group's.
+  them, which reports each failure here (``failed``, then ``until_alive`` for the actor the
+  call goes to next): counting, waiting, the warning and the giving-up line are the group's.
 
 A call that *raised* is a real error and stops the run with one line; a call with no answer
 within ``fault_tolerance.call_timeout_s`` stops the run, its checkpoints intact.
@@ -87,21 +90,23 @@ class ActorGroup:
     # ------------------------------------------------------------------ synchronous work
     def retrying(self, where: str, work, on_restart=None, index: int = 0):
         """``work()`` (any calls on this group's actor ``index``) and its result; if the actor
-        is lost in it, once it is back and ``on_restart()`` ran, ``work()`` again."""
+        is lost in it, once it is back and ``on_restart()`` ran (itself retried: the actor can
+        be lost again while its state goes back), ``work()`` again."""
         for attempt in range(self.max_retries + 1):
             try:
+                if attempt and on_restart is not None:
+                    on_restart()
                 return work()
             except LOST:
                 self._give_up_after(attempt + 1, where)
                 log.warning("the %s was lost during %s; running it again once it is back",
                             self.role, where)
                 self.until_alive(index)
-                if on_restart is not None:
-                    on_restart()
 
     def call_all(self, method: str, args: list[tuple], where: str | None = None) -> list:
         """``method(*args[i])`` on actor ``i % len``, all at once; if one of them dies, the
-        whole set again (the calls are pure functions of their arguments)."""
+        whole set again once every actor answers (the calls are pure functions of their
+        arguments)."""
         where = where or f"{self.role}.{method}"
         for attempt in range(self.max_retries + 1):
             refs = [getattr(self.actors[i % len(self.actors)], method).remote(*a)
@@ -110,7 +115,9 @@ class ActorGroup:
                 return self.get(refs, where)
             except RayActorError:
                 self._give_up_after(attempt + 1, where)
-                log.warning("a %s died during %s; running the calls again", self.role, where)
+                log.warning("one %s was lost during %s; running the calls again once it is back",
+                            self.role, where)
+                self.until_all_alive()
 
     # ------------------------------------------------------------------ the event loops' calls
     def failed(self, key, where: str, exc: BaseException, again: str = "running it again"
@@ -135,15 +142,28 @@ class ActorGroup:
         """Kill the actor (a hung one); Ray starts it again."""
         ray.kill(self.actors[index], no_restart=False)
 
-    def until_alive(self, index: int) -> None:
-        """Wait for a restarting actor to answer again (at most fault_tolerance.call_timeout_s)."""
+    def until_alive(self, index: int, where: str = "a restart") -> None:
+        """Wait for a (re)starting actor to answer (at most fault_tolerance.call_timeout_s).
+        An actor whose constructor raised is an error, not a lost process."""
         deadline = time.time() + self.call_timeout_s
         while True:
             try:
-                self.get(self.actors[index].pid.remote(), f"{self.role} restart")
+                self.get(self.actors[index].pid.remote(), f"{self.role} {where}",
+                         timeout=max(1.0, deadline - time.time()))
                 return
-            except RayActorError:
+            except RayActorError as exc:
+                if exc.actor_init_failed:
+                    raise PolishError(f"a {self.role} could not be constructed: "
+                                      f"{first_line(exc)}") from None
                 if time.time() > deadline:
-                    raise PolishError(f"the {self.role} did not come back after a restart "
+                    raise PolishError(f"the {self.role} did not come back after {where} "
                                       "within fault_tolerance.call_timeout_s") from None
-                time.sleep(0.5)
+                time.sleep(0.2)
+
+    def until_all_alive(self, where: str = "a restart") -> None:
+        for index in range(len(self.actors)):
+            self.until_alive(index, where)
+
+    def wait_up(self) -> None:
+        """Every actor constructed (imports, env), however often one is lost meanwhile."""
+        self.until_all_alive("start-up")

@@ -22,12 +22,14 @@ class LearnerClient:
         self.actor = actor
         self.group = ActorGroup([actor], call_timeout_s, max_retries, "learner")
         self.checkpoints = checkpoints
-        self.incarnation = self.group.get(actor.incarnation.remote(), "starting the learner")
+        self.group.wait_up()
+        self.incarnation = self.group.retrying("starting the learner", lambda: self.group.get(
+            actor.incarnation.remote(), "starting the learner"))
 
-    def published(self):
-        """The weights as they are now, as an object every worker reads (not checked: the
-        run's first, before any state can be lost)."""
-        return self.actor.get_weights.remote()
+    def prefetch(self, refs: list) -> None:
+        """Finished calls' data objects, sent to the learner behind the search; not waited
+        for: a learner lost meanwhile loses nothing, since training fetches what it lacks."""
+        self.actor.prefetch.remote(refs)
 
     def call(self, method: str, *args, where: str):
         """``method(*args)`` for this incarnation; a lost or restarted learner raises (inside
@@ -47,8 +49,9 @@ class LearnerClient:
         return self.group.retrying(where, work, on_restart=self._restore)
 
     def _restore(self) -> None:
-        """A restarted learner gets the last checkpoint's state; without a checkpoint, the
-        state it was constructed with is that."""
+        """A restarted learner gets the last checkpoint's state (its constructor read the
+        newest one there was when it started, which may since have been superseded); without
+        a checkpoint, the state it was constructed with is that."""
         ckpt = latest_checkpoint(self.checkpoints)
         if ckpt is not None:
             self.incarnation = self.group.get(

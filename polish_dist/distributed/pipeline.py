@@ -27,6 +27,16 @@ MAX_IN_FLIGHT_PER_WORKER = 2
 
 
 @dataclass(frozen=True)
+class PhaseStarted:
+    """A moment of the iteration named in ``callbacks.PHASES``: "rollouts" (before the
+    rollouts go out), "search" (the first segment call is out), "fetch" (the first finished
+    calls' data is on its way to the learner)."""
+
+    iteration: int
+    phase: str
+
+
+@dataclass(frozen=True)
 class RolloutsSubmitted:
     iteration: int
 
@@ -61,7 +71,7 @@ class SegmentPipeline:
         self.config = config
         self.mcts = mcts
         self.rollout = rollout
-        self.learner = learner  # prefetch target (None: the data stays in the object store)
+        self.learner = learner  # a LearnerClient to prefetch to (None: the data stays put)
         self.scheduler: SegmentScheduler | None = None  # the current job's
 
     def _scheduler(self, weights_ref, t: int) -> SegmentScheduler:
@@ -97,6 +107,7 @@ class SegmentPipeline:
             streams[actor.rollout_stream.remote(weights_ref, t, seeds[j],
                                                 c.scheduling.stream_interval_s)] = j
 
+        emit(PhaseStarted(iteration, "rollouts"))
         if c.scheduling.pipeline:
             for j in range(n):
                 stream(j, j)
@@ -111,7 +122,16 @@ class SegmentPipeline:
         search_began = time.perf_counter()
         waited = 0.0  # in ray.wait: the rest of the search phase the driver was busy
         to_prefetch, flushed_at = {}, search_began  # data objects not yet sent to the learner
+        phases = {"search": False, "fetch": False}  # each said once
+
+        def phase(name: str) -> None:
+            if not phases[name]:
+                phases[name] = True
+                emit(PhaseStarted(iteration, name))
+
         while streams or sched.pending:
+            if sched.calls:
+                phase("search")
             wait_on = list(streams) + sched.refs()
             if not wait_on:  # everything queued is backing off while a worker restarts
                 time.sleep(0.1)
@@ -138,6 +158,7 @@ class SegmentPipeline:
                     # same start states; segments already handed out are kept), elsewhere.
                     self.rollout.failed((iteration, j), where, exc, "rolling it out again")
                     del streams[ref]
+                    self.rollout.until_alive((j + 1) % len(self.rollout))
                     stream(j, j + 1)
                     continue
                 if isinstance(item, StartsReached):
@@ -152,8 +173,9 @@ class SegmentPipeline:
             if self.learner is not None and to_prefetch and (
                     len(to_prefetch) >= 32 or not sched.pending
                     or time.perf_counter() - flushed_at > 0.05):
-                self.learner.prefetch.remote(list(to_prefetch.values()))
+                self.learner.prefetch(list(to_prefetch.values()))
                 to_prefetch, flushed_at = {}, time.perf_counter()
+                phase("fetch")
             sched.tick()
             emit(Progress(iteration, len(sched.done), len(sched.expected), len(trajectories), n,
                           time.perf_counter() - search_began))

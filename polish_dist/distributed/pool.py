@@ -28,8 +28,8 @@ class SearchPool:
         self.started = connect(c.address, c.num_cpus)
         self.workers = actors.mcts_actors(config, workers or c.workers, cpus)
         f = config.fault_tolerance
-        actors.wait_until_up(self.workers, f.call_timeout_s)
         group = ActorGroup(self.workers, f.call_timeout_s, f.max_retries, "MCTS worker")
+        group.wait_up()
         self.pipeline = SegmentPipeline(config, group)
 
     def put(self, weights):

@@ -2,6 +2,9 @@
 undisturbed (same seed). Prints, per fault: whether the run finished, whether its final weights
 equal the undisturbed run's (no data lost or duplicated), the extra wall-clock of the iteration
 the fault hit (the time to recover), and the retries it took.
+
+``run_phase_faults``: a process of each role killed at the start of each phase of a run
+(``callbacks.PHASES``), one kill a run; ``run_random_faults``: kills at drawn moments.
 """
 
 from __future__ import annotations
@@ -131,4 +134,112 @@ def format_rows(rows: list[dict]) -> str:
         lines.append(f"| {r['fault']} | {r['what the system did']} | {r['finished']} | "
                      f"{r['same weights as undisturbed']} | {r['rows']} ({r['rows undisturbed']})"
                      f" | {r['recovery_s']:+.1f} s | {r['retries']} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- a kill at every moment
+def _local_ray():
+    import ray
+
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
+    return ray
+
+
+def run_phase_faults(phases=None, roles=None, config: Config | None = None,
+                     display: Display | None = None) -> list[dict]:
+    """For each phase and role, a two-iteration run with one process of that role killed
+    (SIGKILL) at the start of that phase of iteration 1, beside the run undisturbed. The time
+    to recover is the whole run's extra wall-clock (start-up included, so that kills in
+    start-up and warm-up count too); it carries this machine's noise, about a second."""
+    from polish_dist.api import train
+    from polish_dist.distributed.callbacks import PHASES, ROLES
+    from polish_dist.testing.live_faults import KillAtPhase
+
+    display = display or Display()
+    phases, roles = list(phases or PHASES), list(roles or ROLES)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        ray = _local_ray()
+        try:
+            cfg = (config or _config(tmp)).replace(**{"algo.iterations": 2})
+            ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
+            for phase in phases:
+                for role in roles:
+                    killer = KillAtPhase(role, phase, iteration=1)
+                    logdir = tmp / f"{phase}-{role}".replace(" ", "_")
+                    run = train(cfg.replace(**{"run.logdir": str(logdir)}), display=False,
+                                callbacks=[killer])
+                    row = {"phase": phase, "role": role, "killed": bool(killer.fired),
+                           "finished": run.finished,
+                           "same weights as undisturbed": _same(run.logdir, ref.logdir),
+                           "recovery_s": run.final["time/run_clock_s"]
+                           - ref.final["time/run_clock_s"],
+                           "retries": sum(r.get("search/retries", 0) for r in run.history)}
+                    rows.append(row)
+                    display.line(f"{phase:11s} {role:15s} finished={row['finished']} same "
+                                 f"weights={row['same weights as undisturbed']} recovery "
+                                 f"{row['recovery_s']:+.1f}s")
+        finally:
+            ray.shutdown()
+    return rows
+
+
+def format_phase_rows(rows: list[dict]) -> str:
+    """Phases down, roles across: the time to recover where the run finished with the
+    undisturbed weights, else what went wrong."""
+    roles = list(dict.fromkeys(r["role"] for r in rows))
+    lines = ["| phase | " + " | ".join(roles) + " |", "| --- |" + " ---: |" * len(roles)]
+    for phase in dict.fromkeys(r["phase"] for r in rows):
+        cells = []
+        for role in roles:
+            (r,) = [r for r in rows if r["phase"] == phase and r["role"] == role]
+            ok = r["killed"] and r["finished"] and r["same weights as undisturbed"]
+            cells.append(f"{r['recovery_s']:+.1f} s" if ok else
+                         f"**failed** (killed {r['killed']}, finished {r['finished']}, same "
+                         f"weights {r['same weights as undisturbed']})")
+        lines.append(f"| {phase} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_random_faults(runs: int, kills: int = 3, seed: int = 0, config: Config | None = None,
+                      display: Display | None = None) -> list[dict]:
+    """``runs`` two-iteration runs, each with ``kills`` kills at moments drawn from
+    ``seed + run`` (``live_faults.RandomKills``), each beside the undisturbed run."""
+    from polish_dist.api import train
+    from polish_dist.testing.live_faults import RandomKills
+
+    display = display or Display()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        ray = _local_ray()
+        try:
+            cfg = (config or _config(tmp)).replace(**{"algo.iterations": 2})
+            ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
+            for i in range(runs):
+                killer = RandomKills(seed + i, iterations=2, kills=kills)
+                run = train(cfg.replace(**{"run.logdir": str(tmp / f"run{i}")}), display=False,
+                            callbacks=[killer])
+                row = {"seed": seed + i, "kills": [f"{role} at {phase} of iteration {it}"
+                                                   for phase, it, role, _, _ in killer.fired],
+                       "finished": run.finished,
+                       "same weights as undisturbed": _same(run.logdir, ref.logdir),
+                       "recovery_s": run.final["time/run_clock_s"]
+                       - ref.final["time/run_clock_s"]}
+                rows.append(row)
+                display.line(f"seed {row['seed']}: {'; '.join(row['kills'])}: finished="
+                             f"{row['finished']} same weights="
+                             f"{row['same weights as undisturbed']} ({row['recovery_s']:+.1f}s)")
+        finally:
+            ray.shutdown()
+    return rows
+
+
+def format_random_rows(rows: list[dict]) -> str:
+    lines = ["| seed | kills | finished | same weights as undisturbed | extra time |",
+             "| ---: | --- | --- | --- | ---: |"]
+    for r in rows:
+        lines.append(f"| {r['seed']} | {'; '.join(r['kills'])} | {r['finished']} | "
+                     f"{r['same weights as undisturbed']} | {r['recovery_s']:+.1f} s |")
     return "\n".join(lines) + "\n"

@@ -121,16 +121,17 @@ def _machine_busy_seconds() -> float:
 def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pipeline: bool,
             emulate_step_s: float | None = None, batch: int | None = None) -> dict:
     """One POLISH iteration with ``len(workers)`` MCTS workers; its timings."""
-    import ray
-
     from polish_dist.distributed.driver import Driver
+    from polish_dist.distributed.group import ActorGroup
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = spec.config(t, len(workers), pipeline, tmp, emulate_step_s, batch)
         driver = Driver(cfg, overwrite=True, display=Display(enabled=False), workers=workers,
                         rollout_workers=rollout_workers)
-        pids = ray.get([w.pid.remote() for w in workers])
-        native = all(ray.get([w.native.remote() for w in workers]))
+        f = cfg.fault_tolerance
+        group = ActorGroup(workers, f.call_timeout_s, f.max_retries, "MCTS worker")
+        pids = group.call_all("pid", [()] * len(workers))
+        native = all(group.call_all("native", [()] * len(workers)))
         cpu0, busy0, wall0 = _proc_cpu_seconds(pids), _machine_busy_seconds(), time.perf_counter()
         driver.run()
         wall = time.perf_counter() - wall0
@@ -285,13 +286,15 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
 
     from polish_dist.distributed import actors
     from polish_dist.distributed.cluster import connect
+    from polish_dist.distributed.group import ActorGroup
 
     started = connect(spec.address)
     try:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
         pool = actors.mcts_actors(cfg, max(spec.workers))
         rollout = actors.rollout_actors(cfg, 1)
-        actors.wait_until_up(pool + rollout, cfg.fault_tolerance.call_timeout_s)
+        f = cfg.fault_tolerance
+        ActorGroup(pool + rollout, f.call_timeout_s, f.max_retries, "worker").wait_up()
         local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
         settings = cfg.search
         steps = min(64, spec.episode_steps)
@@ -330,6 +333,7 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
     from polish_dist.algorithm.envs.emulated import calibrate_step_seconds
     from polish_dist.distributed import actors
     from polish_dist.distributed.cluster import emulated_cluster
+    from polish_dist.distributed.group import ActorGroup
 
     step = spec.physics_step_s or calibrate_step_seconds(spec.env)
     emulate = step * spec.emulate_scale
@@ -345,7 +349,8 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
         cfg = cfg.replace(**{"run.address": cluster.address})
         pool = actors.mcts_actors(cfg, W_max, cpus=1.0)
         rollout = actors.rollout_actors(cfg, 1)
-        actors.wait_until_up(pool + rollout, cfg.fault_tolerance.call_timeout_s)
+        f = cfg.fault_tolerance
+        ActorGroup(pool + rollout, f.call_timeout_s, f.max_retries, "worker").wait_up()
         for W in sorted(set(spec.emulated_workers) | {1}):
             for t in spec.t_values:
                 if (W == 1) != (t == spec.episode_steps):

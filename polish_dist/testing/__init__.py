@@ -7,7 +7,8 @@ only when one of them is asked for)."""
 from polish_dist.testing.faulty_env import FaultyHopper
 
 LIVE_FAULTS = ("SignalBusyWorker", "KillRolloutWorker", "KillLearner", "RemoveBusyNode",
-               "FaultSchedule")
+               "FaultSchedule", "KillAtPhase",
+               "RandomKills")
 __all__ = ["FaultyHopper", *LIVE_FAULTS]
 
 

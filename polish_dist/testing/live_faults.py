@@ -11,7 +11,7 @@ import time
 import numpy as np
 import ray
 
-from polish_dist.distributed.callbacks import Callback
+from polish_dist.distributed.callbacks import ROLES, Callback
 
 
 def _busy_worker(driver, exclude=()) -> int | None:
@@ -184,3 +184,90 @@ class FaultSchedule(_KnowsWorkers):
             self.cluster_nodes.append(self.cluster.add_node(num_cpus=self.node_cpus))
             # every worker that lived there restarts elsewhere, with a new pid
             self.killed |= {i for i, n in enumerate(self.nodes) if n == node_id}
+
+
+# ---------------------------------------------------------------------- a kill at a named moment
+def _role_actors(driver, role: str) -> list:
+    return {"MCTS worker": driver.workers, "rollout worker": driver.rollout_workers,
+            "learner": [driver.learner]}[role]
+
+
+class KillAtPhase(Callback):
+    """Kills one process of each of ``roles`` once, at the start of ``phase``
+    (``callbacks.PHASES``) of ``iteration`` (None: the first time the phase comes), found by
+    the run's own hook rather than by timing.
+
+    SIGKILL to the process, its pid asked for at the run's start, when every actor is idle
+    (asked later, the question would queue behind a busy worker's call). During "start-up"
+    the actors are still being constructed and have no pid to ask for: they are killed
+    through Ray (``ray.kill``, which restarts them). In "search" the MCTS worker killed is
+    one with a call in flight. ``fired``: [(phase, iteration, role, pid or None, seconds
+    since the hook was made)], once it fired."""
+
+    def __init__(self, roles, phase: str, iteration: int | None = None):
+        from polish_dist.distributed.callbacks import PHASES
+
+        self.roles = (roles,) if isinstance(roles, str) else tuple(roles)
+        for role in self.roles:
+            if role not in ROLES:
+                raise ValueError(f"role {role!r}: one of {ROLES}")
+        if phase not in PHASES:
+            raise ValueError(f"phase {phase!r}: one of {PHASES}")
+        self.phase, self.iteration = phase, iteration
+        self.fired: list[tuple] = []
+        self.began = time.time()
+        self.pids: dict[str, list[int]] = {}
+
+    def on_start(self, driver):
+        self.pids = {role: ray.get([a.pid.remote() for a in _role_actors(driver, role)],
+                                   timeout=120) for role in self.roles}
+
+    def on_phase(self, driver, phase, iteration):
+        if self.fired or phase != self.phase or (
+                self.iteration is not None and iteration != self.iteration):
+            return
+        for role in self.roles:
+            self.fired.append((phase, iteration, role, kill_one(driver, role, phase,
+                                                                 self.pids.get(role)),
+                               time.time() - self.began))
+
+
+def kill_one(driver, role: str, phase: str, pids: list[int] | None) -> int | None:
+    """Kill one process of ``role`` now (see ``KillAtPhase``); returns its pid (None: killed
+    through Ray)."""
+    actors = _role_actors(driver, role)
+    index = 0
+    if role == "MCTS worker" and phase == "search":
+        index = _busy_worker(driver) or 0  # (the first call already back: any worker will do)
+    if pids is None:
+        ray.kill(actors[index], no_restart=False)
+        return None
+    os.kill(pids[index], signal.SIGKILL)
+    return pids[index]
+
+
+class RandomKills(Callback):
+    """Kills at moments drawn from ``seed``: ``kills`` times, a process of a drawn role at the
+    start of a drawn phase of a drawn iteration (start-up and warm-up: the run's first), each
+    through Ray (``ray.kill``: no pid to keep track of as killed actors come back as new
+    processes; ``KillAtPhase`` sends SIGKILL). ``plan``: what is drawn, as (iteration, phase,
+    role); ``fired``: what happened, as ``KillAtPhase``'s."""
+
+    def __init__(self, seed: int, iterations: int, kills: int = 3, first_iteration: int = 1):
+        from polish_dist.distributed.callbacks import PHASES
+
+        rng = np.random.default_rng(seed)
+        self.plan = []
+        for _ in range(kills):
+            phase = PHASES[int(rng.integers(len(PHASES)))]
+            it = first_iteration if phase in ("start-up", "warm-up") else int(
+                rng.integers(first_iteration, iterations + 1))
+            self.plan.append((it, phase, ROLES[int(rng.integers(len(ROLES)))]))
+        self.fired: list[tuple] = []
+        self.began = time.time()
+
+    def on_phase(self, driver, phase, iteration):
+        for item in [p for p in self.plan if p[:2] == (iteration, phase)]:
+            self.plan.remove(item)
+            self.fired.append((phase, iteration, item[2],
+                               kill_one(driver, item[2], phase, None), time.time() - self.began))
