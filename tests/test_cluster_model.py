@@ -22,7 +22,8 @@ def _polish(tmp_path):
     cfg = from_dict({"algo": {"validation": "paired", "validation_episodes": 20}})
     it = {"iteration": 1, "segments/seconds": [4.0, 4.0, 4.0], "segments/release": [0.0, 1.0, 2.0],
           "time/train_s": 0.5, "time/broadcast_s": 0.1, "time/validation_s": 8.0,
-          "env_steps/validation": 40_000, "eval/return_mean": 10.0, "time/eval_s": 99.0}
+          "env_steps/validation": 20_000, "time/ray_overhead_s": 0.2,
+          "eval/return_mean": 10.0, "time/eval_s": 99.0}
     _write(tmp_path / "polish", [{"iteration": 0, "eval/return_mean": 5.0}, it,
                                  {**it, "iteration": 2, "eval/return_mean": 12.0}], cfg)
     return tmp_path / "polish"
@@ -31,11 +32,14 @@ def _polish(tmp_path):
 def test_polish_on_one_worker_is_the_sum_of_its_parts_and_on_many_the_last_release(tmp_path):
     logdir = _polish(tmp_path)
     one = polish_seconds(logdir, 1)
-    # one worker: 12 s of segments, training, broadcast, all 40 validation episodes; no eval
-    assert one[-1] == (2, pytest.approx(2 * (12.0 + 0.5 + 0.1 + 8.0)))
+    # one worker: 12 s of segments, training, broadcast, all 40 validation episodes as
+    # measured, the measured Ray overhead; no eval
+    assert one[-1] == (2, pytest.approx(2 * (12.0 + 0.5 + 0.1 + 8.0 + 0.2)))
     many = polish_seconds(logdir, 32)
-    # 32 workers: the last segment released at 2 s ends at 6 s; 40 episodes in 2 rounds
-    assert many[-1] == (2, pytest.approx(2 * (6.0 + 0.5 + 0.1 + 8.0 * 2 / 40)))
+    # 32 workers: the last segment released at 2 s ends at 6 s; 40 episodes in 2 rounds, each
+    # as long as a whole T = 1000-step episode at the measured 0.4 ms a step (the episodes
+    # averaged 500 steps: a round is as long as its longest, at most T)
+    assert many[-1] == (2, pytest.approx(2 * (6.0 + 0.5 + 0.1 + 2 * 1000 * 8.0 / 20_000 + 0.2)))
 
 
 def test_ppo_divides_its_rollouts_and_not_its_updates(tmp_path):
@@ -47,12 +51,13 @@ def test_ppo_divides_its_rollouts_and_not_its_updates(tmp_path):
          "env_steps/real_total": 16384, "eval/return_mean": 30.0}])
     assert ppo_seconds(tmp_path / "ppo", 32) == [(0, 0.0, 5.0), (8192, 5.0, 20.0),
                                                  (16384, 10.0, 30.0)]
-    # POLISH ends at 2 x (6 + 0.6 + 0.4) = 14 s on 32 workers: PPO's whole run is within
+    # POLISH ends at 2 x (6 + 0.6 + 0.8 + 0.2) = 15.2 s on 32 workers, PPO at 10 s: both are
+    # compared at 10 s, POLISH with its first iteration's evaluation (7.6 s), PPO its last
     c = compare(_polish(tmp_path), tmp_path / "ppo", 32)
-    assert c["polish_s"] == pytest.approx(14.0) and c["polish_return"] == 12.0
+    assert c["polish_s"] == pytest.approx(15.2) and c["ppo_s"] == pytest.approx(10.0)
+    assert c["common_s"] == pytest.approx(10.0) and c["polish_return"] == 10.0
     assert c["ppo_steps_within"] == 16384 and c["ppo_return_within"] == 30.0
-    assert not c["ppo_covers_polish_time"]
-    # one worker: POLISH takes 41.2 s, by when PPO (36 s, then 72 s) had made its first 8192
+    # one worker: POLISH takes 41.6 s, by when PPO (36 s, then 72 s) had made its first 8192
     c = compare(tmp_path / "polish", tmp_path / "ppo", 1)
-    assert c["ppo_covers_polish_time"] and c["ppo_steps_within"] == 8192
-    assert c["ppo_return_within"] == 20.0
+    assert c["common_s"] == pytest.approx(41.6) and c["polish_return"] == 12.0
+    assert c["ppo_steps_within"] == 8192 and c["ppo_return_within"] == 20.0

@@ -7,12 +7,18 @@ POLISH, per iteration (metrics.jsonl of a run):
         each released when its start state was reached (``telemetry.release_schedule``;
         the rollouts as measured, one rollout worker)
   + training and the broadcast of the weights, as measured (one learner)
-  + validation: its measured time divided over W rollout workers (ceil(episodes / W) rounds
-        of the mean episode).
+  + validation over W rollout workers: ceil(episodes / W) rounds, each as long as its longest
+        episode, taken to be a whole T-step one (the episodes' lengths aren't logged; T is
+        their bound, so this leans against POLISH) at the measured time per validation step;
+        on one worker, the measured time
+  + the Ray overhead the iteration measured (``time/ray_overhead_s``: the driver's and the
+        calls' share beyond the search itself).
 PPO, per update (its metrics.jsonl, ``time/ppo_rollout_s`` and ``time/ppo_update_s``):
     collecting its 2048 steps over W envs (the measured rollout time / W)
   + its gradient update, as measured (one learner).
-Evaluations are left out of both, as they are from every wall-clock in docs/results.md.
+Evaluations are left out of both, as they are from every wall-clock in docs/results.md. The two
+are compared at the same modelled time: the earlier of the two runs' ends, each method's
+return the last evaluation at or before it.
 """
 
 from __future__ import annotations
@@ -30,7 +36,8 @@ def polish_seconds(logdir: Path, workers: int) -> list[tuple[int, float]]:
     """(iteration, modelled wall-clock so far) for a POLISH run on ``workers`` workers."""
     from polish_dist.config import load_config
 
-    algo = load_config(logdir / "config.yaml").algo
+    config = load_config(logdir / "config.yaml")
+    algo, T = config.algo, config.env.max_episode_steps
     episodes = algo.validation_episodes * (2 if algo.validation == "paired" else 1)
     out, total = [(0, 0.0)], 0.0
     for r in read_metrics(logdir):
@@ -38,9 +45,13 @@ def polish_seconds(logdir: Path, workers: int) -> list[tuple[int, float]]:
             continue
         search = release_schedule(r["segments/release"], r["segments/seconds"], workers)
         validation = r.get("time/validation_s", 0.0) or 0.0
-        if episodes:
+        steps = r.get("env_steps/validation") or 0
+        if episodes and steps and workers > 1:  # rounds of whole T-step episodes
+            validation = math.ceil(episodes / workers) * T * validation / steps
+        elif episodes:  # (runs that didn't count their validation steps: the mean episode)
             validation *= math.ceil(episodes / workers) / episodes
-        total += search + r["time/train_s"] + r["time/broadcast_s"] + validation
+        total += (search + r["time/train_s"] + r["time/broadcast_s"] + validation
+                  + (r.get("time/ray_overhead_s") or 0.0))
         out.append((r["iteration"], total))
     return out
 
@@ -61,26 +72,30 @@ def ppo_seconds(logdir: Path, workers: int) -> list[tuple[int, float, float]]:
 
 
 def compare(polish_dir: Path, ppo_dir: Path, workers: int = 32) -> dict:
-    """POLISH's modelled end time and final return, and PPO's return at the last evaluation
-    its own model puts at or before that time (None where PPO's run ended sooner in its
-    modelled time: then its whole curve is within POLISH's time)."""
+    """Both methods at the same modelled time, the earlier of the two runs' modelled ends:
+    each one's return at its last evaluation at or before it."""
     polish = polish_seconds(polish_dir, workers)
-    metrics = read_metrics(polish_dir)
-    end = polish[-1][1]
+    evals = {r["iteration"]: r.get("eval/return_mean") for r in read_metrics(polish_dir)}
     ppo = ppo_seconds(ppo_dir, workers)
-    within = [p for p in ppo if p[1] <= end + 1e-9]
-    return {"workers": workers, "polish_s": end, "polish_return": metrics[-1]["eval/return_mean"],
-            "ppo_s_at_its_end": ppo[-1][1] if ppo else float("nan"),
-            "ppo_steps_within": within[-1][0] if within else 0,
-            "ppo_return_within": within[-1][2] if within else float("nan"),
-            "ppo_covers_polish_time": bool(ppo) and ppo[-1][1] >= end}
+    end = polish[-1][1]
+    ppo_end = ppo[-1][1] if ppo else float("nan")
+    common = min(end, ppo_end) if ppo else end
+    ours = [evals.get(it) for it, s in polish if s <= common + 1e-9
+            if evals.get(it) is not None and np.isfinite(evals.get(it))]
+    theirs = [p for p in ppo if p[1] <= common + 1e-9]
+    return {"workers": workers, "polish_s": end, "ppo_s": ppo_end, "common_s": common,
+            "polish_return": ours[-1] if ours else float("nan"),
+            "polish_final_return": evals[polish[-1][0]],
+            "ppo_steps_within": theirs[-1][0] if theirs else 0,
+            "ppo_return_within": theirs[-1][2] if theirs else float("nan")}
 
 
 def model_table(out: Path, env_id: str, seeds, workers: int = 32) -> str:
     """One line per seed with both a POLISH run and a PPO (same real env steps) run."""
-    lines = [f"| env | seed | POLISH on {workers} workers (s, modelled) | POLISH final return | "
-             f"PPO on {workers} envs at that time (s, modelled) | PPO steps by then | PPO "
-             "return by then |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [f"| env | seed | POLISH's run on {workers} workers (s, modelled) | PPO's on "
+             f"{workers} envs (s, modelled) | compared at (s) | POLISH's return then | PPO's "
+             "steps by then | PPO's return then |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     rows = []
     for seed in seeds:
         p = out / env_id / "polish" / f"seed_{seed}"
@@ -89,12 +104,13 @@ def model_table(out: Path, env_id: str, seeds, workers: int = 32) -> str:
             continue
         c = compare(p, q, workers)
         rows.append(c)
-        note = "" if c["ppo_covers_polish_time"] else " (its whole run)"
-        lines.append(f"| {env_id} | {seed} | {c['polish_s']:.0f} | {c['polish_return']:.0f} | "
-                     f"{min(c['polish_s'], c['ppo_s_at_its_end']):.0f}{note} | "
+        lines.append(f"| {env_id} | {seed} | {c['polish_s']:.0f} | {c['ppo_s']:.0f} | "
+                     f"{c['common_s']:.0f} | {c['polish_return']:.0f} | "
                      f"{c['ppo_steps_within']:,} | {c['ppo_return_within']:.0f} |")
     if rows:
         lines.append(f"| {env_id} | mean | {np.mean([r['polish_s'] for r in rows]):.0f} | "
-                     f"{np.mean([r['polish_return'] for r in rows]):.0f} | | | "
+                     f"{np.mean([r['ppo_s'] for r in rows]):.0f} | "
+                     f"{np.mean([r['common_s'] for r in rows]):.0f} | "
+                     f"{np.mean([r['polish_return'] for r in rows]):.0f} | | "
                      f"{np.mean([r['ppo_return_within'] for r in rows]):.0f} |")
     return "\n".join(lines) + "\n"

@@ -45,10 +45,16 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
           "polish_unvalidated": "POLISH t=32, no validation",
           "hybrid": "POLISH + PPO (the authors' hybrid)",
           "noise": "noise control (no search)",
-          "ppo_steps": "PPO (same real env steps)", "ppo": "PPO (same wall-clock)"}
+          "ppo_steps": "PPO (same real env steps)",
+          "ppo_gated": "PPO + POLISH's validation gate (same real env steps)",
+          "ppo_small": "PPO, small step (same real env steps)",
+          "ppo": "PPO (same wall-clock)"}
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
-          "noise": "tab:brown"}
+          "noise": "tab:brown", "ppo_gated": "tab:cyan", "ppo_small": "black"}
+# PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
+# in docs/results.md, "The strongest PPO")
+PPO_SMALL = ["learning_rate=3e-5"]
 # PPO continued is evaluated about this many times a run (each evaluation: eval.episodes whole
 # episodes, as many steps as several updates)
 EVALUATIONS = 40
@@ -82,6 +88,7 @@ class Figure2Spec:
     ppo_envs: int = 2
     reuse_only: bool = False
     baseline_seeds: int | None = None  # BC, DAgger and PPO run the first this many seeds
+    ppo_small: list[str] = field(default_factory=lambda: list(PPO_SMALL))  # NAME=VALUE
 
 
 def _finished(logdir: Path, iterations: int) -> bool:
@@ -116,7 +123,10 @@ def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
 
 def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, display: Display,
             timesteps: int | None = None, method: str = "ppo") -> Path:
-    from polish_dist.studies.ppo import continue_ppo
+    """PPO continued: for a wall-clock budget (``ppo``) or real env steps (``ppo_steps``; with
+    POLISH's validation gate on every update, ``ppo_gated``; with ``spec.ppo_small``'s smaller
+    step, ``ppo_small``)."""
+    from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
 
     logdir = spec.out / env_id / method / f"seed_{seed}"
     done = logdir / "run.json"
@@ -135,15 +145,51 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     # step budget, by training time for a wall-clock one
     every = max(1, (timesteps or 0) // 2048 // EVALUATIONS)
     every_s = budget_s / EVALUATIONS if budget_s and timesteps is None else None
+    gate = kwargs = None
+    if method == "ppo_gated":  # POLISH's own check, on each update (as on each iteration)
+        a = base.algo
+        gate = GateSpec(a.validation_episodes, a.validation_seed, a.validation_z, 1)
+        every = 1  # (an evaluation after each kept or undone update: few updates fit)
+    if method == "ppo_small":
+        kwargs = parse_ppo_kwargs(spec.ppo_small)
     continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
                  n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
                  max_episode_steps=base.env.max_episode_steps, display=display,
-                 eval_seed=base.eval.seed, eval_every=every, eval_every_s=every_s)
+                 eval_seed=base.eval.seed, eval_every=every, eval_every_s=every_s,
+                 ppo_kwargs=kwargs, gate=gate)
     return logdir
 
 
+def finished_runs(out: Path, env_id: str) -> list[dict]:
+    """The rows of every finished run of ``env_id`` under ``out``, any method and seed (a
+    search method's run: all the iterations its config.yaml asks for; PPO's: its run.json
+    says finished)."""
+    rows = []
+    for method in LABELS:
+        for logdir in sorted((out / env_id / method).glob("seed_*")):
+            seed = int(logdir.name.removeprefix("seed_"))
+            if method.startswith("ppo"):
+                done = logdir / "run.json"
+                if not (done.is_file() and json.loads(done.read_text()).get("finished")):
+                    continue
+            elif not ((logdir / "config.yaml").is_file() and _finished(
+                    logdir, load_config(logdir / "config.yaml").algo.iterations)):
+                continue
+            rows += _rows(env_id, method, seed, read_metrics(logdir))
+    return rows
+
+
 def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
+    """Runs (or reads) each method's seeds and writes the figure and tables; with
+    ``reuse_only``, the figure and tables of every finished run under ``spec.out`` for the
+    envs (any method, any seed), running nothing."""
     display = display or Display()
+    if spec.reuse_only:
+        rows = [r for env_id in spec.envs for r in finished_runs(spec.out, env_id)]
+        if not rows:
+            raise PolishError(f"--reuse-only: no finished run under {spec.out} for "
+                              f"{', '.join(spec.envs)}")
+        return write_figure2(rows, spec.out)
     rows = []
     n_base = spec.baseline_seeds if spec.baseline_seeds is not None else len(spec.seeds)
     for env_id in spec.envs:
@@ -267,7 +313,7 @@ def write_figure2(rows: list[dict], out: Path) -> dict:
     fig.tight_layout()
     fig.savefig(out / "figure2.png", dpi=120)
     plt.close(fig)
-    table = final_table(rows)
+    table = final_table(rows) + "\n" + comparisons_table(rows)
     for env_id in envs:  # where both POLISH and PPO (same real env steps) runs exist
         seeds = sorted({r["seed"] for r in rows if r["env"] == env_id
                         and r["method"] == "ppo_steps"})
@@ -304,4 +350,38 @@ def final_table(rows: list[dict]) -> str:
             f"{kept_txt} | {np.mean([v[-1]['wall_clock_s'] for v in runs]):.0f} | "
             f"{np.mean([v[-1]['real_env_steps'] for v in runs]):,.0f} | "
             f"{np.mean([v[-1]['env_steps'] for v in runs]):,.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _finals(rows: list[dict]) -> dict:
+    """(env, method) -> {seed: its final evaluation}."""
+    out: dict = {}
+    for r in sorted(rows, key=lambda r: r["iteration"]):
+        if r["eval_return_mean"] is not None and np.isfinite(r["eval_return_mean"]):
+            out.setdefault((r["env"], r["method"]), {})[r["seed"]] = r["eval_return_mean"]
+    return out
+
+
+def comparisons_table(rows: list[dict], against: str = "polish") -> str:
+    """POLISH against every other method of the same env, on the final evaluations over
+    seeds: the difference of the means with its 95% interval and Welch's p, and what may be
+    claimed of it (``studies/stats.py``: "established" only at p < 0.05)."""
+    from polish_dist.studies.stats import welch
+
+    finals = _finals(rows)
+    lines = [f"{LABELS[against]} against each other method (final evaluations over seeds; "
+             "Welch's t-test, 95% interval of the difference of means):", "",
+             f"| env | {LABELS[against]} (seeds) | against (seeds) | difference [95% interval] "
+             "| claim: it is higher |", "| --- | --- | --- | ---: | --- |"]
+    for env_id in sorted({e for e, _ in finals}):
+        ours = finals.get((env_id, against))
+        if not ours:
+            continue
+        for method in LABELS:
+            theirs = finals.get((env_id, method))
+            if method == against or not theirs:
+                continue
+            c = welch(list(ours.values()), list(theirs.values()))
+            lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {LABELS[method]}: "
+                         f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
     return "\n".join(lines) + "\n"

@@ -3,14 +3,18 @@
 ``pretrain`` produces what ``polish-dist run --init`` takes: an SB3 PPO ``.zip`` and, beside
 it, its VecNormalize statistics (``<name>_vecnormalize.pkl``). ``continue_ppo`` trains PPO on
 from the same initial policy under a wall-clock and/or env-step budget, logging evaluations in
-the same ``metrics.jsonl`` format as a POLISH run, so the figure commands read both alike.
+the same ``metrics.jsonl`` format as a POLISH run, so the figure commands read both alike;
+optionally with other hyperparameters (``ppo_kwargs``: a smaller step for a converged policy)
+and under POLISH's held-out check (``gate``: ``ValidationGate``).
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +41,103 @@ def _make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs=None, max_epis
     return make_vec_env(env_id, n_envs=n_envs, seed=seed, vec_env_cls=cls, env_kwargs=kwargs)
 
 
+# What PPO's hyperparameters may be changed to when it continues from a saved model (the rest
+# define the model: the network, the rollout length, the discount).
+PPO_KWARGS = {"learning_rate": float, "target_kl": float, "clip_range": float,
+              "n_epochs": int, "batch_size": int, "ent_coef": float}
+
+
+def parse_ppo_kwargs(items) -> dict:
+    """``["learning_rate=1e-4", ...]`` -> typed keyword arguments (``PPO_KWARGS``); a bad name
+    or value raises a one-line ``PolishError`` naming it."""
+    out = {}
+    for item in items or ():
+        key, sep, value = str(item).partition("=")
+        if not sep or key not in PPO_KWARGS:
+            raise PolishError(f"PPO setting {item!r}: expected NAME=VALUE with NAME one of "
+                              f"{', '.join(PPO_KWARGS)}")
+        try:
+            out[key] = PPO_KWARGS[key](value)
+        except ValueError:
+            raise PolishError(f"PPO setting {key} = {value!r}: expected a "
+                              f"{PPO_KWARGS[key].__name__}") from None
+        if out[key] <= 0 and key != "ent_coef":
+            raise PolishError(f"PPO setting {key} = {value!r}: must be > 0")
+    return out
+
+
+@dataclass(frozen=True)
+class GateSpec:
+    """POLISH's held-out check applied to PPO (``algorithm/validation.py``, paired): every
+    ``every`` updates, the policy now and the one last kept run the same ``episodes`` fresh
+    episodes (reset seeds ``seed + gate * episodes + e``), and the updates are kept only if
+    the mean difference is at least ``z`` standard errors."""
+    episodes: int = 20
+    seed: int = 2_000_000
+    z: float = 1.0
+    every: int = 1
+
+
+class ValidationGate:
+    """Keeps or undoes PPO's updates by ``GateSpec``; undoing puts back the policy kept, its
+    optimizer state and the observation statistics it was validated with (VecNormalize's
+    running mean and variance), so PPO goes on from exactly what was kept. Its episodes are
+    real env steps (``steps``), counted in PPO's budget."""
+
+    def __init__(self, spec: GateSpec, model, venv, env, env_id: str):
+        self.spec, self.venv, self.env, self.env_id = spec, venv, env, env_id
+        self.steps = 0
+        self.checks = self.kept = 0
+        self._kept = self._state(model)
+
+    def _norm(self):
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        from polish_dist.algorithm.policy import ObsNormalizer
+
+        if not isinstance(self.venv, VecNormalize):
+            return None
+        return ObsNormalizer(self.venv.obs_rms.mean.copy(), self.venv.obs_rms.var.copy(),
+                             self.venv.clip_obs, self.venv.epsilon)
+
+    def _state(self, model) -> dict:
+        rms = getattr(self.venv, "obs_rms", None)
+        return {"policy": copy.deepcopy(model.policy.state_dict()),
+                "optimizer": copy.deepcopy(model.policy.optimizer.state_dict()),
+                "obs_rms": copy.deepcopy(rms), "numpy": self._numpy(model)}
+
+    def _numpy(self, model):
+        return Policy(model.policy, self.env_id, self._norm()).numpy()
+
+    def check(self, model):
+        """After an update (every ``spec.every``): the verdict (``validation.Verdict``)."""
+        from polish_dist.algorithm.rollout import episodes
+        from polish_dist.algorithm.validation import validate
+
+        def run(policy, count, first):
+            return episodes(self.env, policy, count, first, True)
+
+        self.checks += 1
+        candidate = self._numpy(model)
+        verdict = validate("paired", run, candidate, self._kept["numpy"], self.spec.episodes,
+                           self.spec.seed, self.checks, None, self.spec.z)
+        self.steps += verdict.env_steps
+        if verdict.kept:
+            self.kept += 1
+            self._kept = self._state(model)
+        else:
+            self.restore(model)
+        return verdict
+
+    def restore(self, model) -> None:
+        """Back to the policy last kept, as it was validated (its observation statistics too:
+        a rollout after the last check moves them)."""
+        model.policy.load_state_dict(self._kept["policy"])
+        model.policy.optimizer.load_state_dict(self._kept["optimizer"])
+        if self._kept["obs_rms"] is not None:
+            self.venv.obs_rms = copy.deepcopy(self._kept["obs_rms"])
+
+
 class ProgressCallback(BaseCallback):
     """Live status, an evaluation every ``eval_every`` updates (or, with ``eval_every_s``, after
     the first update past each multiple of that much training time), and a wall-clock budget
@@ -44,8 +145,11 @@ class ProgressCallback(BaseCallback):
 
     def __init__(self, total: int, display: Display, evaluate=None, eval_every: int = 0,
                  seconds: float | None = None, metrics: MetricsLog | None = None,
-                 stop_at_total: bool = False, eval_every_s: float | None = None):
+                 stop_at_total: bool = False, eval_every_s: float | None = None,
+                 gate: ValidationGate | None = None):
         super().__init__()
+        self.gate = gate
+        self.verdict = None  # the gate's last
         self.eval_every_s = eval_every_s
         self.eval_slot = 0  # the last multiple of eval_every_s that had its evaluation
         self.stop_at_total = stop_at_total
@@ -56,7 +160,7 @@ class ProgressCallback(BaseCallback):
         self.seconds = seconds
         self.metrics = metrics
         self.updates = 0
-        self.logged_at = -1
+        self.logged_at = (-1, -1)  # (updates, real steps) of the last row written
         self.eval_s = 0.0
         self.began = time.perf_counter()
         self.last_return = float("nan")
@@ -68,9 +172,13 @@ class ProgressCallback(BaseCallback):
     def train_seconds(self) -> float:
         return time.perf_counter() - self.began - self.eval_s
 
+    def real_steps(self) -> int:
+        """PPO's own env steps and its gate's validation episodes."""
+        return int(self.num_timesteps) + (self.gate.steps if self.gate else 0)
+
     def _on_step(self) -> bool:
         # Stop exactly at the env-step budget too, not at the end of the next 2048-step rollout.
-        if self.stop_at_total and self.num_timesteps >= self.total:
+        if self.stop_at_total and self.real_steps() >= self.total:
             return False
         return self.seconds is None or self.train_seconds() < self.seconds
 
@@ -87,7 +195,9 @@ class ProgressCallback(BaseCallback):
             return
         self.update_s += now - self.update_began
         self.updates += 1
-        steps = f"{self.num_timesteps:,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
+        if self.gate is not None and self.updates % self.gate.spec.every == 0:
+            self.verdict = self.gate.check(self.model)  # (its time is training time)
+        steps = f"{self.real_steps():,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
         self.display.status(f"PPO update {self.updates}  {steps} steps  episode return "
                             f"{self.last_return:.1f}  {self.train_seconds():.0f}s")
         if self.evaluate_fn and self._eval_due():
@@ -106,20 +216,26 @@ class ProgressCallback(BaseCallback):
         return bool(self.eval_every) and self.updates % self.eval_every == 0
 
     def log_eval(self) -> None:
-        if self.logged_at == self.updates:
+        # (the last row again only if steps were spent since: the rollout cut short at the
+        # budget, which trained nothing but was paid for)
+        if self.logged_at == (self.updates, self.real_steps()):
             return
         t0 = time.perf_counter()
         mean, std = self.evaluate_fn(self.model)
         self.eval_s += time.perf_counter() - t0
-        self.metrics.log(self.updates, {
-            "eval/return_mean": mean, "eval/return_std": std,
-            "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
-            "time/ppo_rollout_s": self.rollout_s, "time/ppo_update_s": self.update_s,
-            "env_steps/real_total": int(self.num_timesteps),
-            "env_steps/total": int(self.num_timesteps)})
-        self.logged_at = self.updates
+        row = {"eval/return_mean": mean, "eval/return_std": std,
+               "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
+               "time/ppo_rollout_s": self.rollout_s, "time/ppo_update_s": self.update_s,
+               "env_steps/real_total": self.real_steps(), "env_steps/total": self.real_steps()}
+        if self.gate is not None:
+            row.update({"env_steps/validation": self.gate.steps,
+                        "train/validation_checks": self.gate.checks,
+                        "train/validation_kept": self.gate.kept})
+        self.metrics.log(self.updates, row)
+        self.logged_at = (self.updates, self.real_steps())
+        kept = (f"  {self.gate.kept} of {self.gate.checks} checks kept" if self.gate else "")
         self.display.line(f"PPO update {self.updates}  eval {mean:.1f} ± {std:.1f}  "
-                          f"{self.num_timesteps:,} steps  {self.train_seconds():.0f}s")
+                          f"{self.real_steps():,} real steps{kept}  {self.train_seconds():.0f}s")
 
 
 def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_steps: int = 2048,
@@ -163,10 +279,13 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
                  seconds: float | None = None, timesteps: int | None = None, n_envs: int = 1,
                  eval_every: int = 1, eval_episodes: int = 10, seed: int = 0,
                  max_episode_steps: int | None = None, display: Display | None = None,
-                 eval_seed: int = 1_000_000, eval_every_s: float | None = None) -> Path:
+                 eval_seed: int = 1_000_000, eval_every_s: float | None = None,
+                 ppo_kwargs: dict | None = None, gate: GateSpec | None = None) -> Path:
     """PPO from the same initial policy, for a wall-clock budget (training time, evaluations
-    excluded) and/or a number of env steps; evaluations go to ``logdir/metrics.jsonl``, every
-    ``eval_every`` updates or, given ``eval_every_s``, every that many seconds of training."""
+    excluded) and/or a number of real env steps; evaluations go to ``logdir/metrics.jsonl``,
+    every ``eval_every`` updates or, given ``eval_every_s``, every that many seconds of
+    training. ``ppo_kwargs``: hyperparameters to change (``PPO_KWARGS``); ``gate``: keep an
+    update only if it passes POLISH's held-out check, its episodes counted as real steps."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -187,9 +306,15 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
         venv = VecNormalize.load(str(vn_path), venv)
         venv.training = True
     n_steps = max(64, 2048 // n_envs)
+    ppo_kwargs = dict(ppo_kwargs or {})
     model = PPO.load(init, env=venv, device="cpu", n_steps=n_steps, seed=seed,
-                     tensorboard_log=str(logdir / "tb"))
+                     tensorboard_log=str(logdir / "tb"), **ppo_kwargs)
     eval_env = SnapshotEnv(env_id, max_episode_steps=max_episode_steps)
+    validation = None
+    if gate is not None:
+        validation = ValidationGate(gate, model, venv,
+                                    SnapshotEnv(env_id, max_episode_steps=max_episode_steps),
+                                    env_id)
 
     def evaluate_model(m) -> tuple[float, float]:
         from polish_dist.algorithm.policy import ObsNormalizer
@@ -205,12 +330,17 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     metrics = MetricsLog(logdir)
     budget = timesteps if timesteps is not None else 10**12
     cb = ProgressCallback(budget, display, evaluate_model, eval_every, seconds, metrics,
-                          stop_at_total=timesteps is not None, eval_every_s=eval_every_s)
+                          stop_at_total=timesteps is not None, eval_every_s=eval_every_s,
+                          gate=validation)
     # Iteration 0: the initial policy, as POLISH runs log it.
     mean, std = evaluate_model(model)
     metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
                     "time/wall_clock_s": 0.0, "env_steps/real_total": 0, "env_steps/total": 0})
     model.learn(budget, callback=cb, tb_log_name="ppo", reset_num_timesteps=True)
+    if validation is not None:  # the policy handed back is one the gate kept
+        if cb.updates % gate.every:
+            validation.check(model)  # (the updates since the last check)
+        validation.restore(model)
     cb.log_eval()  # the final policy, unless its update was just evaluated
     model.save(logdir / "ppo.zip")
     if isinstance(venv, VecNormalize):
@@ -218,7 +348,11 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     (logdir / "run.json").write_text(json.dumps(
         {"method": "ppo", "env": env_id, "init": str(init), "seconds_budget": seconds,
          "timesteps_budget": timesteps, "n_envs": n_envs, "updates": cb.updates,
-         "timesteps": int(model.num_timesteps), "finished": True}, indent=1))
+         "timesteps": int(model.num_timesteps), "real_env_steps": cb.real_steps(),
+         "ppo_kwargs": ppo_kwargs,
+         "gate": None if gate is None else {**gate.__dict__, "checks": validation.checks,
+                                            "kept": validation.kept},
+         "finished": True}, indent=1))
     metrics.close()
     venv.close()
     return logdir

@@ -1,0 +1,84 @@
+"""PPO continued at its best: under POLISH's validation gate, and with a smaller step; and the
+statistics every comparison over seeds carries."""
+
+import io
+import json
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from polish_dist.cli import main
+from polish_dist.errors import PolishError
+from polish_dist.metrics import read_metrics
+from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
+from polish_dist.studies.stats import welch
+
+INIT = "policies/Hopper-v5/ppo.zip"  # (with its VecNormalize statistics)
+
+
+def _policy_params(zip_path) -> dict:
+    with zipfile.ZipFile(zip_path) as zf:
+        return torch.load(io.BytesIO(zf.read("policy.pth")), weights_only=False)
+
+
+def test_a_gate_that_keeps_nothing_hands_back_the_initial_policy_bit_for_bit(tmp_path):
+    # z so high no update passes: every update is undone, weights and observation statistics
+    # alike, and the validation episodes are counted as real steps
+    out = continue_ppo(INIT, "Hopper-v5", tmp_path / "run", timesteps=5000, eval_episodes=2,
+                       max_episode_steps=100, gate=GateSpec(episodes=2, z=1e9))
+    start, end = _policy_params(INIT), _policy_params(out / "ppo.zip")
+    for key in start:
+        assert torch.equal(start[key], end[key]), key
+    rows = read_metrics(out)
+    assert len({r["eval/return_mean"] for r in rows}) == 1  # the same policy every time
+    run = json.loads((out / "run.json").read_text())
+    assert run["gate"]["kept"] == 0 and run["gate"]["checks"] == run["updates"] >= 1
+    assert rows[-1]["env_steps/real_total"] == run["real_env_steps"]
+    assert run["real_env_steps"] >= 5000 > run["timesteps"]  # validation paid from the budget
+    assert rows[-1]["env_steps/validation"] == run["real_env_steps"] - run["timesteps"]
+    with open(INIT.replace(".zip", "_vecnormalize.pkl"), "rb") as f:
+        before = pickle.load(f).obs_rms
+    with open(out / "ppo_vecnormalize.pkl", "rb") as f:
+        after = pickle.load(f).obs_rms
+    np.testing.assert_array_equal(before.mean, after.mean)
+    np.testing.assert_array_equal(before.var, after.var)
+
+
+def test_the_gate_keeps_an_update_that_passes(tmp_path):
+    out = continue_ppo(INIT, "Hopper-v5", tmp_path / "run", timesteps=5000, eval_episodes=2,
+                       max_episode_steps=100, gate=GateSpec(episodes=2, z=-1e9))
+    run = json.loads((out / "run.json").read_text())
+    assert run["gate"]["kept"] == run["gate"]["checks"] >= 1
+    start, end = _policy_params(INIT), _policy_params(out / "ppo.zip")
+    assert any(not torch.equal(start[k], end[k]) for k in start)
+
+
+def test_ppo_settings_reach_the_model_and_bad_ones_are_refused(tmp_path, capsys):
+    assert main(["ppo", "--init", INIT, "--env", "Hopper-v5", "--logdir", str(tmp_path / "r"),
+                 "--timesteps", "2048", "--eval-episodes", "1", "--ppo-set",
+                 "learning_rate=3e-5", "--ppo-set", "target_kl=0.01"]) == 0
+    run = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert run["ppo_kwargs"] == {"learning_rate": 3e-5, "target_kl": 0.01}
+    from stable_baselines3 import PPO
+
+    model = PPO.load(tmp_path / "r" / "ppo.zip", device="cpu")
+    assert model.learning_rate == 3e-5 and model.target_kl == 0.01
+    for bad, needle in [("lr=1", "'lr=1'"), ("learning_rate=fast", "'fast'"),
+                        ("n_epochs=0", "n_epochs = '0'")]:
+        with pytest.raises(PolishError, match=needle):
+            parse_ppo_kwargs([bad])
+
+
+def test_welch_matches_a_known_case_and_says_what_may_be_claimed():
+    # two groups whose Welch statistics are known (scipy.stats.ttest_ind, equal_var=False)
+    a, b = [3513.2, 3449.7, 3408.5, 3495.0, 3509.4], [3517.0, 3137.9, 2305.2, 3362.0, 1450.0]
+    c = welch(a, b)
+    assert c.diff == pytest.approx(np.mean(a) - np.mean(b))
+    assert c.p == pytest.approx(0.136, abs=0.002) and not c.established
+    assert c.low < 0 < c.high and c.verdict() == "not established (p = 0.136)"
+    far = welch([10.0, 10.5, 9.5], [0.0, 0.5, -0.5])
+    assert far.established and far.low > 0 and far.verdict().startswith("established")
+    assert welch([1.0, 2.0], [3.0]).verdict() == "not tested (n = 2, 1)"
