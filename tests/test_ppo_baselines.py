@@ -34,6 +34,7 @@ def test_a_gate_that_keeps_nothing_hands_back_the_initial_policy_bit_for_bit(tmp
         assert torch.equal(start[key], end[key]), key
     rows = read_metrics(out)
     assert len({r["eval/return_mean"] for r in rows}) == 1  # the same policy every time
+    assert [r["iteration"] for r in rows] == [0, 2]  # (an undone update isn't evaluated again)
     run = json.loads((out / "run.json").read_text())
     assert run["gate"]["kept"] == 0 and run["gate"]["checks"] == run["updates"] >= 1
     assert rows[-1]["env_steps/real_total"] == run["real_env_steps"]

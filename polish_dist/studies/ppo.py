@@ -195,12 +195,15 @@ class ProgressCallback(BaseCallback):
             return
         self.update_s += now - self.update_began
         self.updates += 1
+        undone = False
         if self.gate is not None and self.updates % self.gate.spec.every == 0:
             self.verdict = self.gate.check(self.model)  # (its time is training time)
+            undone = not self.verdict.kept
         steps = f"{self.real_steps():,}" + (f"/{self.total:,}" if self.total < 10**12 else "")
         self.display.status(f"PPO update {self.updates}  {steps} steps  episode return "
                             f"{self.last_return:.1f}  {self.train_seconds():.0f}s")
-        if self.evaluate_fn and self._eval_due():
+        # (an undone update leaves the policy last evaluated: its evaluation would repeat it)
+        if self.evaluate_fn and self._eval_due() and not undone:
             self.log_eval()
         self.rollout_began = time.perf_counter()  # (the evaluation is in neither part)
 
