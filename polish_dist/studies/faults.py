@@ -138,6 +138,11 @@ def format_rows(rows: list[dict]) -> str:
 
 
 # ---------------------------------------------------------------------- a kill at every moment
+# The kill benchmarks' run: the base one without its 3 s segment deadline (which is for the hang
+# row; on a loaded machine healthy segments would pass it too, and nothing here hangs).
+KILLS = {"fault_tolerance.segment_timeout_s": 120.0}
+
+
 def _local_ray():
     import ray
 
@@ -162,7 +167,7 @@ def run_phase_faults(phases=None, roles=None, config: Config | None = None,
         tmp = Path(tmp)
         ray = _local_ray()
         try:
-            cfg = (config or _config(tmp)).replace(**{"algo.iterations": 2})
+            cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
             ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
             for phase in phases:
                 for role in roles:
@@ -215,7 +220,7 @@ def run_random_faults(runs: int, kills: int = 3, seed: int = 0, config: Config |
         tmp = Path(tmp)
         ray = _local_ray()
         try:
-            cfg = (config or _config(tmp)).replace(**{"algo.iterations": 2})
+            cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
             ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
             for i in range(runs):
                 killer = RandomKills(seed + i, iterations=2, kills=kills)

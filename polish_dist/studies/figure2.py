@@ -232,6 +232,8 @@ def _rows(env_id, method, seed, metrics: list[dict]) -> list[dict]:
              "wall_clock_s": r.get("time/wall_clock_s", 0.0), "real_env_steps": real,
              "env_steps": r.get("env_steps/total", 0),
              "accepted": r.get("train/accepted"),
+             # PPO under the gate: its checks so far and those kept
+             "checks": r.get("train/validation_checks"), "kept": r.get("train/validation_kept"),
              "eval_return_mean": r.get("eval/return_mean"),
              "eval_return_std": r.get("eval/return_std")}
             for r, real in zip(metrics, real_env_steps(metrics))]
@@ -342,6 +344,8 @@ def final_table(rows: list[dict]) -> str:
         starts = [v[0]["eval_return_mean"] for v in runs]
         kept = [sum(1 for r in v if r["accepted"]) for v in runs]
         judged = [sum(1 for r in v if r["accepted"] is not None) for v in runs]
+        if all(v[-1].get("checks") is not None for v in runs):  # PPO under the gate
+            kept, judged = [v[-1]["kept"] for v in runs], [v[-1]["checks"] for v in runs]
         change = 100 * (np.mean(finals) / np.mean(starts) - 1) if np.mean(starts) else np.nan
         kept_txt = (f"{np.mean(kept):.1f} of {np.mean(judged):.0f}" if any(judged) else "all")
         lines.append(
