@@ -83,3 +83,30 @@ def test_welch_matches_a_known_case_and_says_what_may_be_claimed():
     far = welch([10.0, 10.5, 9.5], [0.0, 0.5, -0.5])
     assert far.established and far.low > 0 and far.verdict().startswith("established")
     assert welch([1.0, 2.0], [3.0]).verdict() == "not tested (n = 2, 1)"
+
+
+def _block(text: str, start: str) -> str:
+    """The lines from the one starting with ``start`` to the next blank line."""
+    lines = text.splitlines()
+    i = next(i for i, line in enumerate(lines) if line.startswith(start))
+    out = []
+    for line in lines[i:]:
+        if not line.strip() and len(out) > 2:
+            break
+        out.append(line)
+    return "\n".join(out)
+
+
+def test_the_claims_in_the_docs_are_the_ones_generated_from_the_committed_runs():
+    """docs/results.md's comparison table is figure2.md's, and figure2.md's is what the
+    figure command makes of the runs under docs/results/figure2_v2 (not typed)."""
+    from pathlib import Path
+
+    from polish_dist.studies.figure2 import comparisons_table, finished_runs
+
+    out = Path("docs/results/figure2_v2")
+    rows = [r for env in ("Ant-v5", "Hopper-v5", "Walker2d-v5") for r in finished_runs(out, env)]
+    generated = comparisons_table(rows)
+    head = generated.splitlines()[0]
+    assert _block((out / "figure2.md").read_text(), head) == _block(generated, head)
+    assert _block(Path("docs/results.md").read_text(), head) == _block(generated, head)
