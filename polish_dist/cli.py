@@ -233,7 +233,8 @@ def cmd_figure2(args) -> int:
 
     configs = dict(zip(args.env, args.config)) if args.config else {
         e: _default_config(e) for e in args.env}
-    spec = Figure2Spec(envs=args.env, inits=_init_map(args.env, args.init), out=Path(args.out),
+    inits = {} if args.reuse_only and not args.init else _init_map(args.env, args.init or [])
+    spec = Figure2Spec(envs=args.env, inits=inits, out=Path(args.out),
                        seeds=args.seeds, configs=configs, overrides=list(args.set or []),
                        methods=args.methods, ppo_envs=args.ppo_envs, reuse_only=args.reuse_only,
                        baseline_seeds=args.baseline_seeds)
@@ -614,7 +615,8 @@ def build_parser() -> argparse.ArgumentParser:
         description='Figure 2: POLISH (t=32), behavioural cloning (t=T), DAgger (t=1, aggregated) and PPO from the same initial policy. On 2 cores, about 45 s per Hopper-v5 iteration with 2 rollouts: 30 iterations x 11 runs is about 4 h per env. Finished runs are read, not rerun.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     f2.add_argument("--env", nargs="+", required=True, help="env id(s), one row of panels each")
-    f2.add_argument("--init", nargs="+", required=True, help="initial policy .zip per env")
+    f2.add_argument("--init", nargs="+", help="initial policy .zip per env (not needed with "
+                    "--reuse-only)")
     f2.add_argument("--config", nargs="+", help="base config per env (default: configs/<env>.yaml)")
     f2.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
                     help="run seeds for POLISH (the baselines use the first --baseline-seeds)")
