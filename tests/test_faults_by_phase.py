@@ -118,12 +118,19 @@ def test_a_kill_hook_refuses_unknown_roles_and_phases():
 
 
 class _StopLearner(Callback):
-    """SIGSTOPs the learner as training starts (a hung process, not a dead one)."""
+    """SIGSTOPs the learner as training starts (a hung process, not a dead one); from the
+    run's start, the learner's calls may take ``timeout_s`` (the run's start-up keeps the
+    config's longer fault_tolerance.call_timeout_s: on a loaded machine the actors of the
+    test before may still be giving their CPUs back)."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
 
     def on_start(self, driver):
         import ray
 
         self.pid = ray.get(driver.learner.pid.remote(), timeout=120)
+        driver.learning.group.call_timeout_s = self.timeout_s
 
     def on_phase(self, driver, phase, iteration):
         if phase == "train":
@@ -134,13 +141,13 @@ class _StopLearner(Callback):
 def test_a_hung_learner_stops_the_run_after_the_call_timeout_in_one_line(ray_local, tmp_path):
     from polish_dist.errors import PolishError
 
-    stopper = _StopLearner()
-    # (long enough for the actors' start-up on a loaded machine, which the same limit bounds)
-    cfg = tiny_config(tmp_path / "run", **{"fault_tolerance.call_timeout_s": 15.0})
+    stopper = _StopLearner(timeout_s=8.0)
+    cfg = tiny_config(tmp_path / "run", **{"fault_tolerance.call_timeout_s": 300.0})
     try:
         with pytest.raises(PolishError, match="training in iteration 1: no answer within "
-                           "fault_tolerance.call_timeout_s = 15s"):
+                           "fault_tolerance.call_timeout_s = 8s"):
             train(cfg, display=False, callbacks=[stopper])
     finally:
-        os.kill(stopper.pid, signal.SIGKILL)  # (the stopped process would linger)
+        if hasattr(stopper, "pid"):
+            os.kill(stopper.pid, signal.SIGKILL)  # (the stopped process would linger)
     assert latest_checkpoint(tmp_path / "run" / "checkpoints") is None  # nothing half-made
