@@ -13,6 +13,7 @@ import io
 import signal
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -150,43 +151,55 @@ def _local_ray():
     return ray
 
 
-def run_phase_faults(phases=None, roles=None, config: Config | None = None,
-                     display: Display | None = None) -> list[dict]:
-    """For each phase and role, a two-iteration run with one process of that role killed
-    (SIGKILL) at the start of that phase of iteration 1, beside the run undisturbed. The time
-    to recover is the whole run's extra wall-clock (start-up included, so that kills in
-    start-up and warm-up count too); it carries this machine's noise, about a second."""
+@contextmanager
+def _beside_undisturbed(config: Config | None):
+    """A local Ray, the two-iteration run to disturb and its undisturbed result: yields
+    (run(logdir name, callbacks) -> the disturbed run's outcome fields, ...)."""
     from polish_dist.api import train
-    from polish_dist.distributed.callbacks import PHASES, ROLES
-    from polish_dist.testing.live_faults import KillAtPhase
 
-    display = display or Display()
-    phases, roles = list(phases or PHASES), list(roles or ROLES)
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         ray = _local_ray()
         try:
             cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
             ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
-            for phase in phases:
-                for role in roles:
-                    killer = KillAtPhase(role, phase, iteration=1)
-                    logdir = tmp / f"{phase}-{role}".replace(" ", "_")
-                    run = train(cfg.replace(**{"run.logdir": str(logdir)}), display=False,
-                                callbacks=[killer])
-                    row = {"phase": phase, "role": role, "killed": bool(killer.fired),
-                           "finished": run.finished,
-                           "same weights as undisturbed": _same(run.logdir, ref.logdir),
-                           "recovery_s": run.final["time/run_clock_s"]
-                           - ref.final["time/run_clock_s"],
-                           "retries": sum(r.get("search/retries", 0) for r in run.history)}
-                    rows.append(row)
-                    display.line(f"{phase:11s} {role:15s} finished={row['finished']} same "
-                                 f"weights={row['same weights as undisturbed']} recovery "
-                                 f"{row['recovery_s']:+.1f}s")
+
+            def run(name: str, callbacks: list) -> tuple:
+                out = train(cfg.replace(**{"run.logdir": str(tmp / name)}), display=False,
+                            callbacks=callbacks)
+                return out, {"finished": out.finished,
+                             "same weights as undisturbed": _same(out.logdir, ref.logdir),
+                             "recovery_s": out.final["time/run_clock_s"]
+                             - ref.final["time/run_clock_s"]}
+
+            yield run
         finally:
             ray.shutdown()
+
+
+def run_phase_faults(phases=None, roles=None, config: Config | None = None,
+                     display: Display | None = None) -> list[dict]:
+    """For each phase and role, a two-iteration run with one process of that role killed
+    (SIGKILL) at the start of that phase of iteration 1, beside the run undisturbed. The time
+    to recover is the whole run's extra wall-clock (start-up included, so that kills in
+    start-up and warm-up count too); it carries this machine's noise, about a second."""
+    from polish_dist.distributed.callbacks import PHASES, ROLES
+    from polish_dist.testing.live_faults import KillAtPhase
+
+    display = display or Display()
+    phases, roles = list(phases or PHASES), list(roles or ROLES)
+    rows = []
+    with _beside_undisturbed(config) as disturbed:
+        for phase in phases:
+            for role in roles:
+                killer = KillAtPhase(role, phase, iteration=1)
+                run, outcome = disturbed(f"{phase}-{role}".replace(" ", "_"), [killer])
+                row = {"phase": phase, "role": role, "killed": bool(killer.fired), **outcome,
+                       "retries": sum(r.get("search/retries", 0) for r in run.history)}
+                rows.append(row)
+                display.line(f"{phase:11s} {role:15s} finished={row['finished']} same "
+                             f"weights={row['same weights as undisturbed']} recovery "
+                             f"{row['recovery_s']:+.1f}s")
     return rows
 
 
@@ -211,33 +224,21 @@ def run_random_faults(runs: int, kills: int = 3, seed: int = 0, config: Config |
                       display: Display | None = None) -> list[dict]:
     """``runs`` two-iteration runs, each with ``kills`` kills at moments drawn from
     ``seed + run`` (``live_faults.RandomKills``), each beside the undisturbed run."""
-    from polish_dist.api import train
     from polish_dist.testing.live_faults import RandomKills
 
     display = display or Display()
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        ray = _local_ray()
-        try:
-            cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
-            ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
-            for i in range(runs):
-                killer = RandomKills(seed + i, iterations=2, kills=kills)
-                run = train(cfg.replace(**{"run.logdir": str(tmp / f"run{i}")}), display=False,
-                            callbacks=[killer])
-                row = {"seed": seed + i, "kills": [f"{role} at {phase} of iteration {it}"
-                                                   for phase, it, role, _, _ in killer.fired],
-                       "finished": run.finished,
-                       "same weights as undisturbed": _same(run.logdir, ref.logdir),
-                       "recovery_s": run.final["time/run_clock_s"]
-                       - ref.final["time/run_clock_s"]}
-                rows.append(row)
-                display.line(f"seed {row['seed']}: {'; '.join(row['kills'])}: finished="
-                             f"{row['finished']} same weights="
-                             f"{row['same weights as undisturbed']} ({row['recovery_s']:+.1f}s)")
-        finally:
-            ray.shutdown()
+    with _beside_undisturbed(config) as disturbed:
+        for i in range(runs):
+            killer = RandomKills(seed + i, iterations=2, kills=kills)
+            _, outcome = disturbed(f"run{i}", [killer])
+            row = {"seed": seed + i, "kills": [f"{role} at {phase} of iteration {it}"
+                                               for phase, it, role, _, _ in killer.fired],
+                   **outcome}
+            rows.append(row)
+            display.line(f"seed {row['seed']}: {'; '.join(row['kills'])}: finished="
+                         f"{row['finished']} same weights="
+                         f"{row['same weights as undisturbed']} ({row['recovery_s']:+.1f}s)")
     return rows
 
 
