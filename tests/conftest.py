@@ -59,3 +59,22 @@ def tiny_config(logdir, **overrides):
 @pytest.fixture
 def tiny(tmp_path):
     return lambda name="run", **kw: tiny_config(tmp_path / name, **kw)
+
+
+def assert_same_weights(a, b):
+    """The latest checkpoints of two run directories hold bit-identical weights."""
+    import io
+    from pathlib import Path
+
+    import numpy as np
+
+    from polish_dist.checkpoint import latest_checkpoint, read_checkpoint
+
+    def weights(logdir):
+        files = read_checkpoint(latest_checkpoint(Path(logdir) / "checkpoints"))
+        return torch.load(io.BytesIO(files["learner.pt"]), weights_only=False)["weights"]
+
+    wa, wb = weights(a), weights(b)
+    assert wa.keys() == wb.keys()
+    for key in wa:
+        np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)

@@ -18,19 +18,7 @@ from polish_dist.distributed.callbacks import PHASES, ROLES, Callback
 from polish_dist.testing import KillAtPhase, RandomKills
 
 
-from conftest import tiny_config
-
-
-def _weights(logdir):
-    files = read_checkpoint(latest_checkpoint(Path(logdir) / "checkpoints"))
-    return torch.load(io.BytesIO(files["learner.pt"]), weights_only=False)["weights"]
-
-
-def _assert_same_weights(a, b):
-    wa, wb = _weights(a), _weights(b)
-    assert wa.keys() == wb.keys()
-    for key in wa:
-        np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
+from conftest import assert_same_weights as _assert_same_weights, tiny_config
 
 
 class _Phases(Callback):
