@@ -54,7 +54,7 @@ COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "
           "noise": "tab:brown", "ppo_gated": "tab:cyan", "ppo_small": "black"}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
-PPO_SMALL = ["learning_rate=3e-5"]
+PPO_SMALL = ["learning_rate=1e-4"]
 # PPO continued is evaluated about this many times a run (each evaluation: eval.episodes whole
 # episodes, as many steps as several updates)
 EVALUATIONS = 40
