@@ -371,7 +371,24 @@ def cmd_bench_expert(args) -> int:
     config, init = _study_config("bench expert", args)
     if args.segment_length is not None:
         config = config.replace(**{"algo.segment_length": args.segment_length})
-    _check_counts("bench expert", args, {"episodes": 0, "starts": 0, "rollouts": 1, "jobs": 1})
+    _check_counts("bench expert", args, {"episodes": 0, "starts": 0, "rollouts": 1, "jobs": 1,
+                                         "learnability": 0, "expert_seeds": 2,
+                                         "denoised_episodes": 0, "distill_episodes": 0,
+                                         "dagger_rounds": 0, "dagger_episodes": 1,
+                                         "student_episodes": 1, "epochs": 1})
+    if args.learnability or args.denoised_episodes or args.distill_episodes:
+        from polish_dist.studies.bench_learnability import bench_learnability
+
+        result = bench_learnability(
+            config, init, Path(args.out), states=args.learnability, seeds=args.expert_seeds,
+            rollouts=args.rollouts, denoised_episodes=args.denoised_episodes,
+            distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
+            dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
+            epochs=args.epochs, jobs=args.jobs)
+        print(result["table"])
+        print(f"wrote {result['out']}/learnability.json and learnability.md")
+        if not (args.episodes or args.starts):
+            return 0
     result = bench_expert(config, init, Path(args.out), episodes=args.episodes,
                           starts=args.starts, t_values=args.t, rollouts=args.rollouts,
                           jobs=args.jobs)
@@ -731,6 +748,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="policy rollouts the start states are drawn from")
     be.add_argument("--jobs", type=int, default=1, help="processes")
     be.add_argument("--out", help="directory for expert.json, expert.md, CSVs")
+    lb = be.add_argument_group(
+        "learnability", "how much of the expert a student could learn (learnability.json): the "
+        "systematic share of its deviation from the mean action across seeds, the denoised "
+        "expert, the distillation ceiling; give --episodes 0 --starts 0 to measure only these")
+    lb.add_argument("--learnability", type=int, default=0, metavar="STATES",
+                    help="states of the policy's rollouts at which the expert is searched with "
+                    "--expert-seeds seeds (0: not measured)")
+    lb.add_argument("--expert-seeds", type=int, default=4, help="seeds per state (>= 2)")
+    lb.add_argument("--denoised-episodes", type=int, default=0,
+                    help="whole episodes of the mean action plus the seed-averaged target "
+                    "deviation (--expert-seeds searches per step)")
+    lb.add_argument("--distill-episodes", type=int, default=0,
+                    help="whole expert episodes a student is trained on (the last held out; "
+                    "0: no distillation)")
+    lb.add_argument("--dagger-rounds", type=int, default=0,
+                    help="DAgger rounds after it: the student's episodes labelled by the expert")
+    lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")
+    lb.add_argument("--student-episodes", type=int, default=10,
+                    help="whole episodes each student is evaluated on")
+    lb.add_argument("--epochs", type=int, default=100, help="the student's training epochs")
     be.add_argument("--table", nargs="+", metavar="DIR",
                     help="measure nothing: print one table of the settings measured in these "
                          "--out directories")

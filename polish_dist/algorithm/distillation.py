@@ -1,0 +1,148 @@
+"""The distillation ceiling: how much of an expert a student takes in when it has all the data
+it wants.
+
+The student is the policy itself, its mean regressed onto the expert's targets (squared error
+in the policy's stds, Adam, to convergence on held-out states; the best held-out epoch kept).
+Its data: whole episodes of the expert acting (``expert_episode_data``), then DAgger rounds —
+the student's own mean-action episodes, each state labelled by the expert
+(``label_states``), aggregated. What the student then does over whole episodes bounds what any
+amount of POLISH's imitation of this expert can give.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from polish_dist.algorithm.envs.model import SnapshotModel
+from polish_dist.algorithm.learnability import Expert
+from polish_dist.algorithm.policy import Policy
+
+
+@dataclass
+class Labelled:
+    """States and what the expert says there."""
+
+    obs: np.ndarray  # (n, obs_dim) raw observations
+    # (n, act_dim) the expert's target means as the learner gets them (the policy's mean moved
+    # by the search's offset; not clipped, or a mean beyond a bound would be pulled in to it)
+    targets: np.ndarray
+    episode_return: float = float("nan")  # of the episode that visited them, when one did
+    env_steps: int = 0
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @staticmethod
+    def join(parts: list["Labelled"]) -> "Labelled":
+        return Labelled(np.concatenate([p.obs for p in parts]),
+                        np.concatenate([p.targets for p in parts]),
+                        env_steps=sum(p.env_steps for p in parts))
+
+
+def expert_episode_data(env: SnapshotModel, expert: Expert, seed: int,
+                        expert_seed: Callable[[int], int]) -> Labelled:
+    """The expert acting (its taken action) for a whole episode from ``reset(seed)``, one call
+    per step (seed ``expert_seed(n)`` at step n); each state labelled with its target."""
+    obs = env.reset(seed=seed)
+    rows, targets, total, steps, n = [], [], 0.0, 0, 0
+    while True:
+        state = env.snapshot()
+        c = expert(env, state, expert_seed(n))
+        rows.append(obs)
+        targets.append(c.target)
+        env.restore(state)
+        r = env.step(c.taken)
+        steps += c.env_steps + 1
+        total += r.reward
+        n += 1
+        obs = r.obs
+        if r.terminated or r.truncated:
+            break
+    return Labelled(np.asarray(rows), np.asarray(targets), total, steps)
+
+
+def student_episode(env: SnapshotModel, student, seed: int, expert: Expert | None = None,
+                    expert_seed: Callable[[int], int] | None = None) -> Labelled:
+    """The student's mean action for a whole episode from ``reset(seed)`` (``student``: a
+    ``NumpyPolicy``); with an ``expert``, each state it visits labelled (DAgger)."""
+    obs = env.reset(seed=seed)
+    rows, targets, total, steps, n = [], [], 0.0, 0, 0
+    while True:
+        if expert is not None:
+            state = env.snapshot()
+            c = expert(env, state, expert_seed(n))
+            rows.append(obs)
+            targets.append(c.target)
+            steps += c.env_steps
+            env.restore(state)
+        r = env.step(student.mean(obs))
+        steps += 1
+        total += r.reward
+        n += 1
+        obs = r.obs
+        if r.terminated or r.truncated:
+            break
+    act_dim = env.act_dim
+    return Labelled(np.asarray(rows).reshape(-1, env.obs_dim),
+                    np.asarray(targets).reshape(-1, act_dim), total, steps)
+
+
+@dataclass
+class Fit:
+    student: Policy
+    train_error: float  # RMS of (student mean - target) / std on the training states
+    held_out_error: float  # the same on the held-out states, at the kept epoch
+    start_held_out_error: float  # the policy's own, before training
+    epoch: int  # the kept epoch (0: the policy as it was)
+
+
+def _mean(policy: Policy, obs: torch.Tensor) -> torch.Tensor:
+    p = policy.torch
+    features = p.extract_features(obs)
+    pi = features if p.share_features_extractor else features[0]
+    return p.action_net(p.mlp_extractor.forward_actor(pi))
+
+
+def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int = 100,
+                learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0) -> Fit:
+    """A copy of ``policy`` with its mean regressed onto ``train``'s targets; the epoch with the
+    lowest held-out error is kept (the policy itself when none beats it)."""
+    student = Policy(copy.deepcopy(policy.torch), policy.env_id, policy.obs_norm,
+                     policy.reward_scale)
+    std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
+
+    def tensors(data: Labelled):
+        obs = student.obs_norm(data.obs) if student.obs_norm is not None else data.obs
+        return (torch.as_tensor(obs, dtype=torch.float32),
+                torch.as_tensor(data.targets, dtype=torch.float32))
+
+    x, y = tensors(train)
+    hx, hy = tensors(held_out)
+
+    def rms(xs, ys) -> float:
+        with torch.no_grad():
+            return float(torch.sqrt((((_mean(student, xs) - ys) / std) ** 2).mean()))
+
+    params = list(student.torch.mlp_extractor.policy_net.parameters()) + list(
+        student.torch.action_net.parameters())
+    optimizer = torch.optim.Adam(params, lr=learning_rate)
+    rng = np.random.default_rng(seed)
+    start = best = rms(hx, hy)
+    best_state, best_epoch = copy.deepcopy(student.torch.state_dict()), 0
+    for epoch in range(1, epochs + 1):
+        for idx in np.array_split(rng.permutation(len(x)), max(1, len(x) // batch_size)):
+            loss = (((_mean(student, x[idx]) - y[idx]) / std) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        err = rms(hx, hy)
+        if err < best:
+            best, best_epoch = err, epoch
+            best_state = copy.deepcopy(student.torch.state_dict())
+    student.torch.load_state_dict(best_state)
+    return Fit(student, rms(x, y), best, start, best_epoch)

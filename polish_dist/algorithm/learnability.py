@@ -1,0 +1,136 @@
+"""How much of an expert's improvement a student could learn: the part that is a function of
+the state.
+
+A student fitted to an expert's choices learns their conditional mean E[a* | s]. Whatever the
+expert's choice does beyond that mean — which of K random draws happened to win on this exact
+simulator state, re-drawn by the next seed — no network can fit. So an expert is measured at
+fixed states with several seeds:
+
+- ``systematic_share``: of its deviation from the policy's mean, d = (a - mean) / std, the share
+  of E|d|^2 that the seed-average E[d | s] carries (unbiased for the number of seeds: a
+  deterministic expert scores 1, one that adds fresh noise at each call 0);
+- ``denoised_episode``: the policy's mean action plus the seed-averaged target deviation, acting
+  for a whole episode: what a student that learned everything learnable would do.
+
+An expert here is anything that, given a state and a seed, returns an ``ExpertChoice``: the
+shipped search (``search_choice``) or a candidate measured beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from polish_dist.algorithm.envs.model import SnapshotModel
+from polish_dist.algorithm.envs.snapshot_env import Snapshot
+from polish_dist.algorithm.numpy_policy import NumpyPolicy
+
+
+@dataclass
+class ExpertChoice:
+    """What an expert says at one state."""
+
+    taken: np.ndarray  # (act_dim,) the action it would take
+    target: np.ndarray  # (act_dim,) the mean of the target a student is trained toward
+    env_steps: int  # simulator steps it spent
+
+
+# (env, state, seed) -> ExpertChoice; the env is free to be moved (the caller restores it)
+Expert = Callable[[SnapshotModel, Snapshot, int], ExpertChoice]
+
+
+def search_choice(policy: NumpyPolicy, settings, target_spec) -> Expert:
+    """The shipped search as an ``Expert``: one step of it from the state (t = 1, the guard
+    off: the guard judges whole segments), its taken action and its training target as the
+    learner computes it (``target_spec``: ``TrainConfig.target_spec()``)."""
+    from polish_dist.algorithm.learning.targets import search_target
+    from polish_dist.algorithm.segments import run_segment
+
+    one_step = replace(settings, guard="none")
+
+    def choose(env: SnapshotModel, state: Snapshot, seed: int) -> ExpertChoice:
+        seg = run_segment(state, policy, 1, one_step, seed, env=env)
+        low, high = env.action_space.low, env.action_space.high
+        mean, _, _ = search_target(target_spec, seg.actions, seg.visits, seg.q,
+                                   seg.policy_mean, seg.policy_std, low, high, seg.taken_index)
+        return ExpertChoice(seg.taken[0], mean[0], seg.env_steps)
+
+    return choose
+
+
+def deviations(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, states: list[Snapshot],
+               seeds: list[list[int]]) -> dict:
+    """The expert at each state with each of its seeds (``seeds[i]``: state i's): deviations of
+    its taken action and of its target from the policy's mean, in policy stds, as the env sees
+    them (both clipped to the action bounds: a saturated dimension can't differ). Arrays
+    (states, seeds, act_dim) under "taken" and "target"; "env_steps" in all."""
+    low, high = env.action_space.low, env.action_space.high
+    taken, target, steps = [], [], 0
+    for state, state_seeds in zip(states, seeds):
+        obs = env.restore(state)
+        mean = np.clip(policy.mean(obs), low, high)
+        row_a, row_t = [], []
+        for seed in state_seeds:
+            c = expert(env, state, seed)
+            steps += c.env_steps
+            row_a.append((np.clip(c.taken, low, high) - mean) / policy.std)
+            row_t.append((np.clip(c.target, low, high) - mean) / policy.std)
+        taken.append(row_a)
+        target.append(row_t)
+    return {"taken": np.asarray(taken), "target": np.asarray(target), "env_steps": steps}
+
+
+def systematic_share(d: np.ndarray) -> float:
+    """The share of E|d|^2 in E|E[d | s]|^2, from d of shape (states, seeds, dims).
+
+    With S seeds per state, |mean over seeds|^2 overstates |E[d | s]|^2 by the within-state
+    variance / S; subtracting that estimate (ddof = 1) makes the numerator unbiased. A
+    deterministic expert gives 1, pure per-call noise about 0 (and can dip below it)."""
+    d = np.asarray(d, dtype=np.float64)
+    if d.ndim != 3 or d.shape[1] < 2:
+        raise ValueError(f"deviations of shape {d.shape}: need (states, seeds >= 2, dims)")
+    seeds = d.shape[1]
+    mean = d.mean(axis=1)
+    within = d.var(axis=1, ddof=1).sum(axis=-1)
+    systematic = np.sum(mean * mean, axis=-1) - within / seeds
+    total = np.sum(d * d, axis=-1).mean(axis=1)
+    return float(systematic.sum() / total.sum()) if total.sum() > 0 else float("nan")
+
+
+@dataclass
+class DenoisedEpisode:
+    seed: int
+    episode_return: float
+    length: int
+    fell: bool
+    env_steps: int  # the expert's calls (every seed) and the steps taken
+
+
+def denoised_episode(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, seed: int,
+                     expert_seeds: Callable[[int], list[int]]) -> DenoisedEpisode:
+    """A whole episode from ``reset(seed)`` acting, at each step n, with the policy's mean action
+    plus the expert's target deviation averaged over ``expert_seeds(n)``: no student that
+    learns E[target | s] exactly can do better than this episode shows."""
+    obs = env.reset(seed=seed)
+    low, high = env.action_space.low, env.action_space.high
+    total, n, fell, steps = 0.0, 0, False, 0
+    while True:
+        state = env.snapshot()
+        mean = np.clip(policy.mean(obs), low, high)
+        offsets = []
+        for s in expert_seeds(n):
+            c = expert(env, state, s)
+            steps += c.env_steps
+            offsets.append(np.clip(c.target, low, high) - mean)
+        env.restore(state)
+        r = env.step(mean + np.mean(offsets, axis=0))
+        steps += 1
+        total += r.reward
+        n += 1
+        obs = r.obs
+        if r.terminated or r.truncated:
+            fell = r.terminated
+            break
+    return DenoisedEpisode(seed, total, n, fell, steps)

@@ -1,0 +1,263 @@
+"""``polish-dist bench expert --learnability``: how much of the expert a student could learn.
+
+Three measurements (``algorithm/learnability.py``, ``algorithm/distillation.py``), each against
+the policy's mean action:
+
+- (a) the systematic share of the expert's deviation from the mean, for its taken action and its
+  training target, at ``states`` states of the policy's own sampled rollouts (seeds 4000000+,
+  as ``bench expert``'s segments), each searched with ``seeds`` seeds;
+- (b) the denoised expert: the mean action plus the seed-averaged target deviation, for whole
+  episodes from the reset seeds ``bench expert`` uses (3000000+), beside the mean action from
+  the same resets;
+- (c) the distillation ceiling: the policy's mean regressed onto ``distill_episodes`` whole
+  episodes of the expert (reset seeds 6000000+; the last held out), then ``dagger_rounds``
+  rounds of DAgger (the student's own episodes, seeds 6100000+, labelled by the expert), the
+  student's whole-episode return after each round on the same resets as (b).
+
+Each work item is seeded by what it is, so the figures don't depend on ``jobs``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.config import Config
+from polish_dist.metrics import Display
+from polish_dist.seeds import derive_seed
+from polish_dist.studies.bench_expert import EPISODE_SEEDS, ROLLOUT_SEEDS, interval, pick
+
+DISTILL_SEEDS = 6_000_000
+DAGGER_SEEDS = 6_100_000
+
+_WORKER: dict = {}
+
+
+def _setup(config: Config, init: str) -> None:
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learnability import search_choice
+    from polish_dist.algorithm.policy import Policy
+    from polish_dist.runtime import one_torch_thread
+
+    one_torch_thread()
+    env = make_env(config.env)
+    policy = Policy.load_sb3(init, config.policy.vecnormalize)
+    policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
+    fast = policy.numpy()
+    _WORKER.update(config=config, env=env, policy=policy, numpy=fast,
+                   expert=search_choice(fast, config.search, config.train.target_spec()))
+
+
+def _states(rollouts: int, n: int) -> list:
+    from polish_dist.algorithm.rollout import rollout
+
+    states = []
+    for j in range(rollouts):
+        states += rollout(_WORKER["env"], _WORKER["numpy"], 1, ROLLOUT_SEEDS + j).starts
+    return pick(states, n)
+
+
+def _deviations(item) -> dict:
+    from polish_dist.algorithm.learnability import deviations
+
+    i, state, seeds = item
+    w = _WORKER
+    d = deviations(w["env"], w["numpy"], w["expert"], [state],
+                   [[derive_seed(0, "learnability", i, j) for j in range(seeds)]])
+    return {"taken": d["taken"][0], "target": d["target"][0], "env_steps": d["env_steps"]}
+
+
+def _denoised(item) -> dict:
+    from polish_dist.algorithm.expert import mean_action_episode
+    from polish_dist.algorithm.learnability import denoised_episode
+
+    seed, seeds = item
+    w = _WORKER
+    base = mean_action_episode(w["env"], w["numpy"], seed)
+    e = denoised_episode(w["env"], w["numpy"], w["expert"], seed,
+                         lambda n: [derive_seed(seed, "denoised", n, j) for j in range(seeds)])
+    return {"seed": seed, "mean_action_return": base.episode_return,
+            "mean_action_length": base.length, "denoised_return": e.episode_return,
+            "denoised_length": e.length, "denoised_fell": e.fell,
+            "env_steps_per_step": e.env_steps / e.length}
+
+
+def _expert_episode(seed: int):
+    from polish_dist.algorithm.distillation import expert_episode_data
+
+    w = _WORKER
+    return expert_episode_data(w["env"], w["expert"], seed,
+                               lambda n: derive_seed(seed, "distill", n))
+
+
+def _student_episode(item):
+    from polish_dist.algorithm.distillation import student_episode
+
+    weights, seed, label = item
+    w = _WORKER
+    student = copy_with(w["policy"], weights)
+    if not label:
+        return student_episode(w["env"], student.numpy(), seed)
+    return student_episode(w["env"], student.numpy(), seed, w["expert"],
+                           lambda n: derive_seed(seed, "dagger", n))
+
+
+def copy_with(policy, weights):
+    import copy
+
+    from polish_dist.algorithm.policy import Policy
+
+    out = Policy(copy.deepcopy(policy.torch), policy.env_id, policy.obs_norm,
+                 policy.reward_scale)
+    out.set_weights(weights)
+    return out
+
+
+def bench_learnability(config: Config, init: str, out: Path, states: int = 150, seeds: int = 4,
+                       rollouts: int = 8, denoised_episodes: int = 3, distill_episodes: int = 0,
+                       dagger_rounds: int = 0, dagger_episodes: int = 3,
+                       eval_episodes: int = 10, epochs: int = 100, jobs: int = 1,
+                       display: Display | None = None) -> dict:
+    display = display or Display()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _setup(config, init)
+    s: dict = {"env": config.env.id, "T": config.env.max_episode_steps, "init": str(init),
+               "search": config.search.to_dict(), "target": asdict(config.train.target_spec())}
+    with ProcessPoolExecutor(max(1, jobs), initializer=_setup, initargs=(config, init)) as pool:
+        if states:
+            rows = list(pool.map(_deviations, [(i, st, seeds) for i, st in
+                                               enumerate(_states(rollouts, states))]))
+            s["shares"] = shares(rows, seeds)
+            display.line(f"[learnability] {len(rows)} states x {seeds} seeds: systematic share "
+                         f"taken {s['shares']['taken']:.2f}, target {s['shares']['target']:.2f}")
+        if denoised_episodes:
+            eps = list(pool.map(_denoised, [(EPISODE_SEEDS + e, seeds)
+                                            for e in range(denoised_episodes)]))
+            s["denoised"] = paired(eps, "denoised_return")
+            s["denoised"]["episodes"] = eps
+            display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
+                         f"mean action {s['denoised']['a']:.1f} over {len(eps)} episodes")
+        if distill_episodes:
+            s["distillation"] = _distill(pool, config, distill_episodes, dagger_rounds,
+                                         dagger_episodes, eval_episodes, epochs, display)
+    (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
+    table = format_learnability(s)
+    (out / "learnability.md").write_text(table)
+    return {"summary": s, "table": table, "out": out}
+
+
+def shares(rows: list[dict], seeds: int) -> dict:
+    from polish_dist.algorithm.learnability import systematic_share
+
+    out = {"states": len(rows), "seeds": seeds,
+           "env_steps_per_call": float(np.mean([r["env_steps"] for r in rows]) / seeds)}
+    for kind in ("taken", "target"):
+        d = np.stack([r[kind] for r in rows])
+        out[kind] = systematic_share(d)
+        # the deviation's size (policy stds, RMS per dim), and of its seed-average
+        out[f"{kind}_rms"] = float(np.sqrt(np.mean(d ** 2)))
+        out[f"{kind}_mean_rms"] = float(np.sqrt(np.mean(d.mean(axis=1) ** 2)))
+    return out
+
+
+def paired(rows: list[dict], key: str) -> dict:
+    """The mean action (a) against ``key`` (b) on the same resets: means, the paired
+    difference's 95% interval and the gain in percent."""
+    a = np.array([r["mean_action_return"] for r in rows])
+    b = np.array([r[key] for r in rows])
+    diff, ci = interval(b - a)
+    return {"n": len(rows), "a": float(a.mean()), "b": float(b.mean()), "diff": diff,
+            "diff_ci": ci, "gain_pct": float(100 * diff / abs(a.mean())) if a.mean() else 0.0,
+            "ahead": int(np.sum(b > a)), "behind": int(np.sum(b < a))}
+
+
+def _distill(pool, config, n_episodes, rounds, dagger_episodes, eval_episodes, epochs,
+             display) -> dict:
+    from polish_dist.algorithm.distillation import Labelled, fit_student
+
+    policy = _WORKER["policy"]
+    expert = list(pool.map(_expert_episode, [DISTILL_SEEDS + e for e in range(n_episodes)]))
+    expert_return = float(np.mean([e.episode_return for e in expert]))
+    held_out = expert[-1]
+    train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
+    display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
+                 f"{len(train)} training states, {len(held_out)} held out")
+
+    def evaluate(weights) -> float:
+        eps = pool.map(_student_episode, [(weights, EPISODE_SEEDS + e, False)
+                                          for e in range(eval_episodes)])
+        return float(np.mean([e.episode_return for e in eps]))
+
+    start = evaluate(policy.get_weights())
+    # the mean action from the expert episodes' own resets: the gap the student may close
+    base = float(np.mean([e.episode_return for e in pool.map(
+        _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, False)
+                           for e in range(n_episodes)])]))
+    out = {"expert_episodes": n_episodes, "expert_return": expert_return,
+           "expert_mean_action_return": base, "start_return": start, "rounds": []}
+    for r in range(rounds + 1):
+        fit = fit_student(policy, train, held_out, epochs=epochs, seed=r)
+        weights = fit.student.get_weights()
+        ret = evaluate(weights)
+        out["rounds"].append({"round": r, "states": len(train), "epoch": fit.epoch,
+                              "train_error": fit.train_error, "held_out_error": fit.held_out_error,
+                              "start_held_out_error": fit.start_held_out_error,
+                              "student_return": ret})
+        display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
+                     f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
+                     f"{fit.epoch}), student {ret:.1f} (start {start:.1f}, expert "
+                     f"{expert_return:.1f})")
+        if r == rounds:
+            break
+        more = pool.map(_student_episode, [(weights, DAGGER_SEEDS + 100 * r + e, True)
+                                           for e in range(dagger_episodes)])
+        train = Labelled.join([train, *more])
+    # the last student's gain over the mean action (on the evaluation resets) as a share of the
+    # expert's (on its own resets); undefined where the expert is no better
+    span = expert_return - base
+    gain = out["rounds"][-1]["student_return"] - start
+    out["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
+    return out
+
+
+def format_learnability(s: dict) -> str:
+    from polish_dist.studies.bench_expert import describe_search
+
+    lines = [f"{s['env']} (T = {s['T']}), policy {s['init']}; expert "
+             f"{describe_search({**s['search'], 'guard': 'none'})} (one step at a time, no "
+             f"guard); target {s['target']['weights']} / "
+             f"{s['target']['form']}"]
+    if "shares" in s:
+        g = s["shares"]
+        lines += ["", "| states x seeds | systematic share: taken / target | deviation RMS "
+                  "(policy stds): taken / target | seed-averaged RMS: taken / target | sim steps "
+                  "per call |", "| ---: | ---: | ---: | ---: | ---: |",
+                  f"| {g['states']} x {g['seeds']} | {g['taken']:.2f} / {g['target']:.2f} | "
+                  f"{g['taken_rms']:.3f} / {g['target_rms']:.3f} | {g['taken_mean_rms']:.3f} / "
+                  f"{g['target_mean_rms']:.3f} | {g['env_steps_per_call']:.0f} |"]
+    if "denoised" in s:
+        g = s["denoised"]
+        lines += ["", "| whole episodes | mean action | denoised expert | difference (95% CI) | "
+                  "gain | ahead / behind |", "| ---: | ---: | ---: | ---: | ---: | ---: |",
+                  f"| {g['n']} | {g['a']:.1f} | {g['b']:.1f} | {g['diff']:+.1f} ± "
+                  f"{g['diff_ci']:.1f} | {g['gain_pct']:+.1f}% | {g['ahead']} / {g['behind']} |"]
+    if "distillation" in s:
+        g = s["distillation"]
+        gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
+               "expert's gain" if np.isfinite(g["share_of_gap"]) else
+               "the expert is no better than the mean action there")
+        lines += ["", f"Distillation: {g['expert_episodes']} expert episodes, return "
+                  f"{g['expert_return']:.1f} (the mean action from the same resets "
+                  f"{g['expert_mean_action_return']:.1f}); the mean action on the evaluation "
+                  f"resets {g['start_return']:.1f}; {gap}.",
+                  "", "| round | states | held-out error (policy stds): before / after | kept "
+                  "epoch | student return |", "| ---: | ---: | ---: | ---: | ---: |"]
+        for r in g["rounds"]:
+            lines.append(f"| {r['round']} | {r['states']} | {r['start_held_out_error']:.3f} / "
+                         f"{r['held_out_error']:.3f} | {r['epoch']} | {r['student_return']:.1f} |")
+    return "\n".join(lines) + "\n"

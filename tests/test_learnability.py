@@ -1,0 +1,140 @@
+"""How learnable an expert is: its systematic share, the denoised expert, the distillation
+ceiling; each on a case whose answer is known, and the shipped search measured by the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from polish_dist.algorithm.distillation import Labelled, fit_student, student_episode
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.expert import mean_action_episode
+from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
+                                                search_choice, systematic_share)
+from polish_dist.algorithm.policy import Policy
+from polish_dist.algorithm.rollout import rollout
+from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.algorithm.learning.targets import TargetSpec
+from polish_dist.cli import main
+
+POLICY = "policies/Hopper-v5/ppo.zip"
+
+
+@pytest.fixture(scope="module")
+def hopper():
+    env = SnapshotEnv("Hopper-v5", max_episode_steps=80)
+    policy = Policy.load_sb3(POLICY)
+    states = rollout(env, policy.numpy(), 1, 7).starts
+    return env, policy, states
+
+
+def _fixed_offset(policy):
+    """A deterministic expert: the mean moved by half a std, its sign set by the state."""
+    fast = policy.numpy()
+
+    def choose(env, state, seed):
+        obs = env.restore(state)
+        a = fast.mean(obs) + 0.5 * fast.std * np.sign(obs[:env.act_dim])
+        return ExpertChoice(a, a, 0)
+
+    return choose
+
+
+def _pure_noise(policy):
+    """An expert whose deviation is fresh noise at every call: nothing in it is learnable."""
+    fast = policy.numpy()
+
+    def choose(env, state, seed):
+        obs = env.restore(state)
+        a = fast.mean(obs) + 0.5 * fast.std * np.random.default_rng(seed).standard_normal(
+            env.act_dim)
+        return ExpertChoice(a, a, 0)
+
+    return choose
+
+
+def test_a_deterministic_expert_is_all_systematic_and_pure_noise_none(hopper):
+    env, policy, states = hopper
+    seeds = [[10 * i + j for j in range(4)] for i in range(len(states))]
+    d = deviations(env, policy.numpy(), _fixed_offset(policy), states, seeds)
+    assert d["taken"].shape == (len(states), 4, env.act_dim)
+    assert systematic_share(d["taken"]) == pytest.approx(1.0, abs=1e-9)
+    noise = deviations(env, policy.numpy(), _pure_noise(policy), states, seeds)
+    assert abs(systematic_share(noise["target"])) < 0.1
+    # half systematic: the fixed offset plus noise of the same size
+    both = d["target"] + noise["target"]
+    assert 0.3 < systematic_share(both) < 0.7
+
+
+def test_the_share_needs_two_seeds():
+    with pytest.raises(ValueError, match="seeds >= 2"):
+        systematic_share(np.zeros((5, 1, 3)))
+
+
+def test_the_shipped_search_is_a_function_of_its_seed_and_the_state(hopper):
+    env, policy, states = hopper
+    expert = search_choice(policy.numpy(), SearchConfig(num_actions=4, simulations=0,
+                                                        rollout_steps=8), TargetSpec())
+    a, b = expert(env, states[20], 3), expert(env, states[20], 3)
+    assert np.array_equal(a.taken, b.taken) and np.array_equal(a.target, b.target)
+    assert a.env_steps >= 4 * 8
+    c = expert(env, states[20], 4)
+    assert not np.array_equal(a.taken, c.taken)  # another seed, other candidates
+
+
+def test_the_denoised_expert_of_a_target_equal_to_the_policy_is_the_mean_action(hopper):
+    env, policy, _ = hopper
+    fast = policy.numpy()
+
+    def none(env, state, seed):
+        m = fast.mean(env.restore(state))
+        return ExpertChoice(m, m, 0)
+
+    base = mean_action_episode(env, fast, 11)
+    e = denoised_episode(env, fast, none, 11, lambda n: [n, n + 1])
+    assert e.length == base.length and e.episode_return == pytest.approx(base.episode_return,
+                                                                         abs=1e-9)
+    moved = denoised_episode(env, fast, _fixed_offset(policy), 11, lambda n: [n, n + 1])
+    assert moved.episode_return != pytest.approx(base.episode_return, abs=1e-6)
+
+
+def test_a_student_learns_a_deterministic_expert_and_ignores_one_equal_to_itself(hopper):
+    env, policy, _ = hopper
+    expert = _fixed_offset(policy)
+    train = Labelled.join([student_episode(env, policy.numpy(), s, expert, lambda n: n)
+                           for s in (1, 2, 3)])
+    held = student_episode(env, policy.numpy(), 4, expert, lambda n: n)
+    fit = fit_student(policy, train, held, epochs=30)
+    # the offset is 0.5 std in every dim: the policy starts 0.5 from its target
+    assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
+    assert fit.held_out_error < 0.5 * fit.start_held_out_error and fit.epoch > 0
+    same = Labelled(held.obs, policy.numpy().mean_rows(held.obs))
+    control = fit_student(policy, same, same, epochs=5)
+    assert control.epoch == 0 and control.held_out_error < 1e-4
+
+
+def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
+    out = tmp_path / "l"
+    rc = main(["bench", "expert", "--config", "configs/hopper.yaml",
+               "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
+               "--set", "search.rollout_steps=8", "--episodes", "0", "--starts", "0",
+               "--rollouts", "1", "--learnability", "6", "--expert-seeds", "3",
+               "--denoised-episodes", "1", "--distill-episodes", "2", "--dagger-rounds", "1",
+               "--dagger-episodes", "1", "--student-episodes", "1", "--epochs", "3",
+               "--out", str(out)])
+    assert rc == 0
+    s = json.loads((out / "learnability.json").read_text())
+    assert s["shares"]["states"] == 6 and s["shares"]["seeds"] == 3
+    assert -1.0 < s["shares"]["target"] <= 1.0 and 4 < s["shares"]["env_steps_per_call"] <= 4 * 9
+    assert s["denoised"]["n"] == 1 and np.isfinite(s["denoised"]["b"])
+    assert [r["round"] for r in s["distillation"]["rounds"]] == [0, 1]
+    assert s["distillation"]["rounds"][1]["states"] > s["distillation"]["rounds"][0]["states"]
+    assert "systematic share" in (out / "learnability.md").read_text()
+    assert not (out / "expert.json").exists()  # --episodes 0 --starts 0: only these
+
+
+def test_bench_expert_learnability_refuses_one_seed(tmp_path, capsys):
+    rc = main(["bench", "expert", "--config", "configs/hopper.yaml", "--learnability", "5",
+               "--expert-seeds", "1", "--out", str(tmp_path / "x")])
+    assert rc == 2
+    assert "--expert-seeds = 1" in capsys.readouterr().err
