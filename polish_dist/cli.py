@@ -367,6 +367,8 @@ def cmd_bench_expert(args) -> int:
         return 0
     if args.out is None:
         raise PolishError("bench expert: give --out (or --table to compare measured settings)")
+    if args.perturb < 0:
+        raise PolishError(f"bench expert: --perturb = {args.perturb}: must be >= 0")
 
     config, init = _study_config("bench expert", args)
     if args.segment_length is not None:
@@ -384,7 +386,7 @@ def cmd_bench_expert(args) -> int:
             rollouts=args.rollouts, denoised_episodes=args.denoised_episodes,
             distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
-            epochs=args.epochs, jobs=args.jobs)
+            epochs=args.epochs, perturb=args.perturb, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -756,6 +758,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="states of the policy's rollouts at which the expert is searched with "
                     "--expert-seeds seeds (0: not measured)")
     lb.add_argument("--expert-seeds", type=int, default=4, help="seeds per state (>= 2)")
+    lb.add_argument("--perturb", type=float, default=0.0, metavar="SCALE",
+                    help="each seed searches its own copy of the state, N(0, SCALE^2) added to "
+                    "qpos and qvel: is what it finds systematic in the state's neighbourhood?")
     lb.add_argument("--denoised-episodes", type=int, default=0,
                     help="whole episodes of the mean action plus the seed-averaged target "
                     "deviation (--expert-seeds searches per step)")

@@ -138,3 +138,18 @@ def test_bench_expert_learnability_refuses_one_seed(tmp_path, capsys):
                "--expert-seeds", "1", "--out", str(tmp_path / "x")])
     assert rc == 2
     assert "--expert-seeds = 1" in capsys.readouterr().err
+
+
+def test_a_perturbed_state_is_a_nearby_state_of_the_same_step(hopper):
+    env, policy, states = hopper
+    s = states[30]
+    p = env.perturbed(s, 1e-3, np.random.default_rng(0))
+    assert p.steps == s.steps
+    assert 0 < np.abs(p.obs - s.obs).max() < 0.05
+    assert np.array_equal(env.restore(p), p.obs)
+    again = env.perturbed(s, 1e-3, np.random.default_rng(0))
+    assert np.array_equal(again.physics, p.physics)
+    # an expert that is a smooth function of the state stays systematic in its neighbourhood
+    seeds = [[j for j in range(3)] for _ in states[:20]]
+    d = deviations(env, policy.numpy(), _fixed_offset(policy), states[:20], seeds, perturb=1e-3)
+    assert 0.8 < systematic_share(d["taken"]) <= 1.0 + 1e-9

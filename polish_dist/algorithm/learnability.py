@@ -61,19 +61,26 @@ def search_choice(policy: NumpyPolicy, settings, target_spec) -> Expert:
 
 
 def deviations(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, states: list[Snapshot],
-               seeds: list[list[int]]) -> dict:
+               seeds: list[list[int]], perturb: float = 0.0) -> dict:
     """The expert at each state with each of its seeds (``seeds[i]``: state i's): deviations of
     its taken action and of its target from the policy's mean, in policy stds, as the env sees
     them (both clipped to the action bounds: a saturated dimension can't differ). Arrays
-    (states, seeds, act_dim) under "taken" and "target"; "env_steps" in all."""
+    (states, seeds, act_dim) under "taken" and "target"; "env_steps" in all.
+
+    ``perturb`` > 0: each seed searches its own copy of the state with N(0, perturb^2) added to
+    qpos and qvel (seeded by it), deviations taken from the mean at the copy: what is systematic
+    then holds in the state's neighbourhood, not only at its exact bits."""
     low, high = env.action_space.low, env.action_space.high
     taken, target, steps = [], [], 0
     for state, state_seeds in zip(states, seeds):
-        obs = env.restore(state)
-        mean = np.clip(policy.mean(obs), low, high)
         row_a, row_t = [], []
         for seed in state_seeds:
-            c = expert(env, state, seed)
+            if perturb > 0:
+                state_j = env.perturbed(state, perturb, np.random.default_rng([seed, 7]))
+            else:
+                state_j = state
+            mean = np.clip(policy.mean(env.restore(state_j)), low, high)
+            c = expert(env, state_j, seed)
             steps += c.env_steps
             row_a.append((np.clip(c.taken, low, high) - mean) / policy.std)
             row_t.append((np.clip(c.target, low, high) - mean) / policy.std)

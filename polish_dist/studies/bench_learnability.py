@@ -64,10 +64,10 @@ def _states(rollouts: int, n: int) -> list:
 def _deviations(item) -> dict:
     from polish_dist.algorithm.learnability import deviations
 
-    i, state, seeds = item
+    i, state, seeds, perturb = item
     w = _WORKER
     d = deviations(w["env"], w["numpy"], w["expert"], [state],
-                   [[derive_seed(0, "learnability", i, j) for j in range(seeds)]])
+                   [[derive_seed(0, "learnability", i, j) for j in range(seeds)]], perturb)
     return {"taken": d["taken"][0], "target": d["target"][0], "env_steps": d["env_steps"]}
 
 
@@ -120,7 +120,8 @@ def copy_with(policy, weights):
 def bench_learnability(config: Config, init: str, out: Path, states: int = 150, seeds: int = 4,
                        rollouts: int = 8, denoised_episodes: int = 3, distill_episodes: int = 0,
                        dagger_rounds: int = 0, dagger_episodes: int = 3,
-                       eval_episodes: int = 10, epochs: int = 100, jobs: int = 1,
+                       eval_episodes: int = 10, epochs: int = 100, perturb: float = 0.0,
+                       jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
@@ -130,9 +131,9 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                "search": config.search.to_dict(), "target": asdict(config.train.target_spec())}
     with ProcessPoolExecutor(max(1, jobs), initializer=_setup, initargs=(config, init)) as pool:
         if states:
-            rows = list(pool.map(_deviations, [(i, st, seeds) for i, st in
+            rows = list(pool.map(_deviations, [(i, st, seeds, perturb) for i, st in
                                                enumerate(_states(rollouts, states))]))
-            s["shares"] = shares(rows, seeds)
+            s["shares"] = {**shares(rows, seeds), "perturb": perturb}
             display.line(f"[learnability] {len(rows)} states x {seeds} seeds: systematic share "
                          f"taken {s['shares']['taken']:.2f}, target {s['shares']['target']:.2f}")
         if denoised_episodes:
@@ -234,10 +235,10 @@ def format_learnability(s: dict) -> str:
              f"{s['target']['form']}"]
     if "shares" in s:
         g = s["shares"]
-        lines += ["", "| states x seeds | systematic share: taken / target | deviation RMS "
+        lines += ["", "| states x seeds | qpos / qvel noise per seed | systematic share: taken / target | deviation RMS "
                   "(policy stds): taken / target | seed-averaged RMS: taken / target | sim steps "
-                  "per call |", "| ---: | ---: | ---: | ---: | ---: |",
-                  f"| {g['states']} x {g['seeds']} | {g['taken']:.2f} / {g['target']:.2f} | "
+                  "per call |", "| ---: | ---: | ---: | ---: | ---: | ---: |",
+                  f"| {g['states']} x {g['seeds']} | {g.get('perturb', 0):g} | {g['taken']:.2f} / {g['target']:.2f} | "
                   f"{g['taken_rms']:.3f} / {g['target_rms']:.3f} | {g['taken_mean_rms']:.3f} / "
                   f"{g['target_mean_rms']:.3f} | {g['env_steps_per_call']:.0f} |"]
     if "denoised" in s:

@@ -175,6 +175,18 @@ class SnapshotEnv:
         self._obs = np.array(snap.obs, dtype=np.float64)
         return self._obs
 
+    def perturbed(self, snap: Snapshot, scale: float, rng: np.random.Generator) -> Snapshot:
+        """``snap`` with N(0, scale^2) added to every qpos and qvel (the same time step): a
+        state a student can't tell from ``snap``, to ask whether what is found there holds in
+        its neighbourhood. The env is left in the new state."""
+        self.restore(snap)
+        u = self.unwrapped
+        qpos = u.data.qpos + scale * rng.standard_normal(u.model.nq)
+        qvel = u.data.qvel + scale * rng.standard_normal(u.model.nv)
+        u.set_state(qpos, qvel)  # mj_forward: positions, contacts and sensors follow
+        self._obs = np.asarray(u._get_obs(), dtype=np.float64)
+        return self.snapshot()
+
     def _derived(self) -> np.ndarray:
         return np.concatenate([self.data.xpos.ravel(), self.data.xipos.ravel()])
 
