@@ -780,7 +780,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bst = bench_sub.add_parser("step", help="the search's update against noise of the same size, "
                                            "step by step",
-        description="From one policy: iterations of POLISH's data (the search from every t-th start of algo.rollouts rollouts), and the policy trained once from the same weights on the search's targets with their shift scaled by each --scales value, and on Gaussian noise of the same size (--noise-draws draws); each trained policy's mean action over the same --episodes episodes (reset seeds 5000000+), paired against the untrained one. Along a real improvement direction the return rises with the step before it falls; along noise it only falls. About the search time of --draws iterations plus 1-10 s per trained policy.",
+        description="From one policy: iterations of POLISH's data (the search from every t-th start of algo.rollouts rollouts), and the policy trained once from the same weights on the search's targets with their shift scaled by each --scales value, on the same offsets negated (the sign-flip control), and on Gaussian noise of the same size (--noise-draws draws); each trained policy's mean action over the same --episodes episodes (reset seeds 5000000+), paired against the untrained one. Along a real improvement direction the return rises with the step before it falls; along noise it only falls. About the search time of --draws iterations plus 1-10 s per trained policy.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     bst.add_argument("--config", help="the run's config (default: configs/<env>.yaml)")
     bst.add_argument("--env", help="gymnasium MuJoCo env id (sets env.id)")

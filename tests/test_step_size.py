@@ -20,19 +20,22 @@ def test_step_study_pairs_every_trained_policy_with_the_untrained_one(tmp_path, 
     assert len(s["base_returns"]) == 4
     by = {(r["kind"], r["scale"]): r for r in s["summary"]}
     # the control: a target equal to the policy changes nothing, to the last bit
-    for kind in ("search", "noise"):
+    for kind in ("search", "flip", "noise"):
         assert by[kind, 0.0]["moved"] == 0.0
         assert by[kind, 0.0]["diff_mean"] == 0.0
     # the noise asks for the search's size of move (measured the same way)
     assert by["noise", 4.0]["shift"] == pytest.approx(by["search", 4.0]["shift"], rel=0.1)
     assert by["search", 4.0]["shift"] > 0.1
+    # the sign flip: the same offsets, the other way (same size, opposite direction)
+    assert by["flip", 4.0]["shift"] == pytest.approx(by["search", 4.0]["shift"], rel=1e-6)
+    assert by["search", 4.0]["diff_mean"] > by["flip", 4.0]["diff_mean"] + 20
     # from this weak policy the search's direction is an improvement, and noise is not one
     # (measured: +89 against +7 at 4x on 40 segments; here 20 segments, 4 episodes)
     assert by["search", 4.0]["diff_mean"] > 20
     assert by["search", 4.0]["diff_mean"] > by["noise", 4.0]["diff_mean"] + 20
     with open(out / "step.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 4 and {r["kind"] for r in rows} == {"search", "noise"}
+    assert len(rows) == 6 and {r["kind"] for r in rows} == {"search", "flip", "noise"}
     assert "| 10 | 4 | search |" in capsys.readouterr().out
 
 

@@ -13,6 +13,9 @@ validation that would hide it:
    and a fresh optimizer (a run's first update), trained on
    - ``search``: the search's targets with their shift scaled by c
      (mean + c * (target - mean); c = 1 is what a run trains on), and
+   - ``flip``: the same per-state offsets negated (mean - c * (target - mean)): a target of
+     the same size and structure in the opposite direction, so what it does is what the
+     search's direction is worth beyond a move of that shape, and
    - ``noise``: the mean plus Gaussian noise of c times the search's RMS shift, in policy
      stds (Figure 2's noise control at c = 1), ``noise_draws`` draws.
 3. Each trained policy's mean action over the same ``episodes`` evaluation episodes (reset
@@ -37,7 +40,7 @@ from polish_dist.seeds import derive_seed
 from polish_dist.studies.tables import write_csv
 
 EVAL_SEEDS = 5_000_000
-KINDS = ("search", "noise")
+KINDS = ("search", "flip", "noise")
 
 
 def scaled_targets(data, scale: float):
@@ -130,7 +133,8 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
         log(f"draw {draw}: {len(data)} rows from {len(segments)} segments, search shift "
             f"{shift:.3f} stds ({time.perf_counter() - t0:.0f}s)")
         for n_epochs, scale in itertools.product(epochs, scales):
-            jobs = [("search", 0, scaled_targets(data, scale))]
+            jobs = [("search", 0, scaled_targets(data, scale)),
+                    ("flip", 0, scaled_targets(data, -scale))]
             for d in range(noise_draws):
                 rng = np.random.default_rng(derive_seed(c.run.seed, "step-noise", draw, d,
                                                         int(round(scale * 1000))))
