@@ -36,7 +36,9 @@ ROLLOUT_SEEDS = 4_000_000
 _WORKER: dict = {}
 
 
-def _setup(config: Config, init: str) -> None:
+def load_env_and_policy(config: Config, init: str):
+    """A study process's env and the policy it starts from (checked to fit it), one torch
+    thread."""
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.policy import Policy
     from polish_dist.runtime import one_torch_thread
@@ -45,6 +47,11 @@ def _setup(config: Config, init: str) -> None:
     env = make_env(config.env)
     policy = Policy.load_sb3(init, config.policy.vecnormalize)
     policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
+    return env, policy
+
+
+def _setup(config: Config, init: str) -> None:
+    env, policy = load_env_and_policy(config, init)
     _WORKER.update(config=config, env=env, policy=policy.numpy())
 
 

@@ -29,7 +29,8 @@ import numpy as np
 from polish_dist.config import Config
 from polish_dist.metrics import Display
 from polish_dist.seeds import derive_seed
-from polish_dist.studies.bench_expert import EPISODE_SEEDS, ROLLOUT_SEEDS, interval, pick
+from polish_dist.studies.bench_expert import (EPISODE_SEEDS, ROLLOUT_SEEDS, interval,
+                                              load_env_and_policy, pick)
 
 DISTILL_SEEDS = 6_000_000
 DAGGER_SEEDS = 6_100_000
@@ -38,15 +39,9 @@ _WORKER: dict = {}
 
 
 def _setup(config: Config, init: str) -> None:
-    from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.learnability import search_choice
-    from polish_dist.algorithm.policy import Policy
-    from polish_dist.runtime import one_torch_thread
 
-    one_torch_thread()
-    env = make_env(config.env)
-    policy = Policy.load_sb3(init, config.policy.vecnormalize)
-    policy.check_fits(env.obs_dim, env.act_dim, env.env_id)
+    env, policy = load_env_and_policy(config, init)
     fast = policy.numpy()
     _WORKER.update(config=config, env=env, policy=policy, numpy=fast,
                    expert=search_choice(fast, config.search, config.train.target_spec()))
