@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -363,6 +364,12 @@ def cmd_bench_expert(args) -> int:
     from polish_dist.studies.bench_expert import bench_expert, comparison_table, read_summaries
 
     if args.table:
+        from polish_dist.studies.bench_learnability import learnability_table
+
+        learn = [Path(p) / "learnability.json" for p in args.table]
+        if all(f.is_file() for f in learn):  # directories of --learnability measurements
+            print(learnability_table([json.loads(f.read_text()) for f in learn]), end="")
+            return 0
         print(comparison_table(read_summaries(args.table)), end="")
         return 0
     if args.out is None:

@@ -131,6 +131,10 @@ def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     assert s["distillation"]["rounds"][1]["states"] > s["distillation"]["rounds"][0]["states"]
     assert "systematic share" in (out / "learnability.md").read_text()
     assert not (out / "expert.json").exists()  # --episodes 0 --starts 0: only these
+    capsys.readouterr()
+    assert main(["bench", "expert", "--table", str(out)]) == 0
+    row = capsys.readouterr().out.splitlines()[-1]
+    assert "rollout K 4, h 8" in row and f"{s['shares']['target']:.2f}" in row
 
 
 def test_bench_expert_learnability_refuses_one_seed(tmp_path, capsys):

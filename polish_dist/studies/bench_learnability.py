@@ -257,3 +257,31 @@ def format_learnability(s: dict) -> str:
             lines.append(f"| {r['round']} | {r['states']} | {r['start_held_out_error']:.3f} / "
                          f"{r['held_out_error']:.3f} | {r['epoch']} | {r['student_return']:.1f} |")
     return "\n".join(lines) + "\n"
+
+
+def learnability_table(summaries: list[dict]) -> str:
+    """One row per measured setting (``learnability.json`` files): what ``bench expert --table``
+    prints for directories that hold one."""
+    from polish_dist.studies.bench_expert import describe_search
+
+    lines = ["| policy | expert (one step, no guard) | target temperature | states x seeds | "
+             "qpos / qvel noise | systematic share: taken / target | target RMS (stds) | "
+             "its systematic RMS | sim steps per call | denoised expert against the mean "
+             "action (95% CI) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for s in summaries:
+        g = s.get("shares")
+        row = [Path(s["init"]).parent.name, describe_search({**s["search"], "guard": "none"}),
+               f"{s['target']['temperature']:g}"]
+        if g:
+            systematic = np.sqrt(max(g["target"], 0.0)) * g["target_rms"]
+            row += [f"{g['states']} x {g['seeds']}", f"{g.get('perturb', 0):g}",
+                    f"{g['taken']:.2f} / {g['target']:.2f}", f"{g['target_rms']:.3f}",
+                    f"{systematic:.3f}", f"{g['env_steps_per_call']:.0f}"]
+        else:
+            row += [""] * 6
+        d = s.get("denoised")
+        row.append(f"{d['b']:.0f} vs {d['a']:.0f} ({d['diff']:+.0f} ± {d['diff_ci']:.0f}, "
+                   f"{d['n']} episodes)" if d else "")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
