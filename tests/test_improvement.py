@@ -136,6 +136,35 @@ def test_known_better_target_moves_the_policy_toward_it_and_no_further(
     assert np.all(np.abs(moved[1:]) < 0.1)
 
 
+@pytest.mark.parametrize("anchor_coef, lo, hi", [(0.0, 0.6, 1.05), (1.0, 0.3, 0.6)])
+def test_the_anchor_holds_the_policy_on_its_rollouts_states(
+        searched, weak_hopper_policy, anchor_coef, lo, hi):
+    # The same +0.3 std target on the searched states, and the anchor KL(pi_old || pi) at
+    # weight 1 on rollout states drawn like them (here: the same states): halfway, as the
+    # trust region; at weight 0 the rollouts change nothing.
+    from polish_dist.algorithm.learning.dataset import RolloutData
+
+    _, segments, _ = searched
+    obs = np.concatenate([s.obs for s in segments])
+    policy = Policy.load_sb3(weak_hopper_policy)
+    std = policy.numpy().std
+    delta = np.zeros(std.shape)
+    delta[0] = 0.3 * std[0]
+    data = _shifted_dataset(policy, obs, delta)
+    zeros = np.zeros(len(obs))
+    rollouts = RolloutData(obs=obs, actions=policy.numpy().mean(obs), old_log_prob=zeros,
+                           advantage=zeros, old_value=zeros, value_target=zeros)
+    before = policy.numpy().mean(obs)
+    settings = TrainConfig(epochs=150, batch_size=64, entropy_coef=0.0, learning_rate=1e-3,
+                           anchor_coef=anchor_coef)
+    assert settings.uses_rollouts == (anchor_coef > 0)
+    stats = PolicyUpdate(policy, settings, seed=0).train(data, rollouts)
+    assert ("anchor_kl" in stats) == (anchor_coef > 0)
+    moved = (policy.numpy().mean(obs) - before).mean(axis=0) / delta[0]
+    assert lo < moved[0] < hi
+    assert np.all(np.abs(moved[1:]) < 0.1)
+
+
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "Hopper-v5" / "ppo.zip"
 

@@ -118,6 +118,7 @@ class Learner:
             **{k: losses[k] for k in ("updates", "skipped_batches", "kl_old", "mean_shift_std",
                                       "target_shift_std", "policy_std")},
             ppo_loss=losses.get("ppo_loss"), trust_kl=losses.get("trust_kl"),
+            anchor_kl=losses.get("anchor_kl"),
             dataset_size=len(data), new_rows=len(new),
             rollout_rows=len(rollouts) if rollouts is not None else 0,
             segments_better=float(np.mean([g.segment_advantage > 0 for g in segments])),

@@ -37,6 +37,11 @@ class TrainConfig:
     # Trust region: kl_coef * KL(pi_old || pi), pi_old the policy before this iteration's
     # training, on the searched states. 0 turns it off.
     kl_coef: float = 0.0
+    # Anchor: anchor_coef * KL(pi_old || pi) on every state of the iteration's own rollouts,
+    # not only the searched ones, so that following a target where the search looked doesn't
+    # move the policy where it didn't (PLATO / Mirror Descent GPS keep the teacher's student
+    # close the same way). 0 turns it off.
+    anchor_coef: float = 0.0
     # What the value network learns from: GAE returns along the search's trajectories
     # ("search"), along the policy's own rollouts ("rollouts", where the policy goes), or both.
     value_data: str = "search"
@@ -70,6 +75,7 @@ class TrainConfig:
         need(self.target_temperature > 0, "target_temperature", "must be > 0")
         need(self.target_std in ("fit", "policy"), "target_std", "must be 'fit' or 'policy'")
         need(self.kl_coef >= 0, "kl_coef", "must be >= 0")
+        need(self.anchor_coef >= 0, "anchor_coef", "must be >= 0")
         need(self.segment_filter in ("all", "better"), "segment_filter",
              "must be 'all' or 'better'")
         need(self.value_data in ("search", "rollouts", "both"), "value_data",
@@ -79,9 +85,10 @@ class TrainConfig:
 
     @property
     def uses_rollouts(self) -> bool:
-        """Whether training reads the policy's own rollouts (the hybrid's PPO term, or V fitted
-        on them), which the driver then sends the learner beside the search's data."""
-        return self.ppo_coef > 0 or self.value_data != "search"
+        """Whether training reads the policy's own rollouts (the hybrid's PPO term, V fitted on
+        them, or the anchor), which the driver then sends the learner beside the search's
+        data."""
+        return self.ppo_coef > 0 or self.value_data != "search" or self.anchor_coef > 0
 
     def target_spec(self):
         from polish_dist.algorithm.learning.targets import TargetSpec

@@ -35,6 +35,7 @@ class TrainStats:
     learning_rate: float
     ppo_loss: float | None = None  # the authors' hybrid (train.ppo_coef > 0)
     trust_kl: float | None = None  # the trust region's term (train.kl_coef > 0)
+    anchor_kl: float | None = None  # the anchor's, on the rollouts' states (train.anchor_coef)
     compute_s: float | None = None  # the learner's compute (the actor's call adds transfers)
 
     def row(self) -> dict:

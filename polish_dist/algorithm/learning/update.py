@@ -77,6 +77,11 @@ class PolicyUpdate:
                 ppo_loss = -surrogate.mean()
                 loss = loss + s.ppo_coef * ppo_loss
                 out["ppo_loss"] = ppo_loss
+            if s.anchor_coef > 0:
+                anchor = gaussian_kl(rollout["old_mean"], rollout["old_log_std"], r_mean,
+                                     r_log_std.expand_as(r_mean)).mean()
+                loss = loss + s.anchor_coef * anchor
+                out["anchor_kl"] = anchor
         value_loss = clipped_value_loss(torch.cat(values), torch.cat(old), torch.cat(targets),
                                         s.value_clip)
         loss = loss + s.value_coef * value_loss
@@ -112,7 +117,13 @@ class PolicyUpdate:
     def rollout_tensors(self, data: RolloutData) -> dict[str, torch.Tensor]:
         arrays = data.to_dict()
         arrays["obs"] = self._normalised(data.obs)
-        return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
+        out = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in arrays.items()}
+        if self.s.anchor_coef > 0:  # the anchor's centre: the policy before this training
+            with torch.no_grad():
+                old_mean, old_log_std, _ = self._forward(out["obs"])
+            out["old_mean"] = old_mean
+            out["old_log_std"] = old_log_std.detach().clone().expand_as(old_mean)
+        return out
 
     def losses_on(self, data: Dataset) -> dict[str, float]:
         """The losses against the targets as the search computed them (absolute, so that a
