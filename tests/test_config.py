@@ -52,7 +52,9 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
             continue
         unused.append(knob)
     assert not unused, f"knobs nothing sets: {unused}"
-    assert len(_knobs()) <= 66
+    # the config grows only by what a study measures (67: train.anchor_coef, the rollout-state
+    # anchor of the learnable-expert work)
+    assert len(_knobs()) <= 67
 
 
 def test_a_moved_knob_reads_under_its_old_name():
