@@ -101,6 +101,16 @@ class Fit:
     epoch: int  # the kept epoch (0: the policy as it was)
 
 
+def copy_policy(policy: Policy, weights: dict | None = None) -> Policy:
+    """An independent copy of ``policy`` (its network, normaliser and reward scale), with
+    ``weights`` loaded when given."""
+    out = Policy(copy.deepcopy(policy.torch), policy.env_id, policy.obs_norm,
+                 policy.reward_scale)
+    if weights is not None:
+        out.set_weights(weights)
+    return out
+
+
 def _mean(policy: Policy, obs: torch.Tensor) -> torch.Tensor:
     p = policy.torch
     features = p.extract_features(obs)
@@ -112,8 +122,7 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
                 learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0) -> Fit:
     """A copy of ``policy`` with its mean regressed onto ``train``'s targets; the epoch with the
     lowest held-out error is kept (the policy itself when none beats it)."""
-    student = Policy(copy.deepcopy(policy.torch), policy.env_id, policy.obs_norm,
-                     policy.reward_scale)
+    student = copy_policy(policy)
     std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
 
     def tensors(data: Labelled):

@@ -90,26 +90,15 @@ def _expert_episode(seed: int):
 
 
 def _student_episode(item):
-    from polish_dist.algorithm.distillation import student_episode
+    from polish_dist.algorithm.distillation import copy_policy, student_episode
 
     weights, seed, label = item
     w = _WORKER
-    student = copy_with(w["policy"], weights)
+    student = copy_policy(w["policy"], weights)
     if not label:
         return student_episode(w["env"], student.numpy(), seed)
     return student_episode(w["env"], student.numpy(), seed, w["expert"],
                            lambda n: derive_seed(seed, "dagger", n))
-
-
-def copy_with(policy, weights):
-    import copy
-
-    from polish_dist.algorithm.policy import Policy
-
-    out = Policy(copy.deepcopy(policy.torch), policy.env_id, policy.obs_norm,
-                 policy.reward_scale)
-    out.set_weights(weights)
-    return out
 
 
 def bench_learnability(config: Config, init: str, out: Path, states: int = 150, seeds: int = 4,
