@@ -114,34 +114,16 @@ def _shifted_dataset(policy: Policy, obs: np.ndarray, delta: np.ndarray) -> Data
                    value_target=value, search_mean=mean, search_std=std)
 
 
-@pytest.mark.parametrize("kl_coef, lo, hi", [(0.0, 0.6, 1.05), (1.0, 0.3, 0.6)])
+@pytest.mark.parametrize("knob, coef, lo, hi", [
+    ("kl_coef", 0.0, 0.6, 1.05), ("kl_coef", 1.0, 0.3, 0.6),
+    ("anchor_coef", 0.0, 0.6, 1.05), ("anchor_coef", 1.0, 0.3, 0.6)])
 def test_known_better_target_moves_the_policy_toward_it_and_no_further(
-        searched, weak_hopper_policy, kl_coef, lo, hi):
+        searched, weak_hopper_policy, knob, coef, lo, hi):
     # Every target asks for +0.3 std in the first action dimension. Without a trust region the
     # policy moves (nearly) all the way and not past it; with KL(pi_old || pi) at weight 1 the
-    # optimum is halfway. The other dimensions stay put.
-    _, segments, _ = searched
-    obs = np.concatenate([s.obs for s in segments])
-    policy = Policy.load_sb3(weak_hopper_policy)
-    std = policy.numpy().std
-    delta = np.zeros(std.shape)
-    delta[0] = 0.3 * std[0]
-    data = _shifted_dataset(policy, obs, delta)
-    before = policy.numpy().mean(obs)
-    trainer = PolicyUpdate(policy, TrainConfig(epochs=150, batch_size=64, entropy_coef=0.0,
-                                            kl_coef=kl_coef, learning_rate=1e-3), seed=0)
-    trainer.train(data)
-    moved = (policy.numpy().mean(obs) - before).mean(axis=0) / delta[0]
-    assert lo < moved[0] < hi
-    assert np.all(np.abs(moved[1:]) < 0.1)
-
-
-@pytest.mark.parametrize("anchor_coef, lo, hi", [(0.0, 0.6, 1.05), (1.0, 0.3, 0.6)])
-def test_the_anchor_holds_the_policy_on_its_rollouts_states(
-        searched, weak_hopper_policy, anchor_coef, lo, hi):
-    # The same +0.3 std target on the searched states, and the anchor KL(pi_old || pi) at
-    # weight 1 on rollout states drawn like them (here: the same states): halfway, as the
-    # trust region; at weight 0 the rollouts change nothing.
+    # optimum is halfway. The other dimensions stay put. The anchor is the same KL on rollout
+    # states drawn like the searched ones (here: the same states), so it holds it halfway
+    # too; at weight 0 the rollouts change nothing.
     from polish_dist.algorithm.learning.dataset import RolloutData
 
     _, segments, _ = searched
@@ -151,15 +133,17 @@ def test_the_anchor_holds_the_policy_on_its_rollouts_states(
     delta = np.zeros(std.shape)
     delta[0] = 0.3 * std[0]
     data = _shifted_dataset(policy, obs, delta)
-    zeros = np.zeros(len(obs))
-    rollouts = RolloutData(obs=obs, actions=policy.numpy().mean(obs), old_log_prob=zeros,
-                           advantage=zeros, old_value=zeros, value_target=zeros)
+    rollouts = None
+    if knob == "anchor_coef":
+        zeros = np.zeros(len(obs))
+        rollouts = RolloutData(obs=obs, actions=policy.numpy().mean(obs), old_log_prob=zeros,
+                               advantage=zeros, old_value=zeros, value_target=zeros)
     before = policy.numpy().mean(obs)
     settings = TrainConfig(epochs=150, batch_size=64, entropy_coef=0.0, learning_rate=1e-3,
-                           anchor_coef=anchor_coef)
-    assert settings.uses_rollouts == (anchor_coef > 0)
+                           **{knob: coef})
+    assert settings.uses_rollouts == (knob == "anchor_coef" and coef > 0)
     stats = PolicyUpdate(policy, settings, seed=0).train(data, rollouts)
-    assert ("anchor_kl" in stats) == (anchor_coef > 0)
+    assert ("anchor_kl" in stats) == (knob == "anchor_coef" and coef > 0)
     moved = (policy.numpy().mean(obs) - before).mean(axis=0) / delta[0]
     assert lo < moved[0] < hi
     assert np.all(np.abs(moved[1:]) < 0.1)
