@@ -182,6 +182,11 @@ class Config:
         T = self.env.max_episode_steps
         need(self.algo.segment_length <= T, "algo.segment_length", self.algo.segment_length,
              f"must be <= env.max_episode_steps = {T} (t = T is behavioural cloning)")
+        # a shift target moves the policy's mean by the last draw's preference only, dropping
+        # the refinements' own move: refined searches are fitted
+        need(self.search.refinements == 0 or self.train.target_form == "fit",
+             "search.refinements", self.search.refinements,
+             f"needs train.target_form = fit (got {self.train.target_form!r})")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -52,9 +52,9 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
             continue
         unused.append(knob)
     assert not unused, f"knobs nothing sets: {unused}"
-    # the config grows only by what a study measures (67: train.anchor_coef, the rollout-state
-    # anchor of the learnable-expert work)
-    assert len(_knobs()) <= 67
+    # the config grows only by what a study measures (69: search.refinements and
+    # refine_temperature, the iterated-sampling expert of the learnable-expert work)
+    assert len(_knobs()) <= 69
 
 
 def test_a_moved_knob_reads_under_its_old_name():
@@ -103,3 +103,15 @@ def test_an_old_name_beside_the_new_one_at_its_default_wins():
     assert from_dict({}).replace(**{"run.emulate_step_s": 0.002}).env.emulate_step_s == 0.002
     stale = from_dict({"env": {"emulate_step_s": 0.003}, "run": {"emulate_step_s": None}})
     assert stale.env.emulate_step_s == 0.003
+
+
+def test_refined_search_with_a_shift_target_is_refused():
+    """A shift target keeps only the last draw's preference, so it would drop the refinements'
+    move: the config says which key to change instead of training toward the wrong target."""
+    from polish_dist.config import Config
+    from polish_dist.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"search.refinements = 2: needs train.target_form = fit"):
+        Config().replace(**{"search.refinements": 2})
+    fit = Config().replace(**{"search.refinements": 2, "train.target_form": "fit"})
+    assert fit.search.refinements == 2

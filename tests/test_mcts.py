@@ -106,7 +106,34 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
         assert node is None or not node.expanded
 
 
+def test_refinements_redraw_the_root_around_its_q_weighted_mean(hopper):
+    """Each refinement re-draws the root's K around the Q-weighted mean of the previous draw
+    (the centre first among them), at one more expansion's cost."""
+    from polish_dist.algorithm.learning.targets import q_weights
+    from polish_dist.algorithm.search.trees import search_tree
+
+    env, policy, start = hopper
+    fast = policy.numpy()
+    one = SearchConfig(num_actions=9, simulations=0, rollout_steps=3)
+    first = search_tree(env, fast, one, np.random.default_rng(3))
+    first.set_root(start)
+    first.search()
+    twice = SearchConfig(num_actions=9, simulations=0, rollout_steps=3, refinements=1,
+                         refine_temperature=2.0)
+    refined = search_tree(env, fast, twice, np.random.default_rng(3))
+    refined.set_root(start)
+    refined.search()
+    # the same first draw (same rng), then a second around its Q-weighted mean
+    centre = q_weights(first.root.q, 2.0) @ first.root.actions
+    np.testing.assert_allclose(refined.root.actions[0], centre, atol=1e-12)
+    sampled = refined.root.actions[1:]
+    np.testing.assert_allclose(sampled.mean(axis=0), centre, atol=1e-12)  # antithetic pairs
+    assert refined.env_steps >= first.env_steps + 9  # the second draw's K children, counted
+    assert not np.allclose(centre, fast.mean(start.obs))
+
+
 @pytest.mark.parametrize("key,value", [("num_actions", 0), ("rollout_steps", -1), ("guard", "always"),
+                                       ("refinements", -1), ("refine_temperature", 0.0),
                                        ("simulations", -1), ("discount", 0.0),
                                        ("dirichlet_weight", 1.5), ("backup", "median")])
 def test_bad_search_settings_name_the_value(key, value):

@@ -113,6 +113,7 @@ SETTINGS = [
                                simulations=20, include_policy_action=False, antithetic=False)),
     ("Walker2d-v5", SearchConfig(sample_std=0.3, dirichlet_weight=0.0)),
     ("Ant-v5", SearchConfig(num_actions=8, simulations=4)),
+    ("Hopper-v5", SearchConfig(num_actions=8, simulations=0, rollout_steps=3, refinements=2)),
 ]
 
 

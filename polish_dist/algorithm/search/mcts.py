@@ -31,6 +31,7 @@ import numpy as np
 
 from polish_dist.algorithm.envs.model import SnapshotModel
 from polish_dist.algorithm.envs.snapshot_env import Children, Snapshot
+from polish_dist.algorithm.learning.targets import q_weights
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.search.leaf_rollouts import leaf_values
 from polish_dist.algorithm.search.settings import SearchConfig
@@ -129,11 +130,12 @@ class MCTS:
         value = float(self.policy.value(snapshot.obs))
         self.root = Node(snapshot, value, False, False)
 
-    def _expansion(self, node) -> tuple:
-        """Sample K actions at ``node``, step and value all K children: (actions, prior,
-        children, values, q0), with q0 = r + discount * V(child) the children's first visit."""
+    def _expansion(self, node, centre: np.ndarray | None = None) -> tuple:
+        """Sample K actions at ``node`` (around ``centre``, else the policy's mean), step and
+        value all K children: (actions, prior, children, values, q0), with q0 = r + discount *
+        V(child) the children's first visit."""
         s = self.s
-        mean = self.policy.mean(node.obs)
+        mean = self.policy.mean(node.obs) if centre is None else centre
         n_sampled = s.num_actions - 1 if s.include_policy_action else s.num_actions
         actions = self.policy.sample(mean, n_sampled, self.rng, s.antithetic, std=self.std)
         if s.include_policy_action:
@@ -154,9 +156,11 @@ class MCTS:
         q0 = children.rewards * self.policy.reward_scale + s.discount * values
         return actions, prior, children, values, q0
 
-    def expand(self, node: Node) -> float:
-        """Sample K actions at ``node``, step and value all K children; return the node's value."""
-        actions, prior, children, values, q0 = self._expansion(node)
+    def expand(self, node: Node, centre: np.ndarray | None = None) -> float:
+        """Sample K actions at ``node`` (around ``centre``, else the policy's mean), step and
+        value all K children; return the node's value. Expanding an expanded node replaces its
+        children (a refinement)."""
+        actions, prior, children, values, q0 = self._expansion(node, centre)
         node.actions = actions
         node.prior_clean = prior
         node.n = np.ones(len(actions))
@@ -243,9 +247,17 @@ class MCTS:
                 self._update_bounds(self.root.q)
         if not self.root.expanded:
             self.expand(self.root)
+            for _ in range(self.s.refinements):
+                self.expand(self.root, self.refined_centre())
         self.add_root_noise()
         for _ in range(self.s.simulations):
             self.simulate()
+
+    def refined_centre(self) -> np.ndarray:
+        """The Q-weighted mean of the root's K actions (as sampled): the next draw's centre."""
+        root = self.root
+        w = q_weights(root.q, self.s.refine_temperature)
+        return w @ root.actions
 
     def best_action_index(self) -> int:
         root = self.root

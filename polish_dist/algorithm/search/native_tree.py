@@ -184,8 +184,8 @@ class NativeMCTS(MCTS):
         self.snapshots[i] = snapshot
         self.root = NodeView(self, i)
 
-    def expand(self, node: NodeView) -> float:
-        actions, prior, children, values, q0 = self._expansion(node)
+    def expand(self, node: NodeView, centre: np.ndarray | None = None) -> float:
+        actions, prior, children, values, q0 = self._expansion(node, centre)
         i, s = node.id, self.s
         self.actions[i] = actions
         self.prior_clean[i] = prior

@@ -54,6 +54,14 @@ class SearchConfig:
     # simulator, ~2(T - s) steps): "return_to_go". Else the segment's target is the policy
     # itself. "none": every segment's search is kept (the authors').
     guard: str = "none"
+    # Refinements of the root's K candidates before acting (MPPI / CEM's iterated sampling):
+    # each re-draws the K around the previous draw's Q-weighted mean (softmax((Q - max Q) /
+    # (refine_temperature * std Q)), the centre itself among them), so the root's final draw,
+    # and the target fitted to it, sit near an optimised action rather than around the
+    # policy's mean with the best of K random draws picked. 0: one draw (the authors').
+    # Measured for learnability in docs/results.md. Costs (1 + refinements) root expansions.
+    refinements: int = 0
+    refine_temperature: float = 1.0
 
     def __post_init__(self):
         def need(ok: bool, key: str, why: str):
@@ -65,6 +73,9 @@ class SearchConfig:
              "must be an integer >= 0")
         need(isinstance(self.rollout_steps, int) and self.rollout_steps >= 0, "rollout_steps",
              "must be an integer >= 0")
+        need(isinstance(self.refinements, int) and self.refinements >= 0, "refinements",
+             "must be an integer >= 0")
+        need(self.refine_temperature > 0, "refine_temperature", "must be > 0")
         need(self.guard in GUARDS, "guard", f"must be one of {GUARDS}")
         need(self.c_puct >= 0, "c_puct", "must be >= 0")
         need(self.dirichlet_alpha > 0, "dirichlet_alpha", "must be > 0")
