@@ -7,9 +7,9 @@
         train the policy on the search's data                  # line 15
         evaluate the new policy's mean action
 
-Every seed comes from the same ``derive_seed`` calls as in the driver, segments reach the learner
-in key order, so this loop and ``polish-dist run`` with any number of workers produce the same
-weights (tests/test_run.py). It is also the cheapest way to study a setting on 2 cores.
+Every seed and the evaluation cadence come from ``algorithm/schedule.py``, as in the driver;
+segments reach the learner in key order, so this loop and ``polish-dist run`` with any number
+of workers produce the same weights (tests/test_run.py). It is also the cheapest way to study a setting on 2 cores.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ import numpy as np
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner, run_policy
+from polish_dist.algorithm.schedule import evaluates, rollout_seed, segment_seed
 from polish_dist.algorithm.rollout import episode_returns, episodes, rollout
 from polish_dist.algorithm.segments import run_segment
 from polish_dist.algorithm.validation import initial_bar, validate
 from polish_dist.config import Config
 from polish_dist.metrics import initial_row, iteration_metrics
-from polish_dist.seeds import derive_seed
 
 
 def learner_for(config: Config, policy) -> Learner:
@@ -48,13 +48,13 @@ def iteration_segments(config: Config, env: SnapshotEnv, np_policy, it: int):
     the driver seeds them, the segments in key order."""
     c = config
     t = c.algo.segment_length
-    trajectories = [rollout(env, np_policy, t, derive_seed(c.run.seed, "rollout", it, j))
+    trajectories = [rollout(env, np_policy, t, rollout_seed(c.run.seed, it, j))
                     for j in range(c.algo.rollouts)]
     segments = []
     for j, traj in enumerate(trajectories):
         for index, start in enumerate(traj.starts):
             seg = run_segment(start, np_policy, t, c.search,
-                              derive_seed(c.run.seed, "segment", it, j, index), env=env)
+                              segment_seed(c.run.seed, it, j, index), env=env)
             seg.key = (it, j, index)
             segments.append(seg)
     return trajectories, segments
@@ -95,7 +95,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
             if not verdict.kept:
                 learner.revert()
         ev = []
-        if c.eval.episodes and (it % c.eval.every == 0 or it == c.algo.iterations):
+        if c.eval.episodes and evaluates(it, c.eval.every, c.algo.iterations):
             ev = episode_returns(env, learner.get_weights().numpy_policy(), c.eval.episodes,
                                  c.eval.seed)
         ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))

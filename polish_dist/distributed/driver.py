@@ -20,6 +20,7 @@ from __future__ import annotations
 import time
 
 from polish_dist.algorithm.envs import make_env
+from polish_dist.algorithm.schedule import evaluates
 from polish_dist.algorithm.validation import initial_bar, validate
 from polish_dist.checkpoint import set_aside
 from polish_dist.config import Config
@@ -240,7 +241,7 @@ class Driver:
 
         # -- evaluation ----------------------------------------------------------------------
         ev = (float("nan"), float("nan"))
-        if it % c.eval.every == 0 or it == c.algo.iterations:
+        if evaluates(it, c.eval.every, c.algo.iterations):
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
             self._phase("evaluation", it)
             ev = self.episodes.evaluate(self.weights_ref, c.eval)

@@ -19,7 +19,7 @@ from polish_dist.distributed.group import ActorGroup, raise_if_code_error
 from polish_dist.distributed.messages import RolloutSummary, StartsReached
 from polish_dist.distributed.scheduler import (SchedulerStats, SegmentOutcome, SegmentScheduler,
                                                SegmentTask)
-from polish_dist.seeds import derive_seed
+from polish_dist.algorithm.schedule import rollout_seed, segment_seed
 
 # Segment calls in flight per MCTS worker: one running and one queued behind it, so a worker
 # never waits on the driver between two calls.
@@ -92,13 +92,13 @@ class SegmentPipeline:
         emit = on_event or (lambda event: None)
         began = time.perf_counter()
         sched = self._scheduler(weights_ref, t)
-        seeds = [derive_seed(c.run.seed, "rollout", iteration, j) for j in range(n)]
+        seeds = [rollout_seed(c.run.seed, iteration, j) for j in range(n)]
         trajectories: dict[int, RolloutSummary] = {}
         rollouts_done_at = None
 
         def task(j: int, index: int, snap) -> SegmentTask:
             return SegmentTask((iteration, j, index), snap,
-                               derive_seed(c.run.seed, "segment", iteration, j, index))
+                               segment_seed(c.run.seed, iteration, j, index))
 
         streams: dict = {}  # streaming generator -> trajectory index
 
