@@ -30,8 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-WEIGHTS = ("visits", "q", "taken")
-FORMS = ("fit", "shift")
 # The floor on a target's std: keeps its log and every KL to it finite.
 MIN_STD = 1e-3
 
@@ -61,11 +59,6 @@ def q_weights(q: np.ndarray, temperature: float) -> np.ndarray:
     z = np.where(spread > 0, (q - q.max(axis=-1, keepdims=True)) / scale, 0.0)
     w = np.exp(z)
     return w / w.sum(axis=-1, keepdims=True)
-
-
-def effective_sample_size(weights: np.ndarray) -> np.ndarray:
-    """1 / sum(w^2): K for uniform weights, 1 when one action takes all the weight."""
-    return 1.0 / np.sum(np.asarray(weights) ** 2, axis=-1)
 
 
 @dataclass(frozen=True)
