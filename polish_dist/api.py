@@ -89,10 +89,12 @@ def describe_policy_source(path: str | os.PathLike) -> str:
     return f"checkpoint {found}" + (f" ({describe_skipped(skipped)})" if skipped else "")
 
 
-def _run_config(path: Path) -> dict | None:
-    """The config of the run a checkpoint belongs to (None for a bare .zip)."""
+def checkpoint_config(path: str | os.PathLike) -> dict | None:
+    """The config (as a dict) of the run a checkpoint or run directory belongs to; None for a
+    bare policy .zip or a checkpoint that doesn't hold one."""
     import json
 
+    path = Path(path)
     if path.suffix == ".zip" or path.is_file():
         return None
     try:
@@ -110,7 +112,7 @@ def evaluation_horizon(path: str | os.PathLike, max_episode_steps: int | None = 
         if max_episode_steps < 1:
             raise PolishError(f"--max-episode-steps = {max_episode_steps}: must be >= 1")
         return int(max_episode_steps)
-    config = _run_config(Path(path))
+    config = checkpoint_config(Path(path))
     if config is not None and (env_id is None or env_id == config["env"]["id"]):
         return int(config["env"]["max_episode_steps"])
     import gymnasium as gym

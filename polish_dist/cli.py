@@ -175,13 +175,13 @@ def cmd_eval(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from polish_dist.api import _run_config, describe_policy_source, load_policy
+    from polish_dist.api import checkpoint_config, describe_policy_source, load_policy
     from polish_dist.export import export_zoo
 
     policy = load_policy(args.policy)
     if args.env:
         policy.env_id = args.env
-    config = _run_config(Path(args.policy)) or {}
+    config = checkpoint_config(Path(args.policy)) or {}
     env_kwargs = (config.get("env") or {}).get("kwargs") or None
     exp_dir = export_zoo(policy, args.zoo, source=describe_policy_source(args.policy),
                          env_kwargs=env_kwargs, exp_id=args.exp_id)
