@@ -20,9 +20,10 @@ algo:
   segment_length: 32          # t
   rollouts: 4                 # trajectories of the current policy per iteration
   aggregate: false
-  validation: paired          # each iteration a fresh draw, run by the new policy and the old
-  validation_episodes: 20     # per policy (40 real episodes)
-  validation_z: 1.0           # kept if their mean difference is >= 1 standard error
+validation:                   # an iteration's update is kept only if it validates
+  mode: paired                # each iteration a fresh draw, run by the new policy and the old
+  episodes: 20                # per policy (40 real episodes)
+  z: 1.0                      # kept if their mean difference is >= 1 standard error
 search:
   num_actions: 8              # K candidate actions per step (the authors' tree: 32)
   simulations: 0              # 0: the best-valued of the K is taken (the authors' tree: 8)

@@ -3,8 +3,8 @@
 # tree's bounds, the visit-count Gaussian fitted to the K searched actions, KL + H, every
 # update kept.
 extends: walker2d.yaml
-algo:
-  validation_episodes: 0
+validation:
+  episodes: 0                 # every update kept
 search:
   num_actions: 32             # K sampled actions per node
   simulations: 8              # per step taken

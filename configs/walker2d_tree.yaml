@@ -3,9 +3,9 @@
 # normalised per node; the same learning step as walker2d.yaml. The Figure 2 and ablation runs in
 # docs/results.md that predate the rollout expert ran with these settings.
 extends: walker2d.yaml
-algo:                         # the validation those runs had
-  validation: ratchet
-  validation_episodes: 20
+validation:                   # the validation those runs had
+  mode: ratchet
+  episodes: 20
 search:
   num_actions: 32
   simulations: 8

@@ -62,33 +62,37 @@ class AlgoConfig:
     segment_length: int = 32  # t: 1 with aggregate is DAgger, t = T is behavioural cloning
     rollouts: int = 1  # trajectories sampled from the policy per iteration (n)
     aggregate: bool = False  # train on the datasets of earlier iterations too
-    # Keep an iteration's training only if the new policy's mean action does at least as well
-    # as the policy it replaces on validation_episodes episodes (reset seeds from
-    # validation_seed, apart from the evaluation's); otherwise the iteration's update is
-    # undone and the next iteration searches from the same policy again. 0: always keep (the
-    # paper's). Measured in docs/results.md: without it every search setting that improves
-    # the policy quickly also drives it down later. algorithm/validation.py: "paired" runs
-    # both policies on a fresh draw each iteration (2 x validation_episodes episodes) and keeps
-    # the update if their mean difference is at least validation_z standard errors (a paired
-    # test; 0: any update no worse on the draw); "ratchet" runs the candidate on the same
-    # episodes every time against the best kept score.
-    validation: str = "paired"
-    validation_episodes: int = 20
-    validation_z: float = 1.0
-    validation_seed: int = 2_000_000
 
     def __post_init__(self):
         need(self.iterations >= 1, "algo.iterations", self.iterations, "must be >= 1")
         need(self.segment_length >= 1, "algo.segment_length", self.segment_length,
              "must be >= 1")
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
-        need(self.validation in VALIDATION_MODES, "algo.validation", self.validation,
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Keep an iteration's training only if the new policy's mean action does at least as well
+    as the policy it replaces on ``episodes`` episodes (reset seeds from ``seed``, apart from the
+    evaluation's); otherwise the update is undone and the next iteration searches from the same
+    policy again. ``episodes: 0``: always keep (the paper's). Measured in docs/results.md: without
+    it every search setting that improves the policy quickly also drives it down later.
+    ``algorithm/validation.py``: "paired" runs both policies on a fresh draw each iteration
+    (2 x episodes episodes) and keeps the update if their mean difference is at least ``z``
+    standard errors (a paired test; 0: any update no worse on the draw); "ratchet" runs the
+    candidate on the same episodes every time against the best kept score."""
+
+    mode: str = "paired"
+    episodes: int = 20
+    z: float = 1.0
+    seed: int = 2_000_000
+
+    def __post_init__(self):
+        need(self.mode in VALIDATION_MODES, "validation.mode", self.mode,
              "must be 'paired' or 'ratchet'")
-        need(self.validation_z >= 0, "algo.validation_z", self.validation_z, "must be >= 0")
-        need(self.validation_episodes >= 0, "algo.validation_episodes",
-             self.validation_episodes, "must be >= 0")
-        need(self.validation_seed >= 0, "algo.validation_seed", self.validation_seed,
-             "must be >= 0")
+        need(self.z >= 0, "validation.z", self.z, "must be >= 0")
+        need(self.episodes >= 0, "validation.episodes", self.episodes, "must be >= 0")
+        need(self.seed >= 0, "validation.seed", self.seed, "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,7 @@ class Config:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -300,6 +305,8 @@ REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
 # Keys that moved to another section: the old name still reads (saved runs' configs hold it,
 # and a file written from a current config plus an old key holds both).
 MOVED_KEYS = {"run.emulate_step_s": "env.emulate_step_s",
+              "algo.validation": "validation.mode",
+              **{f"algo.validation_{k}": f"validation.{k}" for k in ("episodes", "z", "seed")},
               **{f"run.{k}": f"scheduling.{k}"
                  for k in ("segment_batch", "pipeline", "stream_interval_s")},
               **{f"run.{k}": f"fault_tolerance.{k}"

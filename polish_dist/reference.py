@@ -74,8 +74,8 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
 
     ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed) \
         if c.eval.episodes else []
-    bar, steps = initial_bar(c.algo.validation, run_episodes, policy.numpy(),
-                             c.algo.validation_episodes, c.algo.validation_seed)
+    bar, steps = initial_bar(c.validation.mode, run_episodes, policy.numpy(),
+                             c.validation.episodes, c.validation.seed)
     ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
     run.history.append(initial_row(ev, bar, steps))
     if log:
@@ -86,11 +86,11 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         trajectories, segments = iteration_segments(c, env, np_policy, it)
         stats = learner.train(segments, it, trajectories)
         verdict = None
-        if c.algo.validation_episodes:
-            verdict = validate(c.algo.validation, run_episodes,
+        if c.validation.episodes:
+            verdict = validate(c.validation.mode, run_episodes,
                                learner.get_weights().numpy_policy(), np_policy,
-                               c.algo.validation_episodes, c.algo.validation_seed, it, bar,
-                               c.algo.validation_z)
+                               c.validation.episodes, c.validation.seed, it, bar,
+                               c.validation.z)
             bar = verdict.bar
             if not verdict.kept:
                 learner.revert()

@@ -38,7 +38,8 @@ def ray_local():
 
 TINY = {
     "env": {"id": "Hopper-v5", "max_episode_steps": 40},
-    "algo": {"iterations": 1, "segment_length": 8, "rollouts": 2, "validation_episodes": 2},
+    "algo": {"iterations": 1, "segment_length": 8, "rollouts": 2},
+    "validation": {"episodes": 2},
     "search": {"num_actions": 4, "simulations": 2},
     "train": {"epochs": 2, "batch_size": 32},
     "eval": {"episodes": 2},

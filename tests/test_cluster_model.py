@@ -19,7 +19,7 @@ def _write(logdir, rows, config=None):
 
 
 def _polish(tmp_path):
-    cfg = from_dict({"algo": {"validation": "paired", "validation_episodes": 20}})
+    cfg = from_dict({"validation": {"mode": "paired", "episodes": 20}})
     it = {"iteration": 1, "segments/seconds": [4.0, 4.0, 4.0], "segments/release": [0.0, 1.0, 2.0],
           "time/train_s": 0.5, "time/broadcast_s": 0.1, "time/validation_s": 8.0,
           "env_steps/validation": 20_000, "time/ray_overhead_s": 0.2,

@@ -66,6 +66,19 @@ def test_a_moved_knob_reads_under_its_old_name():
     assert set(MOVED_KEYS.values()) <= set(_knobs())
 
 
+def test_validation_keys_read_under_their_old_algo_names(tmp_path):
+    saved = tmp_path / "config.yaml"
+    saved.write_text(yaml.safe_dump({"algo": {"iterations": 3, "validation": "ratchet",
+                                              "validation_episodes": 7, "validation_z": 0.5,
+                                              "validation_seed": 11}}))
+    c = load_config(saved)
+    assert (c.algo.iterations, c.validation.mode, c.validation.episodes, c.validation.z,
+            c.validation.seed) == (3, "ratchet", 7, 0.5, 11)
+    assert from_dict({}, ["algo.validation_episodes=0"]).validation.episodes == 0
+    with pytest.raises(ConfigError, match="validation.mode = 'always'"):
+        from_dict({}, ["algo.validation=always"])
+
+
 def test_a_saved_run_from_before_the_grouping_reads_the_same(tmp_path):
     # run.json/config.yaml of runs made when scheduling and fault tolerance sat in `run`
     saved = tmp_path / "config.yaml"

@@ -164,8 +164,8 @@ def test_a_short_run_from_a_decent_policy_never_ends_below_its_start(mode):
 
     cfg = from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 200},
                      "policy": {"init": str(POLICY)},
-                     "algo": {"iterations": 3, "segment_length": 16, "rollouts": 2,
-                              "validation": mode, "validation_episodes": 5},
+                     "algo": {"iterations": 3, "segment_length": 16, "rollouts": 2},
+                     "validation": {"mode": mode, "episodes": 5},
                      "search": {"num_actions": 16, "simulations": 4},
                      "eval": {"episodes": 5}})
     history = run_reference(cfg).history
@@ -190,7 +190,7 @@ def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
     from polish_dist.reference import run_reference
     from polish_dist.algorithm.rollout import episodes
 
-    cfg = _config().replace(**{"algo.iterations": 2, "algo.validation_episodes": 3,
+    cfg = _config().replace(**{"algo.iterations": 2, "validation.episodes": 3,
                                "search.num_actions": 4, "search.simulations": 2})
     run = run_reference(cfg)
     env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
@@ -205,10 +205,10 @@ def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
         assert r["env_steps/real_total"] == real
         assert r["env_steps/search"] == r["search/env_steps"] + r["search/guard_env_steps"]
     assert history[-1]["env_steps/total"] == real + history[-1]["env_steps/search_total"]
-    # iteration 1's check ran the initial policy on reset seeds validation_seed + 3 ...: its
+    # iteration 1's check ran the initial policy on reset seeds validation.seed + 3 ...: its
     # episodes' lengths are in the count, the candidate's the rest
     initial = run_policy(cfg.policy, env, cfg.run.seed).numpy()
-    theirs = sum(n for _, n in episodes(env, initial, 3, cfg.algo.validation_seed + 3))
+    theirs = sum(n for _, n in episodes(env, initial, 3, cfg.validation.seed + 3))
     assert 3 <= history[1]["env_steps/validation"] - theirs <= 3 * 60
 
 

@@ -206,7 +206,7 @@ def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny)
     from polish_dist.reference import run_reference
 
     cfg = tiny("oracle", **{"algo.iterations": 3, "train.value_data": "both",
-                            "search.sample_std": 0.3, "algo.validation_episodes": 2})
+                            "search.sample_std": 0.3, "validation.episodes": 2})
     result = train(cfg, display=False)
     reference = run_reference(cfg)
     ours = _weights(result.logdir)

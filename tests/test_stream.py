@@ -40,7 +40,7 @@ def test_start_states_travel_in_groups_and_arrive_all_in_order(ray_local, tiny):
 
 @pytest.mark.slow
 def test_grouped_start_states_give_the_same_run(ray_local, tiny):
-    short = {"algo.segment_length": 1, "algo.validation_episodes": 0}
+    short = {"algo.segment_length": 1, "validation.episodes": 0}
     alone = train(tiny("alone", **short, **{"scheduling.stream_interval_s": 0.0}),
                   display=False)
     grouped = train(tiny("grouped", **short, **{"scheduling.stream_interval_s": 10.0}),

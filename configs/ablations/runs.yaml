@@ -1,7 +1,7 @@
 # Whole POLISH runs per variant and seed (polish-dist ablation runs), evaluated every iteration
 # on the same 50 episodes. "paper" is the authors' search and loss as our first version ran
 # them; each other variant changes what its name says.
-base: [algo.validation_episodes=0, algo.rollouts=2, algo.iterations=10, eval.episodes=50, train.entropy_coef=0.0]
+base: [validation.episodes=0, algo.rollouts=2, algo.iterations=10, eval.episodes=50, train.entropy_coef=0.0]
 variants:
   paper:               [search.q_normalization=tree, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0]
   paper_node:          [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0]
@@ -15,6 +15,6 @@ variants:
   paper_node_better_vboth: [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, train.segment_filter=better, train.value_data=both]
   visits_shift_node_better_vboth: [search.q_normalization=node, train.target=visits, train.target_form=shift, train.segment_filter=better, train.value_data=both]
   q_shift_node_better_vboth: [search.q_normalization=node, train.target=q, train.target_form=shift, train.segment_filter=better, train.value_data=both]
-  paper_node_validated:  [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, algo.validation=ratchet, algo.validation_episodes=20]
-  q_shift_node_validated: [search.q_normalization=node, train.target=q, train.target_form=shift, algo.validation=ratchet, algo.validation_episodes=20]
-  paper_validated:       [search.q_normalization=tree, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, algo.validation=ratchet, algo.validation_episodes=20]
+  paper_node_validated:  [search.q_normalization=node, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, validation.mode=ratchet, validation.episodes=20]
+  q_shift_node_validated: [search.q_normalization=node, train.target=q, train.target_form=shift, validation.mode=ratchet, validation.episodes=20]
+  paper_validated:       [search.q_normalization=tree, train.target=visits, train.target_form=fit, train.target_clip=false, train.entropy_coef=1.0, validation.mode=ratchet, validation.episodes=20]

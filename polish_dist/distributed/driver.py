@@ -4,7 +4,7 @@
                                                  are searched on the MCTS workers as they appear
                     learner.train(segments)      in key order, never arrival order
                     learner.publish()            once, through the object store
-                    validate (keep or undo)      algo.validation_episodes
+                    validate (keep or undo)      validation.episodes
                     evaluate                     eval.episodes, the same episodes every time
                     checkpoint                   atomic; the newest few and the best are kept
 
@@ -211,8 +211,8 @@ class Driver:
         ev = self.episodes.evaluate(self.weights_ref, c.eval)
         self.eval_total += time.perf_counter() - began
         self.accepted_validation, steps = initial_bar(
-            c.algo.validation, self.episodes, self.weights_ref, c.algo.validation_episodes,
-            c.algo.validation_seed)
+            c.validation.mode, self.episodes, self.weights_ref, c.validation.episodes,
+            c.validation.seed)
         row = {**initial_row(ev, self.accepted_validation, steps),
                "time/eval_s": time.perf_counter() - began, "time/wall_clock_s": 0.0,
                "time/run_clock_s": self.elapsed()}
@@ -281,13 +281,13 @@ class Driver:
         candidate = learning.publish(where)
         tm.broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
-        if c.algo.validation_episodes:
+        if c.validation.episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
             self._phase("validation", it)
-            verdict = validate(c.algo.validation, self.episodes, candidate,
-                               self.weights_ref, c.algo.validation_episodes,
-                               c.algo.validation_seed, it, self.accepted_validation,
-                               c.algo.validation_z)
+            verdict = validate(c.validation.mode, self.episodes, candidate,
+                               self.weights_ref, c.validation.episodes,
+                               c.validation.seed, it, self.accepted_validation,
+                               c.validation.z)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
                 learning.call("revert", where=where)

@@ -180,12 +180,12 @@ def banner_lines(c, logdir, start_iteration: int, resume_from) -> list[str]:
              if resume_from is not None else "a new run")
     trust = f", trust region {c.train.kl_coef:g}" if c.train.kl_coef else ""
     kept = ""
-    if c.algo.validation_episodes and c.algo.validation == "paired":
+    if c.validation.episodes and c.validation.mode == "paired":
         kept = (f"; updates kept if better than the policy in use by >= "
-                f"{c.algo.validation_z:g} standard errors on {c.algo.validation_episodes} "
+                f"{c.validation.z:g} standard errors on {c.validation.episodes} "
                 "fresh validation episodes")
-    elif c.algo.validation_episodes:
-        kept = (f"; updates kept if {c.algo.validation_episodes} fixed validation "
+    elif c.validation.episodes:
+        kept = (f"; updates kept if {c.validation.episodes} fixed validation "
                 "episodes do no worse than the best kept")
     return [
         f"POLISH on {c.env.id}: T = {c.env.max_episode_steps} steps, t = "

@@ -37,8 +37,8 @@ def polish_seconds(logdir: Path, workers: int) -> list[tuple[int, float]]:
     from polish_dist.config import load_config
 
     config = load_config(logdir / "config.yaml")
-    algo, T = config.algo, config.env.max_episode_steps
-    episodes = algo.validation_episodes * (2 if algo.validation == "paired" else 1)
+    v, T = config.validation, config.env.max_episode_steps
+    episodes = v.episodes * (2 if v.mode == "paired" else 1)
     out, total = [(0, 0.0)], 0.0
     for r in read_metrics(logdir):
         if r["iteration"] == 0 or "segments/seconds" not in r:

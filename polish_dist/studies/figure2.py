@@ -36,7 +36,7 @@ SEARCH_METHODS = {
                          "search.guard": "none"},
     # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
     # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
-    "polish_unvalidated": lambda T: _polish(T, **{"algo.validation_episodes": 0}),
+    "polish_unvalidated": lambda T: _polish(T, **{"validation.episodes": 0}),
     "hybrid": lambda T: _polish(T, **{"train.ppo_coef": 1.0}),
     "noise": lambda T: _polish(T, **{"search.num_actions": 1, "search.simulations": 0,
                                      "search.rollout_steps": 0, "search.guard": "none"}),
@@ -147,8 +147,8 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     every_s = budget_s / EVALUATIONS if budget_s and timesteps is None else None
     gate = kwargs = None
     if method == "ppo_gated":  # POLISH's own check, on each update (as on each iteration)
-        a = base.algo
-        gate = GateSpec(a.validation_episodes, a.validation_seed, a.validation_z, 1)
+        v = base.validation
+        gate = GateSpec(v.episodes, v.seed, v.z, 1)
         every = 1  # (an evaluation after each kept or undone update: few updates fit)
     if method == "ppo_small":
         kwargs = parse_ppo_kwargs(spec.ppo_small)

@@ -76,7 +76,7 @@ class SpeedupSpec:
     # scheduling.segment_batch values measured side by side for every (t, W) (None: sized
     # automatically; 1: one call per segment)
     segment_batch: list = field(default_factory=lambda: [None])
-    # Validation episodes after the update (algo.validation_episodes): 0 times the paper's
+    # Validation episodes after the update (validation.episodes): 0 times the paper's
     # iteration (rollout, search, training); polish-dist's validation is timed apart when on.
     validation_episodes: int = 0
     stream_interval_s: float = SchedulingConfig.stream_interval_s
@@ -87,8 +87,8 @@ class SpeedupSpec:
             "env": {"id": self.env, "max_episode_steps": self.episode_steps,
                     "kwargs": self.env_kwargs, "emulate_step_s": emulate_step_s},
             "policy": {"init": self.policy},
-            "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts,
-                     "validation_episodes": self.validation_episodes},
+            "algo": {"iterations": 1, "segment_length": t, "rollouts": self.rollouts},
+            "validation": {"episodes": self.validation_episodes},
             # (no root noise where no simulation would read the prior it perturbs)
             "search": {**self.search.to_dict(), "dirichlet_weight":
                        self.search.dirichlet_weight if self.search.simulations else 0.0},
