@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from polish_dist import metric_keys as mk
 from polish_dist.errors import PolishError
 
 
@@ -113,10 +114,10 @@ def cmd_run(args) -> int:
     final = result.final
     if final:
         print(f"final: iteration {final['iteration']}, eval return "
-              f"{final.get('eval/return_mean', float('nan')):.2f} ± "
-              f"{final.get('eval/return_std', float('nan')):.2f} over {config.eval.episodes} "
+              f"{final.get(mk.EVAL_RETURN_MEAN, float('nan')):.2f} ± "
+              f"{final.get(mk.EVAL_RETURN_STD, float('nan')):.2f} over {config.eval.episodes} "
               f"episodes of T = {config.env.max_episode_steps} steps, wall-clock "
-              f"{final.get('time/wall_clock_s', 0):.1f}s")
+              f"{final.get(mk.TIME_WALL_CLOCK_S, 0):.1f}s")
     if result.checkpoint:
         print(f"checkpoint: {result.checkpoint}")
     return 0

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from polish_dist import metric_keys as mk
 
 METRICS_FILE = "metrics.jsonl"
 
@@ -36,7 +37,7 @@ class MetricsLog:
                 self.writer.add_scalar(key, value, iteration)
         if segment_seconds is not None and len(segment_seconds):
             # Figure 3c's distribution: each segment's search time this iteration.
-            self.writer.add_histogram("segments/seconds", np.asarray(segment_seconds), iteration)
+            self.writer.add_histogram(mk.SEGMENTS_SECONDS, np.asarray(segment_seconds), iteration)
         self.writer.flush()
         row = {"iteration": iteration, **{k: v for k, v in scalars.items() if v is not None},
                **(extra or {})}
@@ -107,34 +108,34 @@ def iteration_metrics(it: int, trajectories, segments, train, ev: tuple[float, f
     rollout_steps = int(sum(tr.length for tr in trajectories))
     row = {
         "iteration": it,
-        "eval/return_mean": ev[0], "eval/return_std": ev[1],
-        "rollout/return_mean": float(np.mean([tr.episode_return for tr in trajectories])),
-        "rollout/length_mean": float(np.mean([tr.length for tr in trajectories])),
-        "search/segments": len(segments),
-        "search/return_mean": float(search.mean()),
-        "search/policy_return_mean": float(sampled.mean()),
-        "search/policy_mean_action_return_mean": float(mean_action.mean()),
-        "search/improvement_mean": float((search - sampled).mean()),
-        "search/improvement_std": float((search - sampled).std()),
+        mk.EVAL_RETURN_MEAN: ev[0], mk.EVAL_RETURN_STD: ev[1],
+        mk.ROLLOUT_RETURN_MEAN: float(np.mean([tr.episode_return for tr in trajectories])),
+        mk.ROLLOUT_LENGTH_MEAN: float(np.mean([tr.length for tr in trajectories])),
+        mk.SEARCH_SEGMENTS: len(segments),
+        mk.SEARCH_RETURN_MEAN: float(search.mean()),
+        mk.SEARCH_POLICY_RETURN_MEAN: float(sampled.mean()),
+        mk.SEARCH_POLICY_MEAN_ACTION_RETURN_MEAN: float(mean_action.mean()),
+        mk.SEARCH_IMPROVEMENT_MEAN: float((search - sampled).mean()),
+        mk.SEARCH_IMPROVEMENT_STD: float((search - sampled).std()),
         # what a deterministic evaluation would see: the search against the mean action
-        "search/improvement_over_mean_action": float((search - mean_action).mean()),
-        "search/improvement_over_mean_action_pct": float(
+        mk.SEARCH_IMPROVEMENT_OVER_MEAN_ACTION: float((search - mean_action).mean()),
+        mk.SEARCH_IMPROVEMENT_OVER_MEAN_ACTION_PCT: float(
             100 * (search - mean_action).sum() / max(abs(mean_action).sum(), 1e-9)),
-        "search/kl_mean": float(np.mean([s.kl for s in segments])),
-        "search/segment_advantage_mean": float(np.mean([s.segment_advantage for s in segments])),
-        "search/segments_better": float(np.mean([s.segment_advantage > 0 for s in segments])),
+        mk.SEARCH_KL_MEAN: float(np.mean([s.kl for s in segments])),
+        mk.SEARCH_SEGMENT_ADVANTAGE_MEAN: float(np.mean([s.segment_advantage for s in segments])),
+        mk.SEARCH_SEGMENTS_BETTER: float(np.mean([s.segment_advantage > 0 for s in segments])),
         # the guard: the share of segments whose search it kept, and their return-to-go
         # over the mean action's (nan when it is off)
-        "search/accepted_share": float(np.mean([s.accepted for s in segments])),
-        "search/return_to_go_gain": float(np.mean([s.return_to_go - s.policy_return_to_go
+        mk.SEARCH_ACCEPTED_SHARE: float(np.mean([s.accepted for s in segments])),
+        mk.SEARCH_RETURN_TO_GO_GAIN: float(np.mean([s.return_to_go - s.policy_return_to_go
                                                    for s in segments])),
-        "search/env_steps": int(sum(s.env_steps for s in segments)),
-        "search/guard_env_steps": int(sum(s.guard_env_steps for s in segments)),
+        mk.SEARCH_ENV_STEPS: int(sum(s.env_steps for s in segments)),
+        mk.SEARCH_GUARD_ENV_STEPS: int(sum(s.guard_env_steps for s in segments)),
         **train.row(),
         **validation_row(verdict),
     }
-    row.update(env_step_counts(previous, rollout_steps, row["env_steps/validation"],
-                               row["search/env_steps"] + row["search/guard_env_steps"]))
+    row.update(env_step_counts(previous, rollout_steps, row[mk.ENV_STEPS_VALIDATION],
+                               row[mk.SEARCH_ENV_STEPS] + row[mk.SEARCH_GUARD_ENV_STEPS]))
     return row
 
 
@@ -146,25 +147,25 @@ def env_step_counts(previous: dict, rollout: int, validation: int, simulated: in
     def so_far(key, add):
         return int(previous.get(key, 0)) + int(add)
 
-    return {"env_steps/rollout": int(rollout), "env_steps/validation": int(validation),
-            "env_steps/search": int(simulated),
-            "env_steps/real_total": so_far("env_steps/real_total", rollout + validation),
-            "env_steps/search_total": so_far("env_steps/search_total", simulated),
-            "env_steps/total": so_far("env_steps/total", rollout + validation + simulated)}
+    return {mk.ENV_STEPS_ROLLOUT: int(rollout), mk.ENV_STEPS_VALIDATION: int(validation),
+            mk.ENV_STEPS_SEARCH: int(simulated),
+            mk.ENV_STEPS_REAL_TOTAL: so_far(mk.ENV_STEPS_REAL_TOTAL, rollout + validation),
+            mk.ENV_STEPS_SEARCH_TOTAL: so_far(mk.ENV_STEPS_SEARCH_TOTAL, simulated),
+            mk.ENV_STEPS_TOTAL: so_far(mk.ENV_STEPS_TOTAL, rollout + validation + simulated)}
 
 
 def validation_row(verdict) -> dict:
     """The keep-or-undo decision's numbers (``validation.Verdict``, or None when it is off)."""
     if verdict is None:
-        return {"train/accepted": None, "validation/return_mean": None,
-                "validation/incumbent_mean": None, "env_steps/validation": 0}
-    return {"train/accepted": float(verdict.kept), "validation/return_mean": verdict.candidate,
-            "validation/incumbent_mean": verdict.incumbent,
-            "env_steps/validation": verdict.env_steps}
+        return {mk.TRAIN_ACCEPTED: None, mk.VALIDATION_RETURN_MEAN: None,
+                mk.VALIDATION_INCUMBENT_MEAN: None, mk.ENV_STEPS_VALIDATION: 0}
+    return {mk.TRAIN_ACCEPTED: float(verdict.kept), mk.VALIDATION_RETURN_MEAN: verdict.candidate,
+            mk.VALIDATION_INCUMBENT_MEAN: verdict.incumbent,
+            mk.ENV_STEPS_VALIDATION: verdict.env_steps}
 
 
 def initial_row(ev: tuple[float, float], bar: float | None, validation_steps: int) -> dict:
     """Iteration 0: the initial policy's evaluation, and (ratchet validation) its first bar."""
-    return {"iteration": 0, "eval/return_mean": ev[0], "eval/return_std": ev[1],
-            "validation/return_mean": bar,
+    return {"iteration": 0, mk.EVAL_RETURN_MEAN: ev[0], mk.EVAL_RETURN_STD: ev[1],
+            mk.VALIDATION_RETURN_MEAN: bar,
             **env_step_counts({}, 0, validation_steps, 0)}

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner, run_policy
@@ -100,7 +101,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                                  c.eval.seed)
         ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
         row = iteration_metrics(it, trajectories, segments, stats, ev, verdict, run.history[-1])
-        row["time/iteration_s"] = time.perf_counter() - began
+        row[mk.TIME_ITERATION_S] = time.perf_counter() - began
         run.history.append(row)
         if log:
             log(row)

@@ -53,6 +53,13 @@ def test_the_gate_keeps_an_update_that_passes(tmp_path):
                        max_episode_steps=100, gate=GateSpec(episodes=2, z=-1e9))
     run = json.loads((out / "run.json").read_text())
     assert run["gate"]["kept"] == run["gate"]["checks"] >= 1
+    # every name metric_keys says gated PPO writes is in every evaluated update's line
+    from polish_dist import metric_keys as mk
+
+    rows = read_metrics(out)
+    assert len(rows) >= 2
+    for r in rows[1:]:
+        assert not mk.GATED_PPO_KEYS - set(r), sorted(mk.GATED_PPO_KEYS - set(r))
     start, end = _policy_params(INIT), _policy_params(out / "ppo.zip")
     assert any(not torch.equal(start[k], end[k]) for k in start)
 

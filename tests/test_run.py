@@ -182,6 +182,11 @@ def test_metrics_jsonl_has_one_line_per_iteration(ray_local, tiny):
     assert [r["iteration"] for r in rows] == [0, 1, 2]
     assert rows[-1]["search/segments"] >= 2
     assert json.loads((result.logdir / "run.json").read_text())["env"] == "Hopper-v5"
+    # every name metric_keys says a run writes is in every iteration's line
+    from polish_dist import metric_keys as mk
+
+    for r in rows[1:]:
+        assert not mk.RUN_KEYS - set(r), sorted(mk.RUN_KEYS - set(r))
 
 
 def test_only_the_newest_and_the_best_checkpoints_are_kept(ray_local, tiny):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 
+from polish_dist import metric_keys as mk
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.schedule import evaluates
 from polish_dist.algorithm.validation import initial_bar, validate
@@ -214,8 +215,8 @@ class Driver:
             c.validation.mode, self.episodes, self.weights_ref, c.validation.episodes,
             c.validation.seed)
         row = {**initial_row(ev, self.accepted_validation, steps),
-               "time/eval_s": time.perf_counter() - began, "time/wall_clock_s": 0.0,
-               "time/run_clock_s": self.elapsed()}
+               mk.TIME_EVAL_S: time.perf_counter() - began, mk.TIME_WALL_CLOCK_S: 0.0,
+               mk.TIME_RUN_CLOCK_S: self.elapsed()}
         self.metrics.log(0, row)
         self.history.append(row)
         self.display.line(f"iter 0/{c.algo.iterations}  initial policy  eval "
@@ -252,7 +253,7 @@ class Driver:
             it, collected, stats, ev, verdict, self.history[-1] if self.history else {}, tm,
             telemetry.Layout(len(self.workers), len(self.rollout_workers), c.scheduling.pipeline),
             self.training_elapsed(), self.elapsed())
-        self.metrics.log(it, row, segment_seconds=extra["segments/seconds"], extra=extra)
+        self.metrics.log(it, row, segment_seconds=extra[mk.SEGMENTS_SECONDS], extra=extra)
         return row
 
     def _learn(self, it: int, collected, tm: telemetry.IterationTimes):
@@ -304,7 +305,7 @@ class Driver:
         path = save_checkpoint(self.logdir, it, self._state_files, state,
                                self.config.run.keep_checkpoints,
                                telemetry.best_iteration(self.history))
-        self.metrics.writer.add_scalar("time/checkpoint_s", time.perf_counter() - began, it)
+        self.metrics.writer.add_scalar(mk.TIME_CHECKPOINT_S, time.perf_counter() - began, it)
         return path
 
     def _banner(self) -> None:

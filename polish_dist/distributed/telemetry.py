@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.algorithm.learning.train_stats import TrainStats
 from polish_dist.metrics import iteration_metrics
 
@@ -102,46 +103,46 @@ def iteration_row(it: int, collected: Collected, train: TrainStats, ev: tuple[fl
     ray_overhead = search_overhead + handoff_s + broadcast_s
     sched = collected.stats
     row.update({
-        "search/calls": sched.calls,
+        mk.SEARCH_CALLS: sched.calls,
         # the driver's serial work: its busy share of the search phase, and of that the time
         # spent submitting calls and reading their summaries
-        "search/driver_busy_share": collected.driver_busy_s / search_s if search_s > 0 else None,
-        "search/driver_call_s": sched.driver_s,
-        "search/retries": sched.retries,
-        "search/timeouts": sched.timeouts,
-        "search/worker_failures": sched.worker_failures,
-        "time/rollout_s": rollout_s, "time/search_s": search_s, "time/train_s": train_s,
-        "time/broadcast_s": broadcast_s, "time/handoff_s": handoff_s,
-        "time/validation_s": tm.validated - tm.broadcast_done,
-        "time/eval_s": tm.eval_done - tm.validated,
-        "time/iteration_s": iteration_s,
-        "time/ideal_rollout_search_s": ideal,
-        "time/ray_overhead_s": ray_overhead,
-        "time/search_overhead_s": search_overhead,  # its part in the rollout + search phase
-        "time/ray_overhead_share": ray_overhead / iteration_s if iteration_s > 0 else None,
-        "time/segment_mean_s": float(seg_seconds.mean()),
-        "time/segment_max_s": float(seg_seconds.max()),
-        "time/segment_p50_s": float(np.median(seg_seconds)),
-        "time/segment_total_s": float(seg_seconds.sum()),
+        mk.SEARCH_DRIVER_BUSY_SHARE: collected.driver_busy_s / search_s if search_s > 0 else None,
+        mk.SEARCH_DRIVER_CALL_S: sched.driver_s,
+        mk.SEARCH_RETRIES: sched.retries,
+        mk.SEARCH_TIMEOUTS: sched.timeouts,
+        mk.SEARCH_WORKER_FAILURES: sched.worker_failures,
+        mk.TIME_ROLLOUT_S: rollout_s, mk.TIME_SEARCH_S: search_s, mk.TIME_TRAIN_S: train_s,
+        mk.TIME_BROADCAST_S: broadcast_s, mk.TIME_HANDOFF_S: handoff_s,
+        mk.TIME_VALIDATION_S: tm.validated - tm.broadcast_done,
+        mk.TIME_EVAL_S: tm.eval_done - tm.validated,
+        mk.TIME_ITERATION_S: iteration_s,
+        mk.TIME_IDEAL_ROLLOUT_SEARCH_S: ideal,
+        mk.TIME_RAY_OVERHEAD_S: ray_overhead,
+        mk.TIME_SEARCH_OVERHEAD_S: search_overhead,  # its part in the rollout + search phase
+        mk.TIME_RAY_OVERHEAD_SHARE: ray_overhead / iteration_s if iteration_s > 0 else None,
+        mk.TIME_SEGMENT_MEAN_S: float(seg_seconds.mean()),
+        mk.TIME_SEGMENT_MAX_S: float(seg_seconds.max()),
+        mk.TIME_SEGMENT_P50_S: float(np.median(seg_seconds)),
+        mk.TIME_SEGMENT_TOTAL_S: float(seg_seconds.sum()),
         # training wall-clock so far (evaluations excluded); run_clock: everything
-        "time/wall_clock_s": wall_clock_s,
-        "time/run_clock_s": run_clock_s,
+        mk.TIME_WALL_CLOCK_S: wall_clock_s,
+        mk.TIME_RUN_CLOCK_S: run_clock_s,
     })
-    extra = {"segments/seconds": [round(float(x), 6) for x in seg_seconds],
-             "segments/release": [round(float(x), 6) for x in release],
-             "segments/worker": [o.worker for o in collected.outcomes],
+    extra = {mk.SEGMENTS_SECONDS: [round(float(x), 6) for x in seg_seconds],
+             mk.SEGMENTS_RELEASE: [round(float(x), 6) for x in release],
+             mk.SEGMENTS_WORKER: [o.worker for o in collected.outcomes],
              # when each segment's search began and ended on its worker (Unix time): where a
              # worker waited between its segments
-             "segments/received": [round(s.received, 6) for s in summaries],
-             "segments/finished": [round(s.finished, 6) for s in summaries]}
+             mk.SEGMENTS_RECEIVED: [round(s.received, 6) for s in summaries],
+             mk.SEGMENTS_FINISHED: [round(s.finished, 6) for s in summaries]}
     return row, extra
 
 
 def best_iteration(history: list[dict]) -> int | None:
     """The iteration (>= 1: one with a checkpoint) with the highest evaluation return."""
-    scored = [(r["eval/return_mean"], r["iteration"]) for r in history
-              if r.get("iteration", 0) >= 1 and r.get("eval/return_mean") is not None
-              and math.isfinite(r["eval/return_mean"])]
+    scored = [(r[mk.EVAL_RETURN_MEAN], r["iteration"]) for r in history
+              if r.get("iteration", 0) >= 1 and r.get(mk.EVAL_RETURN_MEAN) is not None
+              and math.isfinite(r[mk.EVAL_RETURN_MEAN])]
     return max(scored)[1] if scored else None
 
 
@@ -159,17 +160,18 @@ def progress_line(it: int, iterations: int, rollouts_done: int, rollouts: int, d
 
 
 def summary_line(row: dict, total: int, horizon: int) -> str:
-    ev = row.get("eval/return_mean")
-    ev_txt = f"eval {ev:.1f} ± {row['eval/return_std']:.1f} (T={horizon})" if ev is not None \
+    ev = row.get(mk.EVAL_RETURN_MEAN)
+    ev_txt = f"eval {ev:.1f} ± {row[mk.EVAL_RETURN_STD]:.1f} (T={horizon})" if ev is not None \
         and not math.isnan(ev) else "eval -"
-    kept = "" if row.get("train/accepted") is None else \
-        ("  kept" if row["train/accepted"] else "  undone (validation)")
+    kept = "" if row.get(mk.TRAIN_ACCEPTED) is None else \
+        ("  kept" if row[mk.TRAIN_ACCEPTED] else "  undone (validation)")
     return (f"iter {row['iteration']}/{total}  {ev_txt}{kept}  rollout "
-            f"{row['rollout/return_mean']:.1f}  search-policy {row['search/improvement_mean']:+.2f}"
-            f"  KL {row['search/kl_mean']:.3f}  segments {row['search/segments']}"
-            f"  {row['time/iteration_s']:.1f}s (rollout {row['time/rollout_s']:.1f}"
-            f" search {row['time/search_s']:.1f} train {row['time/train_s']:.1f}"
-            f" broadcast {row['time/broadcast_s']:.2f} eval {row['time/eval_s']:.1f})")
+            f"{row[mk.ROLLOUT_RETURN_MEAN]:.1f}  search-policy "
+            f"{row[mk.SEARCH_IMPROVEMENT_MEAN]:+.2f}"
+            f"  KL {row[mk.SEARCH_KL_MEAN]:.3f}  segments {row[mk.SEARCH_SEGMENTS]}"
+            f"  {row[mk.TIME_ITERATION_S]:.1f}s (rollout {row[mk.TIME_ROLLOUT_S]:.1f}"
+            f" search {row[mk.TIME_SEARCH_S]:.1f} train {row[mk.TIME_TRAIN_S]:.1f}"
+            f" broadcast {row[mk.TIME_BROADCAST_S]:.2f} eval {row[mk.TIME_EVAL_S]:.1f})")
 
 
 # ---------------------------------------------------------------- what a run says before it starts

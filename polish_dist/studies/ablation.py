@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.config import Config, from_dict
 from polish_dist.studies.tables import write_csv
 from polish_dist.seeds import derive_seed
@@ -158,11 +159,11 @@ def summarize_learning(out: Path, names, seeds, last: int = 3) -> list[dict]:
             if not path.is_file():
                 continue
             hist = read_run(path)
-            ev = [h["eval/return_mean"] for h in hist if np.isfinite(h["eval/return_mean"])]
+            ev = [h[mk.EVAL_RETURN_MEAN] for h in hist if np.isfinite(h[mk.EVAL_RETURN_MEAN])]
             starts.append(ev[0])
             finals.append(np.mean(ev[-last:]) - ev[0])
             mins.append(min(ev[1:]) - ev[0] if len(ev) > 1 else 0.0)
-            search_gain.append(np.mean([h["search/improvement_over_mean_action_pct"]
+            search_gain.append(np.mean([h[mk.SEARCH_IMPROVEMENT_OVER_MEAN_ACTION_PCT]
                                         for h in hist[1:]]))
         if not finals:
             continue

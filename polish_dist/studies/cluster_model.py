@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.distributed.telemetry import release_schedule
 from polish_dist.metrics import read_metrics
 
@@ -41,17 +42,17 @@ def polish_seconds(logdir: Path, workers: int) -> list[tuple[int, float]]:
     episodes = v.episodes * (2 if v.mode == "paired" else 1)
     out, total = [(0, 0.0)], 0.0
     for r in read_metrics(logdir):
-        if r["iteration"] == 0 or "segments/seconds" not in r:
+        if r["iteration"] == 0 or mk.SEGMENTS_SECONDS not in r:
             continue
-        search = release_schedule(r["segments/release"], r["segments/seconds"], workers)
-        validation = r.get("time/validation_s", 0.0) or 0.0
-        steps = r.get("env_steps/validation") or 0
+        search = release_schedule(r[mk.SEGMENTS_RELEASE], r[mk.SEGMENTS_SECONDS], workers)
+        validation = r.get(mk.TIME_VALIDATION_S, 0.0) or 0.0
+        steps = r.get(mk.ENV_STEPS_VALIDATION) or 0
         if episodes and steps and workers > 1:  # rounds of whole T-step episodes
             validation = math.ceil(episodes / workers) * T * validation / steps
         elif episodes:  # (runs that didn't count their validation steps: the mean episode)
             validation *= math.ceil(episodes / workers) / episodes
-        total += (search + r["time/train_s"] + r["time/broadcast_s"] + validation
-                  + (r.get("time/ray_overhead_s") or 0.0))
+        total += (search + r[mk.TIME_TRAIN_S] + r[mk.TIME_BROADCAST_S] + validation
+                  + (r.get(mk.TIME_RAY_OVERHEAD_S) or 0.0))
         out.append((r["iteration"], total))
     return out
 
@@ -61,13 +62,13 @@ def ppo_seconds(logdir: Path, workers: int) -> list[tuple[int, float, float]]:
     out = []
     for r in read_metrics(logdir):
         if r["iteration"] == 0:
-            out.append((0, 0.0, r["eval/return_mean"]))
+            out.append((0, 0.0, r[mk.EVAL_RETURN_MEAN]))
             continue
-        if r.get("time/ppo_rollout_s") is None:
+        if r.get(mk.TIME_PPO_ROLLOUT_S) is None:
             continue
-        out.append((int(r["env_steps/real_total"]),
-                    r["time/ppo_rollout_s"] / workers + r["time/ppo_update_s"],
-                    r["eval/return_mean"]))
+        out.append((int(r[mk.ENV_STEPS_REAL_TOTAL]),
+                    r[mk.TIME_PPO_ROLLOUT_S] / workers + r[mk.TIME_PPO_UPDATE_S],
+                    r[mk.EVAL_RETURN_MEAN]))
     return out
 
 
@@ -75,7 +76,7 @@ def compare(polish_dir: Path, ppo_dir: Path, workers: int = 32) -> dict:
     """Both methods at the same modelled time, the earlier of the two runs' modelled ends:
     each one's return at its last evaluation at or before it."""
     polish = polish_seconds(polish_dir, workers)
-    evals = {r["iteration"]: r.get("eval/return_mean") for r in read_metrics(polish_dir)}
+    evals = {r["iteration"]: r.get(mk.EVAL_RETURN_MEAN) for r in read_metrics(polish_dir)}
     ppo = ppo_seconds(ppo_dir, workers)
     end = polish[-1][1]
     ppo_end = ppo[-1][1] if ppo else float("nan")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.config import Config, from_dict
 from polish_dist.metrics import Display
 
@@ -57,9 +58,9 @@ def _row(name, what, faulty, ref, iteration, fired) -> dict:
     return {"fault": name, "injected": bool(fired), "what the system did": what,
             "finished": faulty.finished,
             "same weights as undisturbed": _same(faulty.logdir, ref.logdir),
-            "rows": f["train/dataset_size"], "rows undisturbed": r["train/dataset_size"],
-            "recovery_s": f["time/iteration_s"] - r["time/iteration_s"],
-            "retries": f.get("search/retries", 0), "timeouts": f.get("search/timeouts", 0)}
+            "rows": f[mk.TRAIN_DATASET_SIZE], "rows undisturbed": r[mk.TRAIN_DATASET_SIZE],
+            "recovery_s": f[mk.TIME_ITERATION_S] - r[mk.TIME_ITERATION_S],
+            "retries": f.get(mk.SEARCH_RETRIES, 0), "timeouts": f.get(mk.SEARCH_TIMEOUTS, 0)}
 
 
 def run_faults(display: Display | None = None) -> list[dict]:
@@ -169,8 +170,8 @@ def _beside_undisturbed(config: Config | None):
                             callbacks=callbacks)
                 return out, {"finished": out.finished,
                              "same weights as undisturbed": _same(out.logdir, ref.logdir),
-                             "recovery_s": out.final["time/run_clock_s"]
-                             - ref.final["time/run_clock_s"]}
+                             "recovery_s": out.final[mk.TIME_RUN_CLOCK_S]
+                             - ref.final[mk.TIME_RUN_CLOCK_S]}
 
             yield run
         finally:
@@ -195,7 +196,7 @@ def run_phase_faults(phases=None, roles=None, config: Config | None = None,
                 killer = KillAtPhase(role, phase, iteration=1)
                 run, outcome = disturbed(f"{phase}-{role}".replace(" ", "_"), [killer])
                 row = {"phase": phase, "role": role, "killed": bool(killer.fired), **outcome,
-                       "retries": sum(r.get("search/retries", 0) for r in run.history)}
+                       "retries": sum(r.get(mk.SEARCH_RETRIES, 0) for r in run.history)}
                 rows.append(row)
                 display.line(f"{phase:11s} {role:15s} finished={row['finished']} same "
                              f"weights={row['same weights as undisturbed']} recovery "

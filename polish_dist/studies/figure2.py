@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.config import load_config
 from polish_dist.errors import PolishError
 from polish_dist.studies.cluster_model import model_table
@@ -58,18 +59,18 @@ PPO_SMALL = ["learning_rate=1e-4"]
 # PPO continued is evaluated about this many times a run (each evaluation: eval.episodes whole
 # episodes, as many steps as several updates)
 EVALUATIONS = 40
-AXES = [("iteration", "iteration"), ("time/wall_clock_s", "wall-clock (s, evaluations excluded)"),
-        ("env_steps/real_total", "real env steps (rollouts + validation)"),
-        ("env_steps/total", "env steps, the search's simulated ones included")]
-KEYS = {"iteration": "iteration", "time/wall_clock_s": "wall_clock_s",
-        "env_steps/real_total": "real_env_steps", "env_steps/total": "env_steps"}
+AXES = [("iteration", "iteration"), (mk.TIME_WALL_CLOCK_S, "wall-clock (s, evaluations excluded)"),
+        (mk.ENV_STEPS_REAL_TOTAL, "real env steps (rollouts + validation)"),
+        (mk.ENV_STEPS_TOTAL, "env steps, the search's simulated ones included")]
+KEYS = {"iteration": "iteration", mk.TIME_WALL_CLOCK_S: "wall_clock_s",
+        mk.ENV_STEPS_REAL_TOTAL: "real_env_steps", mk.ENV_STEPS_TOTAL: "env_steps"}
 
 
 def polish_shift(logdir: Path) -> float:
     """The search's mean target shift over a finished POLISH run (train/target_shift, in units
     of the policy's std): the noise control's size."""
-    shifts = [r["train/target_shift"] for r in read_metrics(logdir)
-              if r.get("train/target_shift") is not None]
+    shifts = [r[mk.TRAIN_TARGET_SHIFT] for r in read_metrics(logdir)
+              if r.get(mk.TRAIN_TARGET_SHIFT) is not None]
     if not shifts:
         raise PolishError(f"the noise control needs a finished POLISH run with "
                           f"train/target_shift in {logdir}")
@@ -202,7 +203,7 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
                 metrics = read_metrics(logdir)
                 rows += _rows(env_id, method, seed, metrics)
                 if method == "polish":
-                    budget = metrics[-1]["time/wall_clock_s"]
+                    budget = metrics[-1][mk.TIME_WALL_CLOCK_S]
                     steps = real_env_steps(metrics)[-1]
             if i >= n_base:
                 continue
@@ -222,20 +223,20 @@ def real_env_steps(metrics: list[dict]) -> list[int]:
     (PPO: its own steps). Runs logged before validation was counted: their rollouts alone."""
     out, rollouts = [], 0
     for r in metrics:
-        rollouts += r.get("env_steps/rollout", 0)
-        out.append(int(r.get("env_steps/real_total", rollouts)))
+        rollouts += r.get(mk.ENV_STEPS_ROLLOUT, 0)
+        out.append(int(r.get(mk.ENV_STEPS_REAL_TOTAL, rollouts)))
     return out
 
 
 def _rows(env_id, method, seed, metrics: list[dict]) -> list[dict]:
     return [{"env": env_id, "method": method, "seed": seed, "iteration": r["iteration"],
-             "wall_clock_s": r.get("time/wall_clock_s", 0.0), "real_env_steps": real,
-             "env_steps": r.get("env_steps/total", 0),
-             "accepted": r.get("train/accepted"),
+             "wall_clock_s": r.get(mk.TIME_WALL_CLOCK_S, 0.0), "real_env_steps": real,
+             "env_steps": r.get(mk.ENV_STEPS_TOTAL, 0),
+             "accepted": r.get(mk.TRAIN_ACCEPTED),
              # PPO under the gate: its checks so far and those kept
-             "checks": r.get("train/validation_checks"), "kept": r.get("train/validation_kept"),
-             "eval_return_mean": r.get("eval/return_mean"),
-             "eval_return_std": r.get("eval/return_std")}
+             "checks": r.get(mk.TRAIN_VALIDATION_CHECKS), "kept": r.get(mk.TRAIN_VALIDATION_KEPT),
+             "eval_return_mean": r.get(mk.EVAL_RETURN_MEAN),
+             "eval_return_std": r.get(mk.EVAL_RETURN_STD)}
             for r, real in zip(metrics, real_env_steps(metrics))]
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from polish_dist import metric_keys as mk
 from polish_dist.errors import PolishError
 from polish_dist.metrics import Display, MetricsLog
 from polish_dist.runtime import one_torch_thread
@@ -226,14 +227,14 @@ class ProgressCallback(BaseCallback):
         t0 = time.perf_counter()
         mean, std = self.evaluate_fn(self.model)
         self.eval_s += time.perf_counter() - t0
-        row = {"eval/return_mean": mean, "eval/return_std": std,
-               "rollout/return_mean": self.last_return, "time/wall_clock_s": self.train_seconds(),
-               "time/ppo_rollout_s": self.rollout_s, "time/ppo_update_s": self.update_s,
-               "env_steps/real_total": self.real_steps(), "env_steps/total": self.real_steps()}
+        row = {mk.EVAL_RETURN_MEAN: mean, mk.EVAL_RETURN_STD: std,
+               mk.ROLLOUT_RETURN_MEAN: self.last_return, mk.TIME_WALL_CLOCK_S: self.train_seconds(),
+               mk.TIME_PPO_ROLLOUT_S: self.rollout_s, mk.TIME_PPO_UPDATE_S: self.update_s,
+               mk.ENV_STEPS_REAL_TOTAL: self.real_steps(), mk.ENV_STEPS_TOTAL: self.real_steps()}
         if self.gate is not None:
-            row.update({"env_steps/validation": self.gate.steps,
-                        "train/validation_checks": self.gate.checks,
-                        "train/validation_kept": self.gate.kept})
+            row.update({mk.ENV_STEPS_VALIDATION: self.gate.steps,
+                        mk.TRAIN_VALIDATION_CHECKS: self.gate.checks,
+                        mk.TRAIN_VALIDATION_KEPT: self.gate.kept})
         self.metrics.log(self.updates, row)
         self.logged_at = (self.updates, self.real_steps())
         kept = (f"  {self.gate.kept} of {self.gate.checks} checks kept" if self.gate else "")
@@ -337,8 +338,8 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
                           gate=validation)
     # Iteration 0: the initial policy, as POLISH runs log it.
     mean, std = evaluate_model(model)
-    metrics.log(0, {"eval/return_mean": mean, "eval/return_std": std,
-                    "time/wall_clock_s": 0.0, "env_steps/real_total": 0, "env_steps/total": 0})
+    metrics.log(0, {mk.EVAL_RETURN_MEAN: mean, mk.EVAL_RETURN_STD: std,
+                    mk.TIME_WALL_CLOCK_S: 0.0, mk.ENV_STEPS_REAL_TOTAL: 0, mk.ENV_STEPS_TOTAL: 0})
     model.learn(budget, callback=cb, tb_log_name="ppo", reset_num_timesteps=True)
     if validation is not None:  # the policy handed back is one the gate kept
         if cb.updates % gate.every:

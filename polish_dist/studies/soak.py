@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from polish_dist import metric_keys as mk
 from polish_dist.config import Config, from_dict
 from polish_dist.metrics import Display
 
@@ -65,7 +66,7 @@ def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
             if iterations is None:  # time one iteration, undisturbed, to size the runs
                 probe = train(soak_config(spec, tmp / "probe", 1, cluster.address),
                               display=False)
-                per_iteration = probe.history[-1]["time/iteration_s"]
+                per_iteration = probe.history[-1][mk.TIME_ITERATION_S]
                 iterations = max(3, math.ceil(spec.minutes * 60 / per_iteration))
                 display.line(f"[soak] one iteration takes {per_iteration:.1f}s: "
                              f"{iterations} iterations for {spec.minutes:g} min")
@@ -76,26 +77,26 @@ def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
             display.line(f"[soak] undisturbed: {iterations} iterations in {ref_s:.0f}s")
             schedule = FaultSchedule(spec.seed, iterations, spec.kills, spec.hangs,
                                      spec.node_removals, cluster, nodes, per_node,
-                                     segments_per_iteration=ref.history[1]["search/segments"])
+                                     segments_per_iteration=ref.history[1][mk.SEARCH_SEGMENTS])
             planned = list(schedule.plan)
             began = time.perf_counter()
             faulty = train(soak_config(spec, tmp / "faulty", iterations, cluster.address),
                            display=False, callbacks=[schedule])
             faulty_s = time.perf_counter() - began
             display.line(f"[soak] with faults: {faulty_s:.0f}s; fired {schedule.fired}")
-            rows_ref = [r["train/dataset_size"] for r in ref.history[1:]]
-            rows_faulty = [r["train/dataset_size"] for r in faulty.history[1:]]
+            rows_ref = [r[mk.TRAIN_DATASET_SIZE] for r in ref.history[1:]]
+            rows_faulty = [r[mk.TRAIN_DATASET_SIZE] for r in faulty.history[1:]]
             return {
                 "workers": spec.workers, "nodes": spec.nodes, "iterations": iterations,
                 "seed": spec.seed, "planned": planned, "fired": schedule.fired,
                 "finished": faulty.finished,
                 "same_weights": _same(faulty.logdir, ref.logdir),
                 "same_segments_every_iteration": rows_ref == rows_faulty and [
-                    r["search/segments"] for r in ref.history[1:]] == [
-                    r["search/segments"] for r in faulty.history[1:]],
-                "segments": sum(r["search/segments"] for r in faulty.history[1:]),
-                "retries": sum(r.get("search/retries", 0) for r in faulty.history[1:]),
-                "timeouts": sum(r.get("search/timeouts", 0) for r in faulty.history[1:]),
+                    r[mk.SEARCH_SEGMENTS] for r in ref.history[1:]] == [
+                    r[mk.SEARCH_SEGMENTS] for r in faulty.history[1:]],
+                "segments": sum(r[mk.SEARCH_SEGMENTS] for r in faulty.history[1:]),
+                "retries": sum(r.get(mk.SEARCH_RETRIES, 0) for r in faulty.history[1:]),
+                "timeouts": sum(r.get(mk.SEARCH_TIMEOUTS, 0) for r in faulty.history[1:]),
                 "undisturbed_s": ref_s, "faulty_s": faulty_s, "time_lost_s": faulty_s - ref_s,
             }
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist import metric_keys as mk
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.config import Config, SchedulingConfig, from_dict
 from polish_dist.studies.tables import write_csv
@@ -138,32 +139,33 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         cpu = _proc_cpu_seconds(pids) - cpu0
         busy = _machine_busy_seconds() - busy0
         row = read_metrics(tmp)[-1]
-    seconds = np.asarray(row["segments/seconds"])
+    seconds = np.asarray(row[mk.SEGMENTS_SECONDS])
     W = len(workers)
-    gaps = worker_gaps(row["segments/worker"], row["segments/received"], row["segments/finished"])
+    gaps = worker_gaps(row[mk.SEGMENTS_WORKER], row[mk.SEGMENTS_RECEIVED],
+                       row[mk.SEGMENTS_FINISHED])
     # the paper's iteration: rollout, search, training, broadcast (evaluation and validation,
     # which the paper's iteration doesn't have, are reported apart)
-    validation_s = row["time/validation_s"]
-    iteration_s = row["time/iteration_s"] - row["time/eval_s"] - validation_s
+    validation_s = row[mk.TIME_VALIDATION_S]
+    iteration_s = row[mk.TIME_ITERATION_S] - row[mk.TIME_EVAL_S] - validation_s
     return {
         "t": t, "workers": W, "pipeline": pipeline, "segments": len(seconds),
-        "datagen_s": row["time/search_s"], "iteration_s": iteration_s,
-        "segment_seconds": seconds.tolist(), "segment_release": row["segments/release"],
+        "datagen_s": row[mk.TIME_SEARCH_S], "iteration_s": iteration_s,
+        "segment_seconds": seconds.tolist(), "segment_release": row[mk.SEGMENTS_RELEASE],
         "ideal_s": float(max(seconds.max(), seconds.sum() / W)),
-        "rollout_s": row["time/rollout_s"], "train_s": row["time/train_s"],
+        "rollout_s": row[mk.TIME_ROLLOUT_S], "train_s": row[mk.TIME_TRAIN_S],
         "validation_s": validation_s,
-        "broadcast_s": row["time/broadcast_s"], "handoff_s": row["time/handoff_s"],
+        "broadcast_s": row[mk.TIME_BROADCAST_S], "handoff_s": row[mk.TIME_HANDOFF_S],
         # the part of Ray's overhead spent in the rollout + search phase (dispatch, results,
         # waits), beyond the best schedule of the measured compute
-        "search_overhead_s": row["time/search_overhead_s"],
-        "ray_overhead_s": row["time/ray_overhead_s"],
-        "search_env_steps": row["env_steps/search"],
+        "search_overhead_s": row[mk.TIME_SEARCH_OVERHEAD_S],
+        "ray_overhead_s": row[mk.TIME_RAY_OVERHEAD_S],
+        "search_env_steps": row[mk.ENV_STEPS_SEARCH],
         "worker_cpu_cores": cpu / wall, "machine_cpu_cores": busy / wall,
-        "segment_batch": "auto" if batch is None else batch, "calls": row.get("search/calls"),
-        "driver_busy_share": row.get("search/driver_busy_share"),
+        "segment_batch": "auto" if batch is None else batch, "calls": row.get(mk.SEARCH_CALLS),
+        "driver_busy_share": row.get(mk.SEARCH_DRIVER_BUSY_SHARE),
         # a worker's mean wait from the end of one segment to the start of its next one
         "worker_gap_s": float(np.mean(gaps)) if gaps else None,
-        "driver_call_s": row.get("search/driver_call_s"),
+        "driver_call_s": row.get(mk.SEARCH_DRIVER_CALL_S),
         "native": native,  # the search's C kernel on every worker
     }
 

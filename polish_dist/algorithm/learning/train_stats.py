@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from polish_dist.metric_keys import train_key
+
 
 @dataclass
 class TrainStats:
@@ -40,4 +42,4 @@ class TrainStats:
 
     def row(self) -> dict:
         """The metrics row's ``train/`` scalars (absent terms left out)."""
-        return {f"train/{k}": v for k, v in dataclasses.asdict(self).items() if v is not None}
+        return {train_key(k): v for k, v in dataclasses.asdict(self).items() if v is not None}
