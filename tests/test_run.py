@@ -86,47 +86,6 @@ def test_cli_run_logs_checkpoints_and_resumes(ray_local, tiny, tmp_path, capsys)
     assert "already finished" in capsys.readouterr().out
 
 
-@pytest.mark.slow
-def test_same_seed_same_weights_with_1_2_or_4_workers(ray_local, tiny):
-    weights = {}
-    for workers in (1, 2, 4):
-        result = train(tiny(f"w{workers}", **{"run.workers": workers}), display=False)
-        assert result.finished
-        weights[workers] = _weights(result.logdir)
-    for w in (2, 4):
-        for key, value in weights[1].items():
-            np.testing.assert_array_equal(value, weights[w][key], err_msg=f"{w} workers, {key}")
-
-
-@pytest.mark.slow
-def test_pipelining_does_not_change_the_result(ray_local, tiny):
-    a = train(tiny("piped", **{"scheduling.pipeline": True}), display=False)
-    b = train(tiny("batched", **{"scheduling.pipeline": False}), display=False)
-    wa, wb = _weights(a.logdir), _weights(b.logdir)
-    for key in wa:
-        np.testing.assert_array_equal(wa[key], wb[key])
-    assert a.final["search/segments"] == b.final["search/segments"]
-
-
-@pytest.mark.slow
-def test_segments_batched_into_calls_give_the_same_result(ray_local, tiny):
-    # t = 2: short segments, many per iteration; the pipeline is off so the queue is full
-    # when segments are dispatched and batches really form.
-    short = {"algo.segment_length": 2, "scheduling.pipeline": False}
-    one = train(tiny("one", **short, **{"scheduling.segment_batch": 1}), display=False)
-    four = train(tiny("four", **short, **{"scheduling.segment_batch": 4}), display=False)
-    auto = train(tiny("auto", **short), display=False)
-    segments = one.final["search/segments"]
-    assert one.final["search/calls"] == segments
-    assert four.final["search/calls"] < segments and auto.final["search/calls"] <= segments
-    for run in (four, auto):
-        assert run.final["search/segments"] == segments
-        assert run.final["train/dataset_size"] == one.final["train/dataset_size"]
-        wa, wb = _weights(one.logdir), _weights(run.logdir)
-        for key in wa:
-            np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
-
-
 def test_a_call_puts_all_its_segments_data_in_one_object(ray_local, tiny):
     # At t = 1 an object per segment cost Ray more than the search: a call carrying several
     # segments returns their summaries and one object with their results, item by item.
@@ -204,14 +163,37 @@ def test_only_the_newest_and_the_best_checkpoints_are_kept(ray_local, tiny):
     assert latest_checkpoint(root).name == "iter_00004"
 
 
+# Each way of running the same config must give the weights and numbers of Algorithm 1 in one
+# process (polish_dist/reference.py, the oracle): how many workers search, whether rollouts and
+# search overlap, how segments are batched into calls, how start states are streamed. Each
+# case: (overrides, a check of the run's own numbers that shows the variant really happened).
+EQUALS_REFERENCE = {
+    "2 workers": ({}, None),
+    "1 worker": ({"run.workers": 1}, None),
+    "4 workers": ({"run.workers": 4}, None),
+    "unpipelined": ({"scheduling.pipeline": False}, None),
+    # t = 2: many short segments; unpipelined, so the queue is full when they are dispatched
+    "one segment a call": ({"algo.segment_length": 2, "scheduling.pipeline": False,
+                            "scheduling.segment_batch": 1},
+                           lambda r: r["search/calls"] == r["search/segments"]),
+    "four segments a call": ({"algo.segment_length": 2, "scheduling.pipeline": False,
+                              "scheduling.segment_batch": 4},
+                             lambda r: r["search/calls"] < r["search/segments"]),
+    # t = 1 and everything after s_0 held back for the end of the rollout: start states in groups
+    "start states grouped": ({"algo.segment_length": 1, "scheduling.stream_interval_s": 10.0},
+                             lambda r: r["search/segments"] > 20),
+}
+
+
 @pytest.mark.slow
-def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny):
-    # Algorithm 1 in one process (polish_dist/reference.py) is the oracle: the driver, its
-    # workers and its learner must produce exactly the same weights and evaluations.
+@pytest.mark.parametrize("case", list(EQUALS_REFERENCE))
+def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny, case):
     from polish_dist.reference import run_reference
 
-    cfg = tiny("oracle", **{"algo.iterations": 3, "train.value_data": "both",
-                            "search.sample_std": 0.3, "validation.episodes": 2})
+    overrides, shows = EQUALS_REFERENCE[case]
+    cfg = tiny(case.replace(" ", "_"), **{"algo.iterations": 2, "train.value_data": "both",
+                                          "search.sample_std": 0.3, "validation.episodes": 2,
+                                          **overrides})
     result = train(cfg, display=False)
     reference = run_reference(cfg)
     ours = _weights(result.logdir)
@@ -219,8 +201,10 @@ def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny)
     for key in theirs:
         np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
     for key in ("eval/return_mean", "validation/return_mean", "validation/incumbent_mean",
-                "train/accepted", "train/target_shift", "env_steps/real_total",
+                "train/accepted", "train/target_shift", "train/dataset_size",
+                "search/segments", "search/return_mean", "env_steps/real_total",
                 "env_steps/search_total", "env_steps/validation"):
         assert [r.get(key) for r in result.history] == \
             [r.get(key) for r in reference.history], key
     assert result.history[-1]["env_steps/validation"] > 0
+    assert shows is None or shows(result.final), result.final

@@ -1,10 +1,9 @@
 """A rollout streams its start states in groups when they come faster than
-scheduling.stream_interval_s, and the run is the same as with one stream item per start state."""
+scheduling.stream_interval_s (that the run is then the reference loop's is one case of
+tests/test_run.py's equality test)."""
 
 import numpy as np
-import pytest
 
-from polish_dist import train
 from polish_dist.algorithm.policy import Policy
 from polish_dist.distributed import actors
 from polish_dist.distributed.messages import RolloutSummary, StartsReached
@@ -36,15 +35,3 @@ def test_start_states_travel_in_groups_and_arrive_all_in_order(ray_local, tiny):
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.snapshot.physics, y.snapshot.physics)
     assert alone[-1].length == grouped[-1].length
-
-
-@pytest.mark.slow
-def test_grouped_start_states_give_the_same_run(ray_local, tiny):
-    short = {"algo.segment_length": 1, "validation.episodes": 0}
-    alone = train(tiny("alone", **short, **{"scheduling.stream_interval_s": 0.0}),
-                  display=False)
-    grouped = train(tiny("grouped", **short, **{"scheduling.stream_interval_s": 10.0}),
-                    display=False)
-    assert alone.final["search/segments"] == grouped.final["search/segments"] > 20
-    for key in ("train/dataset_size", "eval/return_mean", "search/return_mean"):
-        assert alone.final[key] == grouped.final[key], key
