@@ -135,6 +135,18 @@ def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     assert main(["bench", "expert", "--table", str(out)]) == 0
     row = capsys.readouterr().out.splitlines()[-1]
     assert "rollout K 4, h 8" in row and f"{s['shares']['target']:.2f}" in row
+    # each denoised episode is kept as it finishes: a rerun reuses it, other settings are refused
+    kept = [p for p in (out / "denoised").glob("*.json") if p.name != "settings.json"]
+    assert len(kept) == 1
+    kept[0].write_text(json.dumps({**json.loads(kept[0].read_text()), "denoised_return": 1e5}))
+    again = ["bench", "expert", "--config", "configs/hopper.yaml", "--set",
+             "env.max_episode_steps=40", "--set", "search.rollout_steps=8", "--episodes", "0",
+             "--starts", "0", "--expert-seeds", "3", "--denoised-episodes", "1", "--out", str(out)]
+    assert main(again + ["--set", "search.num_actions=4"]) == 0
+    assert json.loads((out / "learnability.json").read_text())["denoised"]["b"] == 1e5
+    capsys.readouterr()
+    assert main(again + ["--set", "search.num_actions=5"]) == 2
+    assert "holds results made with other settings" in capsys.readouterr().err
 
 
 def test_bench_expert_learnability_refuses_one_seed(tmp_path, capsys):

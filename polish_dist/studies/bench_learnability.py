@@ -121,8 +121,10 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
             display.line(f"[learnability] {len(rows)} states x {seeds} seeds: systematic share "
                          f"taken {s['shares']['taken']:.2f}, target {s['shares']['target']:.2f}")
         if denoised_episodes:
-            eps = list(pool.map(_denoised, [(EPISODE_SEEDS + e, seeds)
-                                            for e in range(denoised_episodes)]))
+            eps = _resumable(pool, _denoised, out / "denoised",
+                             [(EPISODE_SEEDS + e, seeds) for e in range(denoised_episodes)],
+                             {k: s[k] for k in ("env", "T", "init", "search", "target")},
+                             display)
             s["denoised"] = paired(eps, "denoised_return")
             s["denoised"]["episodes"] = eps
             display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
@@ -134,6 +136,35 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
     return {"summary": s, "table": table, "out": out}
+
+
+def _resumable(pool, fn, folder: Path, items: list, settings: dict,
+               display: Display) -> list[dict]:
+    """``pool.map(fn, items)``, each result kept in ``folder`` as it comes (an episode of the
+    denoised expert can take an hour): a rerun with the same settings computes only what is
+    missing. A folder of results made with other settings is refused, not mixed in."""
+    from polish_dist.errors import PolishError
+
+    folder.mkdir(exist_ok=True)
+    made_with = folder / "settings.json"
+    wanted = json.loads(json.dumps(settings, default=float))
+    if made_with.is_file() and json.loads(made_with.read_text()) != wanted:
+        raise PolishError(f"{folder} holds results made with other settings: use another --out")
+    made_with.write_text(json.dumps(wanted, indent=1))
+    done = {p.stem: json.loads(p.read_text()) for p in folder.glob("*.json")
+            if p != made_with}
+    todo = [it for it in items if _item_name(it) not in done]
+    if done:
+        display.line(f"[learnability] {len(items) - len(todo)} of {len(items)} already in "
+                     f"{folder}")
+    for item, row in zip(todo, pool.map(fn, todo)):
+        (folder / f"{_item_name(item)}.json").write_text(json.dumps(row, default=float))
+        done[_item_name(item)] = row
+    return [done[_item_name(it)] for it in items]
+
+
+def _item_name(item) -> str:
+    return "_".join(str(x) for x in item)
 
 
 def shares(rows: list[dict], seeds: int) -> dict:
