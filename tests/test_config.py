@@ -41,7 +41,7 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
         _set_in_yaml(yaml.safe_load(path.read_text()), used)
     code = "\n".join(p.read_text() for p in [*Path("tests").glob("*.py"),
                                              *Path("polish_dist/studies").glob("*.py"),
-                                             Path("polish_dist/cli.py")]
+                                             *Path("polish_dist/commands").glob("*.py")]
                      if p.name != "test_config.py")
     unused = []
     for knob in _knobs():

@@ -159,7 +159,7 @@ def test_speedup_refuses_trajectories_too_short_for_its_workers(capsys):
 
 def test_speedup_defaults_to_full_length_trajectories():
     from polish_dist.studies.speedup import SpeedupSpec, check_start_states
-    from polish_dist.cli import _full_length_kwargs
+    from polish_dist.commands.bench_cluster import _full_length_kwargs
 
     kwargs = _full_length_kwargs("Hopper-v5")
     assert kwargs == {"terminate_when_unhealthy": False}
