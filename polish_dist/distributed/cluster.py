@@ -53,6 +53,20 @@ def connect(address: str | None, num_cpus: int | None = None,
     return True
 
 
+@contextmanager
+def ray_session(address: str | None = None, num_cpus: int | None = None):
+    """``connect`` for the length of a block, shutting Ray down after it if this started it
+    (the studies' way to Ray: none of them calls ``ray.init`` itself)."""
+    import ray
+
+    started = connect(address, num_cpus)
+    try:
+        yield started
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def on_cluster(address: str | None) -> bool:
     """Whether the run targets a cluster (whose autoscaler adds CPUs) rather than this machine."""
     return bool(address or os.environ.get("RAY_ADDRESS"))

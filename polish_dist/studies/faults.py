@@ -64,17 +64,15 @@ def _row(name, what, faulty, ref, iteration, fired) -> dict:
 
 
 def run_faults(display: Display | None = None) -> list[dict]:
-    import ray
-
     from polish_dist.api import train
+    from polish_dist.distributed.cluster import ray_session
     from polish_dist.testing.live_faults import KillLearner, KillRolloutWorker, SignalBusyWorker
 
     display = display or Display()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
-        try:
+        with ray_session(num_cpus=2):
             def pair(name, callback, **overrides):
                 ref = train(_config(tmp / f"{name}-ref", **overrides), display=False)
                 faulty = train(_config(tmp / name, **overrides), display=False,
@@ -101,8 +99,6 @@ def run_faults(display: Display | None = None) -> list[dict]:
             rows.append(_row("learner killed as training starts (iteration 2)",
                              "learner restarts, restored from the iteration-1 checkpoint, "
                              "trains again on the same data", f, r, 2, cb.fired))
-        finally:
-            ray.shutdown()
         rows.append(_node_removed(tmp, display))
     for row in rows:
         display.line(f"{row['fault']}: finished={row['finished']}, same weights="
@@ -145,37 +141,27 @@ def format_rows(rows: list[dict]) -> str:
 KILLS = {"fault_tolerance.segment_timeout_s": 120.0}
 
 
-def _local_ray():
-    import ray
-
-    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
-    return ray
-
-
 @contextmanager
 def _beside_undisturbed(config: Config | None):
     """A local Ray, the two-iteration run to disturb and its undisturbed result: yields
     (run(logdir name, callbacks) -> the disturbed run's outcome fields, ...)."""
     from polish_dist.api import train
+    from polish_dist.distributed.cluster import ray_session
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ray_session(num_cpus=2):
         tmp = Path(tmp)
-        ray = _local_ray()
-        try:
-            cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
-            ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
+        cfg = (config or _config(tmp, **KILLS)).replace(**{"algo.iterations": 2})
+        ref = train(cfg.replace(**{"run.logdir": str(tmp / "ref")}), display=False)
 
-            def run(name: str, callbacks: list) -> tuple:
-                out = train(cfg.replace(**{"run.logdir": str(tmp / name)}), display=False,
-                            callbacks=callbacks)
-                return out, {"finished": out.finished,
-                             "same weights as undisturbed": _same(out.logdir, ref.logdir),
-                             "recovery_s": out.final[mk.TIME_RUN_CLOCK_S]
-                             - ref.final[mk.TIME_RUN_CLOCK_S]}
+        def run(name: str, callbacks: list) -> tuple:
+            out = train(cfg.replace(**{"run.logdir": str(tmp / name)}), display=False,
+                        callbacks=callbacks)
+            return out, {"finished": out.finished,
+                         "same weights as undisturbed": _same(out.logdir, ref.logdir),
+                         "recovery_s": out.final[mk.TIME_RUN_CLOCK_S]
+                         - ref.final[mk.TIME_RUN_CLOCK_S]}
 
-            yield run
-        finally:
-            ray.shutdown()
+        yield run
 
 
 def run_phase_faults(phases=None, roles=None, config: Config | None = None,

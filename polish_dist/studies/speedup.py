@@ -284,14 +284,11 @@ def machine_parallel_efficiency(env_id: str, env_kwargs: dict, processes: int,
 def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
     """Measured runs on this machine's cores: W = 1 (for every t) and each of ``spec.workers``;
     and, on a local instance, the machine's own parallel efficiency before and after them."""
-    import ray
-
     from polish_dist.distributed import actors
-    from polish_dist.distributed.cluster import connect
+    from polish_dist.distributed.cluster import ray_session
     from polish_dist.distributed.group import ActorGroup
 
-    started = connect(spec.address)
-    try:
+    with ray_session(spec.address) as started:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
         pool = actors.mcts_actors(cfg, max(spec.workers))
         rollout = actors.rollout_actors(cfg, 1)
@@ -324,9 +321,6 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
                                  f"{r['ideal_s']:.2f}s), iteration {r['iteration_s']:.2f}s, "
                                  f"{r['segments']} segments in {r['calls']} calls")
         after = machine("after the runs")
-    finally:
-        if started:
-            ray.shutdown()
     return runs, {f"W={W}": [round(before[W], 3), round(after[W], 3)] for W in local}
 
 
