@@ -155,23 +155,10 @@ def mean_action_to_go(env: SnapshotModel, start: Snapshot, policy: NumpyPolicy
     return seg.raw_return, seg.steps
 
 
-def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: int,
-                env: SnapshotModel | None = None,
-                measure_return_to_go: bool = False) -> SegmentResult:
-    """Run the MCTS expert for t steps from ``start``; deterministic given its inputs and seed.
-    The return-to-go of the search and of the mean action are measured when the guard needs
-    them or ``measure_return_to_go`` asks."""
-    if t < 1:
-        raise ConfigError(f"segment length t = {t!r}: must be >= 1")
-    if not isinstance(policy, NumpyPolicy):
-        policy = policy.numpy()
-    env = env or env_for(start)
-    if env.env_id != start.env_id:
-        raise ConfigError(f"start state is from {start.env_id!r} but the env is {env.env_id!r}")
-    began, began_cpu = time.perf_counter(), time.process_time()
-    rng = np.random.default_rng(seed)
-    tree = search_tree(env, policy, settings, rng)
-    tree.set_root(start)
+def _search_steps(tree, policy: NumpyPolicy, t: int) -> tuple[dict, list, bool, float]:
+    """Up to t steps of the expert along its own trajectory: each root's data (rows of
+    ``SegmentResult``'s per-step fields), the KL to the visit-count target at each root, whether
+    the episode ended inside, and V of the state after the last step."""
     rows = {k: [] for k in ("obs", "actions", "visits", "q", "policy_mean", "mean", "std",
                             "root_value", "value", "taken", "taken_index", "rewards")}
     kls = []
@@ -202,6 +189,26 @@ def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: i
         last_value = child.value
         if child.truncated:
             break
+    return rows, kls, terminated, last_value
+
+
+def run_segment(start: Snapshot, policy, t: int, settings: SearchConfig, seed: int,
+                env: SnapshotModel | None = None,
+                measure_return_to_go: bool = False) -> SegmentResult:
+    """Run the MCTS expert for t steps from ``start``; deterministic given its inputs and seed.
+    The return-to-go of the search and of the mean action are measured when the guard needs
+    them or ``measure_return_to_go`` asks."""
+    if t < 1:
+        raise ConfigError(f"segment length t = {t!r}: must be >= 1")
+    if not isinstance(policy, NumpyPolicy):
+        policy = policy.numpy()
+    env = env or env_for(start)
+    if env.env_id != start.env_id:
+        raise ConfigError(f"start state is from {start.env_id!r} but the env is {env.env_id!r}")
+    began, began_cpu = time.perf_counter(), time.process_time()
+    tree = search_tree(env, policy, settings, np.random.default_rng(seed))
+    tree.set_root(start)
+    rows, kls, terminated, last_value = _search_steps(tree, policy, t)
     search_seconds = time.perf_counter() - began
     search_cpu_seconds = time.process_time() - began_cpu
     end = None if terminated else tree.root.snapshot  # where the search's segment ended
