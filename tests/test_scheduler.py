@@ -58,3 +58,26 @@ def test_a_call_not_queued_behind_another_measures_no_wait():
     alone = _Call([], 0, None, None, 0.0)
     s._measure_gap(alone, [replace(SUMMARY, received=5.0, finished=5.1)])
     assert s._gap_s is None
+
+
+def test_a_segments_summary_carries_its_results_numbers_by_name():
+    import dataclasses
+
+    from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+    from polish_dist.algorithm.policy import Policy
+    from polish_dist.algorithm.search.settings import SearchConfig
+    from polish_dist.algorithm.segments import run_segment
+
+    env = SnapshotEnv("Hopper-v5")
+    policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=0)
+    env.reset(seed=0)
+    result = run_segment(env.snapshot(), policy, 3, SearchConfig(num_actions=4, simulations=2,
+                                                                 guard="return_to_go"), 1,
+                         env=env)
+    summary = SegmentSummary.of(result, [2, 1, 0], received=5.0)
+    assert (summary.key, summary.steps, summary.received) == ((2, 1, 0), len(result), 5.0)
+    shared = [f.name for f in dataclasses.fields(SegmentSummary)
+              if f.name not in ("key", "steps", "received", "finished", "pid")]
+    assert len(shared) == 12
+    for name in shared:
+        assert getattr(summary, name) == getattr(result, name), name

@@ -91,8 +91,9 @@ class SegmentSummary:
 
     @classmethod
     def of(cls, result: SegmentResult, key: Key, received: float) -> "SegmentSummary":
-        return cls(tuple(key), len(result), result.search_return, result.policy_return,
-                   result.policy_mean_return, result.kl, result.segment_advantage,
-                   result.env_steps, result.seconds, result.search_seconds, received,
-                   time.time(), os.getpid(), result.return_to_go, result.policy_return_to_go,
-                   result.accepted, result.guard_env_steps)
+        # every field the two share, by name; the rest is what only the worker knows
+        own = {"key": tuple(key), "steps": len(result), "received": received,
+               "finished": time.time(), "pid": os.getpid()}
+        shared = {f.name: getattr(result, f.name) for f in dataclasses.fields(cls)
+                  if f.name not in own}
+        return cls(**own, **shared)
