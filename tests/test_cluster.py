@@ -151,13 +151,17 @@ def test_a_local_run_ignores_a_stale_cluster_pointer(tmp_path):
     pointer.parent.mkdir(parents=True, exist_ok=True)
     pointer.write_text("127.0.0.1:1\n")  # nothing listens there
     try:
-        env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("RAY_ADDRESS", "RAY_worker_niceness")}  # (ours, unset)
         proc = subprocess.run(
             [sys.executable, "-c",
              "from polish_dist.distributed.cluster import connect\n"
              "import ray\n"
              "assert connect(None, 1)\n"
              "print('cpus', ray.cluster_resources()['CPU'])\n"
+             "import os\n"
+             "nice = ray.remote(lambda: os.nice(0))\n"
+             "print('worker niceness', ray.get(nice.remote()))\n"
              "ray.shutdown()\n"],
             capture_output=True, text=True, timeout=180, env=env, cwd=tmp_path)
     finally:
@@ -167,3 +171,6 @@ def test_a_local_run_ignores_a_stale_cluster_pointer(tmp_path):
             pointer.write_bytes(saved)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "cpus 1.0" in proc.stdout
+    # its workers run at the driver's priority, not Ray's default 15 (starved beside any
+    # other busy process)
+    assert "worker niceness 0" in proc.stdout
