@@ -226,6 +226,8 @@ def describe_search(search: dict) -> str:
         what = f"rollout K {search['num_actions']}, h {search['rollout_steps']}"
     if search.get("sample_std"):
         what += f", std >= {search['sample_std']:g}"
+    if search.get("refinements"):
+        what += f", {search['refinements']} refinements"
     return what + (", guarded" if search.get("guard", "none") != "none" else "")
 
 

@@ -284,7 +284,7 @@ def learnability_table(summaries: list[dict]) -> str:
     prints for directories that hold one."""
     from polish_dist.studies.bench_expert import describe_search
 
-    lines = ["| policy | expert (one step, no guard) | target temperature | states x seeds | "
+    lines = ["| policy | expert (one step, no guard) | target: form, temperature | states x seeds | "
              "qpos / qvel noise | systematic share: taken / target | target RMS (stds) | "
              "its systematic RMS | sim steps per call | denoised expert against the mean "
              "action (95% CI) |",
@@ -292,7 +292,7 @@ def learnability_table(summaries: list[dict]) -> str:
     for s in summaries:
         g = s.get("shares")
         row = [Path(s["init"]).parent.name, describe_search({**s["search"], "guard": "none"}),
-               f"{s['target']['temperature']:g}"]
+               f"{s['target']['form']}, {s['target']['temperature']:g}"]
         if g:
             systematic = np.sqrt(max(g["target"], 0.0)) * g["target_rms"]
             row += [f"{g['states']} x {g['seeds']}", f"{g.get('perturb', 0):g}",
