@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from polish_dist.cli import main
@@ -76,3 +77,12 @@ def test_table_compares_measured_settings_without_running(tmp_path, capsys):
     rows = [l for l in capsys.readouterr().out.splitlines() if l.startswith("| Hopper-v5")]
     assert len(rows) == 2 and "rollout K 4, h 8" in rows[0]
     assert main(["bench", "expert", "--table", str(tmp_path / "nothing")]) == 2
+
+
+def test_the_interval_is_students_t_for_a_handful_of_episodes():
+    from polish_dist.studies.bench_expert import interval
+
+    mean, half = interval([1.0, 3.0])  # std sqrt(2), n = 2: t(0.975, 1) = 12.706
+    assert mean == 2.0 and abs(half - 12.706) < 1e-3
+    mean, half = interval(np.arange(100.0))  # many: close to the normal 1.96 * se
+    assert abs(half / (1.96 * np.arange(100.0).std(ddof=1) / 10) - 1) < 0.02

@@ -99,11 +99,15 @@ def _segment(item) -> dict:
 
 
 def interval(x) -> tuple[float, float]:
-    """Mean and the half-width of its 95% confidence interval (normal approximation)."""
+    """Mean and the half-width of its 95% confidence interval (Student's t: a handful of whole
+    episodes is often all there is, where the normal approximation is far too narrow)."""
+    from scipy import stats
+
     x = np.asarray(x, dtype=np.float64)
     if len(x) < 2:
         return float(x.mean()) if len(x) else float("nan"), float("nan")
-    return float(x.mean()), float(1.96 * x.std(ddof=1) / math.sqrt(len(x)))
+    t = float(stats.t.ppf(0.975, len(x) - 1))
+    return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(len(x)))
 
 
 def pick(items: list, n: int) -> list:
