@@ -88,12 +88,8 @@ TRAIN_VALIDATION_KEPT = "train/validation_kept"
 VALIDATION_INCUMBENT_MEAN = "validation/incumbent_mean"
 VALIDATION_RETURN_MEAN = "validation/return_mean"
 
-TRAIN_PREFIX = "train/"  # + a ``TrainStats`` field: the training call's scalars
-
-
-def train_key(field: str) -> str:
-    """The metric of ``TrainStats.<field>``."""
-    return TRAIN_PREFIX + field
+# + a ``TrainStats`` field: the training call's scalars (defined with it, in the algorithm)
+from polish_dist.algorithm.learning.train_stats import TRAIN_PREFIX  # noqa: E402
 
 
 # What each writer puts in every iteration's metrics.jsonl row (iteration 0 aside).

@@ -7,7 +7,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from polish_dist.metric_keys import train_key
+# The training call's metrics are ``train/<field>`` (``metric_keys.py`` names the ones the
+# studies read); defined here because the algorithm imports nothing above it.
+TRAIN_PREFIX = "train/"
+
+
+def train_key(field: str) -> str:
+    """The metric of ``TrainStats.<field>``."""
+    return TRAIN_PREFIX + field
 
 
 @dataclass
