@@ -179,9 +179,10 @@ EQUALS_REFERENCE = {
     "four segments a call": ({"algo.segment_length": 2, "scheduling.pipeline": False,
                               "scheduling.segment_batch": 4},
                              lambda r: r["search/calls"] < r["search/segments"]),
-    # t = 1 and everything after s_0 held back for the end of the rollout: start states in groups
+    # t = 1 and everything after s_0 held back for the end of the rollout: start states in
+    # groups (more segments than the 2 rollouts' s_0: some rollout streamed a group)
     "start states grouped": ({"algo.segment_length": 1, "scheduling.stream_interval_s": 10.0},
-                             lambda r: r["search/segments"] > 20),
+                             lambda r: r["search/segments"] > 2),
 }
 
 
