@@ -10,8 +10,9 @@ import torch
 torch.set_num_threads(1)
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 # the session's instance runs its workers at normal priority, as polish-dist's own does
-# (distributed/cluster.py: Ray's default niceness 15 starves them beside any busy process)
-os.environ.setdefault("RAY_worker_niceness", "0")
+from polish_dist.distributed.cluster import workers_at_our_priority  # noqa: E402
+
+workers_at_our_priority()
 
 
 @pytest.fixture(scope="session")

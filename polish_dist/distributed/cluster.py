@@ -21,7 +21,7 @@ def _reachable(address: str, timeout: float = 3.0) -> bool:
         return False
 
 
-def _workers_at_our_priority() -> None:
+def workers_at_our_priority() -> None:
     """Ray starts its worker processes at niceness 15 (``RAY_worker_niceness``): beside any
     other busy process on the machine they get a few percent of a core, and the search, which
     is the run's work, crawls (measured here: one smoke iteration's search 35 s beside one busy
@@ -46,7 +46,7 @@ def connect(address: str | None, num_cpus: int | None = None,
     if address is None:
         # address="local": always a new instance of our own, whatever a stale
         # /tmp/ray/ray_current_cluster from an earlier `ray start` says.
-        _workers_at_our_priority()
+        workers_at_our_priority()
         ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), namespace=namespace,
                  include_dashboard=False, log_to_driver=True, configure_logging=False)
         return True
@@ -97,7 +97,7 @@ def emulated_cluster(nodes: int, cpus_per_node: int, head_cpus: int = 0,
     import ray
     from ray.cluster_utils import Cluster
 
-    _workers_at_our_priority()
+    workers_at_our_priority()
     head = {"num_cpus": head_cpus}
     if fast_failure_detection:
         head["_system_config"] = FAST_FAILURE_DETECTION

@@ -456,13 +456,13 @@ def check_start_states(spec: SpeedupSpec) -> dict[int, int]:
     from polish_dist.algorithm.learning.learner import run_policy
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.rollout import rollout
-    from polish_dist.seeds import derive_seed
+    from polish_dist.algorithm.schedule import rollout_seed
     from polish_dist.algorithm.segments import start_indices
 
     cfg = spec.config(1, 1, True, "unused")
     env = make_env(cfg.env)
     policy = run_policy(cfg.policy, env, cfg.run.seed).numpy()
-    lengths = [rollout(env, policy, 1, derive_seed(spec.seed, "rollout", 1, j)).length
+    lengths = [rollout(env, policy, 1, rollout_seed(spec.seed, 1, j)).length
                for j in range(spec.rollouts)]
     counts = {t: sum(len(start_indices(n, t)) for n in lengths) for t in spec.t_values}
     workers = max([*spec.workers, *(spec.emulated_workers if "emulated" in spec.modes else [])])
