@@ -53,8 +53,9 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
         unused.append(knob)
     assert not unused, f"knobs nothing sets: {unused}"
     # the config grows only by what a study measures (69: search.refinements and
-    # refine_temperature, the iterated-sampling expert of the learnable-expert work)
-    assert len(_knobs()) <= 69
+    # refine_temperature, the iterated-sampling expert of the learnable-expert work; 70:
+    # train.target_scale, the sign-flip control)
+    assert len(_knobs()) <= 70
 
 
 def test_a_moved_knob_reads_under_its_old_name():

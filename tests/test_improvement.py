@@ -227,6 +227,24 @@ def test_the_noise_control_moves_targets_as_far_as_asked_in_no_direction(searche
     assert again.train(segments, 1, trajectories).trained_shift == stats.trained_shift
 
 
+def test_the_flip_control_moves_the_policy_against_the_search_by_as_much(searched,
+                                                                        weak_hopper_policy):
+    # train.target_scale = -1: the same per-state offsets negated. The step is the same size
+    # and the policy's mean moves the other way where the search looked.
+    env, segments, trajectories = searched
+    obs = np.concatenate([g.obs for g in segments])
+    before = Policy.load_sb3(weak_hopper_policy).numpy().mean(obs)
+    moved = {}
+    for scale in (1.0, -1.0):
+        learner = learner_for(_config(target_scale=scale), Policy.load_sb3(weak_hopper_policy))
+        stats = learner.train(segments, 1, trajectories)
+        assert stats.trained_shift == pytest.approx(stats.target_shift)
+        moved[scale] = learner.policy.numpy().mean(obs) - before
+    assert np.abs(moved[1.0]).mean() > 0
+    along = float(np.sum(moved[1.0] * moved[-1.0]))
+    assert along < -0.5 * float(np.sum(moved[1.0] ** 2)), along
+
+
 def test_the_first_command_improves_its_policy():
     # configs/smoke.yaml, the README's first command, in the reference loop (which the
     # distributed run equals): from the committed weak policy, the evaluation ends above its

@@ -71,8 +71,10 @@ def register(sub) -> None:
                     "under POLISH's validation gate on every update; ppo_small: the same with "
                     "--ppo-small's smaller step; noise: the mean "
                     "action's segments with Gaussian targets the size of POLISH's shift, no "
-                    "search; polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
-                    choices=["polish", "bc", "dagger", "noise", "polish_unvalidated", "hybrid",
+                    "search; flip: POLISH with the search's offsets negated; polish_unvalidated: every "
+                    "update kept; hybrid: train.ppo_coef=1)",
+                    choices=["polish", "bc", "dagger", "noise", "flip", "polish_unvalidated",
+                             "hybrid",
                              "ppo_steps", "ppo_gated", "ppo_small", "ppo"])
     f2.add_argument("--ppo-small", nargs="+", metavar="NAME=VALUE",
                     help="ppo_small's hyperparameters (default: the sweep's choice, "

@@ -41,18 +41,22 @@ SEARCH_METHODS = {
     "hybrid": lambda T: _polish(T, **{"train.ppo_coef": 1.0}),
     "noise": lambda T: _polish(T, **{"search.num_actions": 1, "search.simulations": 0,
                                      "search.rollout_steps": 0, "search.guard": "none"}),
+    # and the search's own per-state offsets negated: a step of the same size and structure
+    # in the opposite direction, under the same validation
+    "flip": lambda T: _polish(T, **{"train.target_scale": -1.0}),
 }
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           "polish_unvalidated": "POLISH t=32, no validation",
           "hybrid": "POLISH + PPO (the authors' hybrid)",
           "noise": "noise control (no search)",
+          "flip": "sign-flip control (the search's offsets negated)",
           "ppo_steps": "PPO (same real env steps)",
           "ppo_gated": "PPO + POLISH's validation gate (same real env steps)",
           "ppo_small": "PPO, small step (same real env steps)",
           "ppo": "PPO (same wall-clock)"}
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
-          "noise": "tab:brown", "ppo_gated": "tab:cyan", "ppo_small": "black"}
+          "noise": "tab:brown", "flip": "tab:orange", "ppo_gated": "tab:cyan", "ppo_small": "black"}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]

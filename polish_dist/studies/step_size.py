@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from polish_dist.algorithm.learning.learner import scaled_targets
 from polish_dist.algorithm.validation import mean_and_standard_error
 from polish_dist.config import Config
 from polish_dist.seeds import derive_seed
@@ -41,12 +42,6 @@ from polish_dist.studies.tables import write_csv
 
 EVAL_SEEDS = 5_000_000
 KINDS = ("search", "flip", "noise")
-
-
-def scaled_targets(data, scale: float):
-    """The dataset with every target mean's displacement from the policy scaled by ``scale``."""
-    return dataclasses.replace(
-        data, target_mean=data.search_mean + scale * (data.target_mean - data.search_mean))
 
 
 def iteration_data(config: Config, env, np_policy, draw: int):

@@ -68,6 +68,13 @@ def noise_targets(data: Dataset, size: float, rng: np.random.Generator) -> Datas
                                target_std=data.search_std.copy())
 
 
+def scaled_targets(data: Dataset, scale: float) -> Dataset:
+    """The dataset with every target mean's displacement from the policy's mean scaled by
+    ``scale`` (-1: the sign-flip control)."""
+    return dataclasses.replace(
+        data, target_mean=data.search_mean + scale * (data.target_mean - data.search_mean))
+
+
 class Learner:
     def __init__(self, policy: Policy, train: TrainConfig, discount: float,
                  aggregate: bool = False, seed: int = 0):
@@ -91,6 +98,9 @@ class Learner:
         s = self.train_config
         new = search_dataset(s, self.discount, segments, self.policy.action_space)
         shift = trained_shift = target_shift(new)
+        if s.target_scale != 1.0:
+            new = scaled_targets(new, s.target_scale)
+            trained_shift = target_shift(new)
         if s.target_noise > 0:
             new = noise_targets(new, s.target_noise,
                                 np.random.default_rng(derive_seed(self.seed, "noise", iteration)))

@@ -54,6 +54,11 @@ class TrainConfig:
     # own shift in the same units, to see what a held-out check does with a step of that size
     # in no particular direction. 0: off.
     target_noise: float = 0.0
+    # Every target's displacement from the policy's mean multiplied by this, after the search:
+    # -1 is the sign-flip control (the search's own per-state offsets, same size and structure,
+    # opposite direction), which tells a direction a student follows from a step of that shape
+    # that the validation merely lets through. 1: the search's targets as they are.
+    target_scale: float = 1.0
     # What to do with a non-finite loss or gradient: "stop" the run, or "skip" the minibatch.
     on_nonfinite: str = "stop"
 
