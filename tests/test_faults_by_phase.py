@@ -3,17 +3,13 @@ undisturbed run's weights, bit for bit. The moments are the run's own hooks
 (``callbacks.PHASES``), not timings: a kill lands at the start of its phase, before (or, for
 "search" and "fetch", right after) that phase's first call goes out."""
 
-import io
 import os
 import signal
-from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
 
 from polish_dist import train
-from polish_dist.checkpoint import latest_checkpoint, read_checkpoint
+from polish_dist.checkpoint import latest_checkpoint
 from polish_dist.distributed.callbacks import PHASES, ROLES, Callback
 from polish_dist.testing import KillAtPhase, RandomKills
 
@@ -117,8 +113,8 @@ class _StopLearner(Callback):
     def on_start(self, driver):
         import ray
 
-        self.pid = ray.get(driver.learner.pid.remote(), timeout=120)
-        driver.learning.group.call_timeout_s = self.timeout_s
+        self.pid = ray.get(driver.learner.actor.pid.remote(), timeout=120)
+        driver.learner.group.call_timeout_s = self.timeout_s
 
     def on_phase(self, driver, phase, iteration):
         if phase == "train":

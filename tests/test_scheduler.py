@@ -2,14 +2,15 @@
 
 from dataclasses import replace
 
+from polish_dist.config import FaultToleranceConfig
+from polish_dist.distributed.group import ActorGroup, InFlight
 from polish_dist.distributed.messages import SegmentSummary
-from polish_dist.distributed.scheduler import (WORKER_WAIT, SegmentScheduler, SegmentTask,
-                                               _Call)
+from polish_dist.distributed.scheduler import WORKER_WAIT, SegmentScheduler, SegmentTask
 
 
 def _scheduler(workers=4, queued=40, batch=None):
-    s = SegmentScheduler([object()] * workers, None, 1, None, max_in_flight=0,
-                         segment_timeout_s=60, max_retries=1, batch=batch)
+    group = ActorGroup([object()] * workers, FaultToleranceConfig(max_retries=1), "MCTS worker")
+    s = SegmentScheduler(group, None, 1, None, max_in_flight=0, batch=batch)
     s.queue.extend(SegmentTask((0, 0, i), None, i) for i in range(queued))
     return s
 
@@ -19,8 +20,8 @@ SUMMARY = SegmentSummary((0, 0, 0), 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1, 0.1, 0.1, 0.0
 
 def _measured(s, first_end, second_start):
     """Two calls on one worker, the second queued behind the first."""
-    first = _Call([], 0, None, None, 0.0)
-    second = _Call([], 0, None, None, None, behind=first)
+    first = InFlight([], 0, None, None, 0.0)
+    second = InFlight([], 0, None, None, None, behind=first)
     s._measure_gap(first, [replace(SUMMARY, received=first_end - 0.1, finished=first_end)])
     s._measure_gap(second, [replace(SUMMARY, received=second_start,
                                     finished=second_start + 0.1)])
@@ -55,7 +56,7 @@ def test_batches_never_take_more_than_an_even_share_of_the_queue():
 
 def test_a_call_not_queued_behind_another_measures_no_wait():
     s = _scheduler()
-    alone = _Call([], 0, None, None, 0.0)
+    alone = InFlight([], 0, None, None, 0.0)
     s._measure_gap(alone, [replace(SUMMARY, received=5.0, finished=5.1)])
     assert s._gap_s is None
 

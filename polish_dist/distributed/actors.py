@@ -72,6 +72,21 @@ class _EnvActor:
         return ray.get_runtime_context().get_node_id()
 
 
+def for_this_incarnation(method):
+    """A learner call that needs the run's state, called with ``incarnation=`` the one the
+    driver knows: a learner Ray restarted since (a stranger) answers ``LearnerRestarted``
+    instead of answering from the state it was constructed with; the driver then restores it.
+    (Ray reads the wrapper's own signature, which takes ``incarnation``.)"""
+    def call(self, *args, incarnation: str | None = None, **kwargs):
+        if incarnation is not None and incarnation != self._incarnation:
+            return LearnerRestarted()
+        return method(self, *args, **kwargs)
+
+    call.__name__, call.__qualname__, call.__doc__ = (method.__name__, method.__qualname__,
+                                                      method.__doc__)
+    return call
+
+
 @ray.remote
 class MCTSActor(_EnvActor):
     def run_segments(self, starts: list, weights: PolicyWeights, t: int,
@@ -170,12 +185,8 @@ class LearnerActor:
         self.learner.restore(files)
         return self._incarnation
 
-    def _stranger(self, incarnation: str | None) -> bool:
-        return incarnation is not None and incarnation != self._incarnation
-
-    def get_weights(self, incarnation: str | None = None) -> PolicyWeights | LearnerRestarted:
-        if self._stranger(incarnation):
-            return LearnerRestarted()
+    @for_this_incarnation
+    def get_weights(self) -> PolicyWeights:
         return self.learner.get_weights()
 
     def prefetch(self, refs: list) -> None:
@@ -193,10 +204,8 @@ class LearnerActor:
                 except ray.exceptions.RayError:
                     pass
 
-    def train(self, data: list[SegmentData], iteration: int, trajectories=None,
-              incarnation: str | None = None) -> TrainStats | LearnerRestarted:
-        if self._stranger(incarnation):
-            return LearnerRestarted()
+    @for_this_incarnation
+    def train(self, data: list[SegmentData], iteration: int, trajectories=None) -> TrainStats:
         # What wasn't prefetched (a restarted learner has nothing) comes straight from the
         # object stores; stale entries (duplicates, an abandoned iteration) are dropped.
         try:
@@ -213,15 +222,12 @@ class LearnerActor:
         stats.compute_s = time.perf_counter() - began
         return stats
 
-    def revert(self, incarnation: str | None = None) -> LearnerRestarted | None:
-        if self._stranger(incarnation):
-            return LearnerRestarted()
+    @for_this_incarnation
+    def revert(self) -> None:
         self.learner.revert()
-        return None
 
-    def state_files(self, incarnation: str | None = None) -> dict | LearnerRestarted:
-        if self._stranger(incarnation):
-            return LearnerRestarted()
+    @for_this_incarnation
+    def state_files(self) -> dict:
         return self.learner.state_files()
 
 

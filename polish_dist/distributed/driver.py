@@ -18,6 +18,7 @@ lines printed), ``actors`` (the roles).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 from polish_dist import metric_keys as mk
 from polish_dist.algorithm.envs import make_env
@@ -45,6 +46,20 @@ class RunResult:
         return self.history[-1] if self.history else {}
 
 
+@dataclass(frozen=True)
+class Learned:
+    """What the learner's part of an iteration gave: its statistics, the weights in use after
+    it (the candidate, or the old ones if validation undid it), the validation's verdict (None
+    without validation), the learner's state files, and when training and publishing ended."""
+
+    stats: object  # TrainStats
+    weights: object  # ObjectRef of PolicyWeights
+    verdict: object | None
+    files: dict
+    train_done: float
+    broadcast_done: float
+
+
 class Driver:
     def __init__(self, config: Config | RunPlan, resume: bool = False, overwrite: bool = False,
                  display: Display | None = None, workers: list | None = None,
@@ -69,7 +84,9 @@ class Driver:
         self.started_ray = False
         self.show_ray_output = ray_output
         self.ray_output = None  # Ray's lines, diverted to <logdir>/ray.log while the run lasts
-        self.workers = self.rollout_workers = self.learner = self.pipeline = None
+        # the roles: the MCTS and rollout workers (``group.ActorGroup``s) and the learner (its
+        # ``LearnerClient``), once ``_start`` made them
+        self.mcts = self.rollouts = self.learner = self.pipeline = None
         self.metrics: MetricsLog | None = None
         self.began = self.ready_at = time.perf_counter()
         self.eval_total = 0.0  # evaluation time, left out of the training clock
@@ -107,17 +124,16 @@ class Driver:
             self._start()
             self._emit("on_start")
             where = "publishing the initial weights"
-            self.weights_ref = self.learning.retrying(where,
-                                                      lambda: self.learning.publish(where))
+            self.weights_ref = self.learner.retrying(where, lambda: self.learner.publish(where))
             self._warm_up()
             self.ready_at = time.perf_counter()
             if self.resume_from is None:
                 self._log_initial()
             checkpoint = self.resume_from
             for it in range(self.start_iteration, c.algo.iterations + 1):
-                row = self.iteration(it)
+                row, files = self.iteration(it)
                 self.history.append(row)
-                checkpoint = self._checkpoint(it)
+                checkpoint = self._checkpoint(it, files)
                 self._emit("on_iteration_end", it, row)
                 self.display.line(telemetry.summary_line(row, c.algo.iterations,
                                                          c.env.max_episode_steps))
@@ -147,21 +163,18 @@ class Driver:
         self.started_ray = connect(c.address, c.num_cpus)
         if not self.show_ray_output:
             self.ray_output = RayOutput(self.logdir / RAY_LOG).open()
-        self.workers = self.given_workers or actors.mcts_actors(self.config, c.workers)
-        self.rollout_workers = self.given_rollout_workers or actors.rollout_actors(
-            self.config, c.rollout_workers)
-        # the learner reads its starting state from the run directory (a resume's checkpoint)
-        self.learner = actors.learner_actor(self.config, self.logdir / CHECKPOINTS)
-        self._phase("start-up", self.start_iteration)
         f = self.config.fault_tolerance
-        groups = dict(call_timeout_s=f.call_timeout_s, max_retries=f.max_retries)
-        self.mcts = ActorGroup(self.workers, role="MCTS worker", **groups)
-        self.rollouts = ActorGroup(self.rollout_workers, role="rollout worker", **groups)
+        self.mcts = ActorGroup(self.given_workers or actors.mcts_actors(self.config, c.workers),
+                               f, "MCTS worker")
+        self.rollouts = ActorGroup(self.given_rollout_workers or actors.rollout_actors(
+            self.config, c.rollout_workers), f, "rollout worker")
+        # the learner reads its starting state from the run directory (a resume's checkpoint)
+        learner = actors.learner_actor(self.config, self.logdir / CHECKPOINTS)
+        self._phase("start-up", self.start_iteration)
         self.mcts.wait_up()
         self.rollouts.wait_up()
-        self.learning = LearnerClient(self.learner, f.call_timeout_s, f.max_retries,
-                                      self.logdir / CHECKPOINTS)
-        self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learning)
+        self.learner = LearnerClient(learner, f, self.logdir / CHECKPOINTS)
+        self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
         self.episodes = Episodes(self.rollouts)
         self.display.line(telemetry.cluster_line(
             c, int(ray.cluster_resources().get("CPU", 0)), c.workers, c.rollout_workers))
@@ -224,21 +237,23 @@ class Driver:
                           f"{c.eval.episodes} episodes)")
 
     # ------------------------------------------------------------------ one iteration
-    def iteration(self, it: int) -> dict:
+    def iteration(self, it: int) -> tuple[dict, dict]:
+        """One iteration of Algorithm 1: its metrics row and the learner's state files (what
+        the checkpoint keeps)."""
         c = self.config
-        tm = telemetry.IterationTimes(began=time.perf_counter())
+        began = time.perf_counter()
         collected = self.pipeline.collect(self.weights_ref, it, self._on_pipeline)
-        tm.search_done = collected.search_done
 
         # -- training (Line 15), publishing, keeping or undoing, the checkpoint's state --------
         self.display.status(f"iter {it}/{c.algo.iterations}  training on "
                             f"{len(collected.outcomes)} segments", force=True)
-        tm.train_began = time.perf_counter()
+        train_began = time.perf_counter()
         self._emit("on_train_start", it)
-        stats, self.weights_ref, verdict, self._state_files = self._learn(it, collected, tm)
-        if verdict is not None:
-            self.accepted_validation = verdict.bar
-        tm.validated = time.perf_counter()
+        learned = self._learn(it, collected)
+        self.weights_ref = learned.weights
+        if learned.verdict is not None:
+            self.accepted_validation = learned.verdict.bar
+        validated = time.perf_counter()
 
         # -- evaluation ----------------------------------------------------------------------
         ev = (float("nan"), float("nan"))
@@ -246,41 +261,43 @@ class Driver:
             self.display.status(f"iter {it}/{c.algo.iterations}  evaluating", force=True)
             self._phase("evaluation", it)
             ev = self.episodes.evaluate(self.weights_ref, c.eval)
-        tm.eval_done = time.perf_counter()
-        self.eval_total += tm.eval_done - tm.validated
+        eval_done = time.perf_counter()
+        self.eval_total += eval_done - validated
 
+        times = telemetry.IterationTimes(began, collected.search_done, train_began,
+                                         learned.train_done, learned.broadcast_done, validated,
+                                         eval_done)
         row, extra = telemetry.iteration_row(
-            it, collected, stats, ev, verdict, self.history[-1] if self.history else {}, tm,
-            telemetry.Layout(len(self.workers), len(self.rollout_workers), c.scheduling.pipeline),
+            it, collected, learned.stats, ev, learned.verdict,
+            self.history[-1] if self.history else {}, times,
+            telemetry.Layout(len(self.mcts), len(self.rollouts), c.scheduling.pipeline),
             self.training_elapsed(), self.elapsed())
         self.metrics.log(it, row, segment_seconds=extra[mk.SEGMENTS_SECONDS], extra=extra)
-        return row
+        return row, learned.files
 
-    def _learn(self, it: int, collected, tm: telemetry.IterationTimes):
+    def _learn(self, it: int, collected) -> Learned:
         """The learner's part of an iteration: train on the segments, publish the candidate
         weights, keep them or undo them (validation), and hand over the state to checkpoint.
         If the learner dies anywhere in it, or died since the last iteration (a restarted
         learner answers LearnerRestarted), it restarts, the last checkpoint (the state this
         iteration started from) is put back, and the whole part runs again on the same data:
-        every step is a pure function of that state and data, so the result is the same.
-        Returns (stats, weights in use, the validation's Verdict or None, files)."""
+        every step is a pure function of that state and data, so the result is the same."""
         data = [o.data for o in collected.outcomes]
         rollout_data = None
         if self.config.train.uses_rollouts:
             rollout_data = [collected.trajectories[j].data for j in sorted(collected.trajectories)]
         where = f"training in iteration {it}"
-        return self.learning.retrying(
-            where, lambda: self._learn_once(it, data, rollout_data, tm, where))
+        return self.learner.retrying(
+            where, lambda: self._learn_once(it, data, rollout_data, where))
 
-    def _learn_once(self, it: int, data, rollout_data, tm: telemetry.IterationTimes,
-                    where: str):
-        c, learning = self.config, self.learning
+    def _learn_once(self, it: int, data, rollout_data, where: str) -> Learned:
+        c, learner = self.config, self.learner
         self._phase("train", it)
-        stats = learning.call("train", data, it, rollout_data, where=where)
-        tm.train_done = time.perf_counter()
+        stats = learner.call("train", data, it, rollout_data, where=where)
+        train_done = time.perf_counter()
         self._phase("broadcast", it)
-        candidate = learning.publish(where)
-        tm.broadcast_done = time.perf_counter()
+        candidate = learner.publish(where)
+        broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
         if c.validation.episodes:
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
@@ -291,10 +308,11 @@ class Driver:
                                c.validation.z)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
-                learning.call("revert", where=where)
-        return stats, weights, verdict, learning.call("state_files", where=where)
+                learner.call("revert", where=where)
+        return Learned(stats, weights, verdict, learner.call("state_files", where=where),
+                       train_done, broadcast_done)
 
-    def _checkpoint(self, it: int) -> object:
+    def _checkpoint(self, it: int, files: dict) -> object:
         self._phase("checkpoint", it)
         began = time.perf_counter()
         state = {"iteration": it, "config": self.config.to_dict(),
@@ -302,8 +320,7 @@ class Driver:
                  "train_clock_s": self.training_elapsed(),
                  "accepted_validation": self.accepted_validation,
                  "env_id": self.config.env.id, "obs_dim": self.obs_dim, "act_dim": self.act_dim}
-        path = save_checkpoint(self.logdir, it, self._state_files, state,
-                               self.config.run.keep_checkpoints,
+        path = save_checkpoint(self.logdir, it, files, state, self.config.run.keep_checkpoints,
                                telemetry.best_iteration(self.history))
         self.metrics.writer.add_scalar(mk.TIME_CHECKPOINT_S, time.perf_counter() - began, it)
         return path

@@ -1,5 +1,5 @@
-"""Actors of one role, and what to do when one fails: the one place for timeouts, restarts,
-retry budgets and their messages, for every role and every moment of a run.
+"""Actors of one role, and what to do when one fails: every timeout, deadline, restart, backoff
+and retry budget of a run, for every role and every moment of it, decided here.
 
 Actors are created with ``max_restarts=-1``: Ray brings a dead one back. A lost call is run
 again, at most ``fault_tolerance.max_retries`` times (then the run stops with one line), and
@@ -12,9 +12,14 @@ would only fail again and spend the budget):
   optional ``on_restart`` that puts state back (the learner's last checkpoint). A stateful
   actor that Ray restarted *between* two calls answers the next one as a stranger
   (``LearnerRestarted``); ``get_stateful`` turns that answer into the same lost-actor case;
-- the event loops' calls (a segment, a rollout stream) are re-submitted by the loop that owns
-  them, which reports each failure here (``failed``, then ``until_alive`` for the actor the
-  call goes to next): counting, waiting, the warning and the giving-up line are the group's.
+- the event loops' calls: each segment call is an ``InFlight`` record (its tasks, worker,
+  refs, when it began). ``answer`` reads one and, if it was lost, decides which of its tasks
+  run again and from when; ``overdue`` restarts the workers of calls past their deadline
+  (``fault_tolerance.segment_timeout_s`` a segment) and decides the same for them; a
+  worker that lost a call is avoided for a while (``suspect``). A lost rollout stream is
+  counted and a live worker chosen for it again (``restream``). The scheduler only places
+  what these return; no Ray exception leaves this module except a lost actor's inside
+  ``retrying``.
 
 A call that *raised* is a real error and stops the run with one line; a call with no answer
 within ``fault_tolerance.call_timeout_s`` stops the run, its checkpoints intact.
@@ -24,14 +29,23 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass, field
 
 import ray
-from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
+from ray.exceptions import (ActorUnavailableError, GetTimeoutError, RayActorError, RayError,
+                            RayTaskError)
 
+from polish_dist.config import FaultToleranceConfig
 from polish_dist.distributed.messages import LearnerRestarted
 from polish_dist.errors import PolishError, first_line
 
 log = logging.getLogger("polish_dist")
+
+# A worker that lost a call gets none while another is free, for this long (it is restarting).
+SUSPECT_S = 30.0
+# A task whose worker is still coming back after its last failure waits this long before it is
+# sent again (to whichever worker is free then), at no cost to its budget.
+BACKOFF_S = 0.5
 
 
 def raise_if_code_error(exc: BaseException, where: str) -> None:
@@ -51,13 +65,56 @@ class ActorRestarted(Exception):
 LOST = (RayActorError, ActorRestarted)
 
 
+@dataclass
+class InFlight:
+    """A call in flight: its tasks, the worker it went to, its two refs, and when the worker
+    began it (None while it waits behind another call on the same worker). A task has a
+    ``key``, ``attempts``, ``submitted`` and ``not_before`` (``scheduler.SegmentTask``)."""
+
+    tasks: list
+    worker: int
+    summary_ref: object  # what the driver reads
+    data_ref: object  # what the learner reads
+    started: float | None  # perf_counter
+    behind: InFlight | None = None  # the call it was queued behind on its worker
+    finished: float | None = None  # when its last task ended (the worker's clock)
+
+    @property
+    def name(self) -> str:
+        keys = [t.key for t in self.tasks]
+        return (str(keys[0]) if len(keys) == 1
+                else f"{keys[0]} (and {len(keys) - 1} more in its batch)")
+
+
+@dataclass
+class Lost:
+    """What the group decided for a lost call: ``again``, its tasks to run again in their
+    order (each task's ``not_before`` says from when); whether a worker was lost or hung."""
+
+    again: list
+    worker_lost: bool = False
+    timed_out: bool = False
+
+
+@dataclass
+class Answer:
+    value: object = None
+    lost: Lost | None = None
+
+
+@dataclass
 class ActorGroup:
-    def __init__(self, actors: list, call_timeout_s: float, max_retries: int, role: str):
-        self.actors = list(actors)
-        self.call_timeout_s = call_timeout_s
-        self.max_retries = max_retries
-        self.role = role
+    actors: list
+    fault_tolerance: FaultToleranceConfig = field(default_factory=FaultToleranceConfig)
+    role: str = "worker"
+
+    def __post_init__(self):
+        self.actors = list(self.actors)
+        self.call_timeout_s = self.fault_tolerance.call_timeout_s
+        self.task_timeout_s = self.fault_tolerance.segment_timeout_s
+        self.max_retries = self.fault_tolerance.max_retries
         self._failures: dict = {}  # key -> failures so far (``failed``)
+        self.suspect_until = [0.0] * len(self.actors)
 
     def __len__(self) -> int:
         return len(self.actors)
@@ -120,11 +177,68 @@ class ActorGroup:
                 self.until_all_alive()
 
     # ------------------------------------------------------------------ the event loops' calls
+    def answer(self, call: InFlight) -> Answer:
+        """A finished call's summary, or what to do now that it was lost."""
+        try:
+            return Answer(value=ray.get(call.summary_ref, timeout=60))
+        except RayError as exc:  # a lost worker or node (run again), or the code raised
+            return Answer(lost=self._lost(call, exc))
+
+    def overdue(self, calls, now: float) -> list[tuple[InFlight, Lost]]:
+        """Calls running past their deadline (``task_timeout_s`` per task): each one's worker
+        is restarted, and each call's tasks decided like a lost call's. Its result, if it ever
+        comes, is dropped as a duplicate or ignored."""
+        out = []
+        for call in calls:
+            limit = self.task_timeout_s * len(call.tasks)
+            if call.started is None or now - call.started <= limit:
+                continue
+            log.warning("segment %s exceeded %.0f s on worker %d: restarting the worker and "
+                        "running the segment again", call.name, limit, call.worker)
+            self.restart(call.worker)
+            out.append((call, self._lost(call, TimeoutError("segment timeout"))))
+        return out
+
+    def suspect(self, worker: int, now: float) -> bool:
+        """Whether a worker lost a call a moment ago (prefer the others while it restarts)."""
+        return self.suspect_until[worker] > now
+
+    def _lost(self, call: InFlight, exc: BaseException) -> Lost:
+        raise_if_code_error(exc, f"segment {call.name}")
+        now = time.perf_counter()
+        lost = Lost([], timed_out=isinstance(exc, TimeoutError))
+        restarting = all(self._waits_on_restart(t, exc, now) for t in call.tasks)
+        if isinstance(exc, (RayActorError, TimeoutError)) and not restarting:
+            lost.worker_lost = isinstance(exc, RayActorError)
+            self.suspect_until[call.worker] = now + SUSPECT_S
+        for task in call.tasks:
+            if self._waits_on_restart(task, exc, now):
+                task.not_before = now + BACKOFF_S  # not a new failure: its worker is coming back
+            else:
+                task.attempts = self.failed(task.key, f"segment {task.key}", exc,
+                                            f"running it again (it was on worker {call.worker})")
+            lost.again.append(task)
+        return lost
+
+    def _waits_on_restart(self, task, exc: BaseException, now: float) -> bool:
+        """The worker it went to is still restarting after an earlier failure."""
+        return (isinstance(exc, ActorUnavailableError) and task.attempts > 0
+                and now - task.submitted < self.task_timeout_s * (self.max_retries + 1))
+
+    def restream(self, key, where: str, exc: BaseException, worker: int) -> int:
+        """A rollout stream was lost: count it against ``key``'s budget and return the worker
+        to roll it out again on (the next one, once it answers)."""
+        raise_if_code_error(exc, where)
+        self.failed(key, where, exc, "rolling it out again")
+        worker = (worker + 1) % len(self.actors)
+        self.until_alive(worker)
+        return worker
+
     def failed(self, key, where: str, exc: BaseException, again: str = "running it again"
                ) -> int:
-        """A call of an event loop (a segment, a rollout stream) was lost: count it against
-        ``key``'s budget, warn, and return how many times it failed; over the budget, the
-        one-line error that stops the run."""
+        """A call of an event loop was lost: count it against ``key``'s budget, warn, and
+        return how many times it failed; over the budget, the one-line error that stops the
+        run."""
         failures = self._failures[key] = self._failures.get(key, 0) + 1
         if failures > self.max_retries:
             raise PolishError(f"{where} failed {failures} times (last: {type(exc).__name__}); "
@@ -145,17 +259,17 @@ class ActorGroup:
     def until_alive(self, index: int, where: str = "a restart") -> None:
         """Wait for a (re)starting actor to answer (at most fault_tolerance.call_timeout_s).
         An actor whose constructor raised is an error, not a lost process."""
-        deadline = time.time() + self.call_timeout_s
+        deadline = time.perf_counter() + self.call_timeout_s
         while True:
             try:
                 self.get(self.actors[index].pid.remote(), f"{self.role} {where}",
-                         timeout=max(1.0, deadline - time.time()))
+                         timeout=max(1.0, deadline - time.perf_counter()))
                 return
             except RayActorError as exc:
                 if exc.actor_init_failed:
                     raise PolishError(f"a {self.role} could not be constructed: "
                                       f"{first_line(exc)}") from None
-                if time.time() > deadline:
+                if time.perf_counter() > deadline:
                     raise PolishError(f"the {self.role} did not come back after {where} "
                                       "within fault_tolerance.call_timeout_s") from None
                 time.sleep(0.2)

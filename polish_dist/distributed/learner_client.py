@@ -13,14 +13,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from polish_dist.checkpoint import latest_checkpoint
+from polish_dist.config import FaultToleranceConfig
 from polish_dist.distributed.group import ActorGroup
 from polish_dist.run_dir import checkpoint_state
 
 
 class LearnerClient:
-    def __init__(self, actor, call_timeout_s: float, max_retries: int, checkpoints: Path):
+    def __init__(self, actor, fault_tolerance: FaultToleranceConfig, checkpoints: Path):
         self.actor = actor
-        self.group = ActorGroup([actor], call_timeout_s, max_retries, "learner")
+        self.group = ActorGroup([actor], fault_tolerance, "learner")
         self.checkpoints = checkpoints
         self.group.wait_up()
         self.incarnation = self.group.retrying("starting the learner", lambda: self.group.get(
@@ -35,12 +36,12 @@ class LearnerClient:
         """``method(*args)`` for this incarnation; a lost or restarted learner raises (inside
         ``retrying``, that runs the part again)."""
         return self.group.get_stateful(
-            getattr(self.actor, method).remote(*args, self.incarnation), where)
+            getattr(self.actor, method).remote(*args, incarnation=self.incarnation), where)
 
     def publish(self, where: str):
         """The weights the learner holds, published for this incarnation: the object itself
         (the workers read it), once it is known to be this learner's."""
-        ref = self.actor.get_weights.remote(self.incarnation)
+        ref = self.actor.get_weights.remote(incarnation=self.incarnation)
         self.group.get_stateful(ref, where)
         return ref
 

@@ -9,21 +9,27 @@ returns what it collected; the telemetry module turns that into the iteration's 
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
 import ray
 
+from polish_dist.algorithm.schedule import rollout_seed, segment_seed
 from polish_dist.config import Config
-from polish_dist.distributed.group import ActorGroup, raise_if_code_error
-from polish_dist.distributed.messages import RolloutSummary, StartsReached
+from polish_dist.distributed.group import ActorGroup
+from polish_dist.distributed.messages import RolloutSummary, StartReached, StartsReached
 from polish_dist.distributed.scheduler import (SchedulerStats, SegmentOutcome, SegmentScheduler,
                                                SegmentTask)
-from polish_dist.algorithm.schedule import rollout_seed, segment_seed
 
 # Segment calls in flight per MCTS worker: one running and one queued behind it, so a worker
 # never waits on the driver between two calls.
 MAX_IN_FLIGHT_PER_WORKER = 2
+# Finished calls' data moves to the learner behind the search, several objects a message (at
+# t = 1 there are thousands of segments: a message each would cost more than it hides): when
+# this many wait, or the oldest has waited this long, or the search is done.
+PREFETCH_OBJECTS = 32
+PREFETCH_EVERY_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,29 @@ class Progress:
     elapsed: float  # since the search began
 
 
+# ---------------------------------------------------------------------- what the loop sees
+@dataclass(frozen=True)
+class StartsArrived:
+    trajectory: int
+    starts: tuple[StartReached, ...]
+
+
+@dataclass(frozen=True)
+class RolloutEnded:
+    trajectory: int
+    summary: RolloutSummary
+
+
+@dataclass(frozen=True)
+class SegmentsEnded:
+    outcomes: list[SegmentOutcome]
+
+
+@dataclass(frozen=True)
+class Waited:
+    """After each wait on Ray (something ended, or a second passed)."""
+
+
 @dataclass
 class Collected:
     """One iteration's rollouts and searched segments (in key order), with the phase's timing."""
@@ -65,6 +94,125 @@ class Collected:
     driver_busy_s: float  # the search phase less the driver's waits on Ray
 
 
+class RolloutStreams:
+    """An iteration's rollout streams (Ray streaming generators), by trajectory. A lost one is
+    rolled out again from its seed on the worker the group chooses (the same start states:
+    segments already handed out are kept)."""
+
+    def __init__(self, group: ActorGroup | None, weights_ref, t: int, seeds: list[int],
+                 interval_s: float, iteration: int):
+        self.group, self.weights_ref, self.t, self.seeds = group, weights_ref, t, seeds
+        self.interval_s, self.iteration = interval_s, iteration
+        self.streams: dict = {}  # streaming generator -> (trajectory, worker)
+
+    def start(self, j: int, worker: int) -> None:
+        worker %= len(self.group)
+        ref = self.group[worker].rollout_stream.remote(self.weights_ref, self.t, self.seeds[j],
+                                                       self.interval_s)
+        self.streams[ref] = (j, worker)
+
+    def refs(self) -> list:
+        return list(self.streams)
+
+    def __contains__(self, ref) -> bool:
+        return ref in self.streams
+
+    def __bool__(self) -> bool:
+        return bool(self.streams)
+
+    def read(self, ref):
+        """The stream's next item as an event (None: it ended, or was lost and runs again)."""
+        j, worker = self.streams[ref]
+        try:
+            item = ray.get(next(ref), timeout=self.group.call_timeout_s)
+        except StopIteration:
+            del self.streams[ref]
+            return None
+        except ray.exceptions.RayError as exc:
+            del self.streams[ref]
+            where = f"rollout {j} of iteration {self.iteration}"
+            self.start(j, self.group.restream((self.iteration, j), where, exc, worker))
+            return None
+        if isinstance(item, StartsReached):
+            return StartsArrived(j, item.starts)
+        return RolloutEnded(j, item)
+
+
+def events(sched: SegmentScheduler, streams: RolloutStreams | None = None, clock=None):
+    """What happens while segments (and rollout streams) are out, one event at a time, and
+    ``Waited`` after each wait; ``clock.waited`` adds up the seconds spent in ``ray.wait``."""
+    while streams or sched.pending:
+        refs = (streams.refs() if streams else []) + sched.refs()
+        if not refs:  # everything queued is backing off while a worker restarts
+            time.sleep(0.1)
+        else:
+            began = time.perf_counter()
+            ready, _ = ray.wait(refs, num_returns=1, timeout=1.0)
+            if clock is not None:
+                clock.waited += time.perf_counter() - began
+            for ref in ready:
+                if streams and ref in streams:
+                    event = streams.read(ref)
+                    if event is not None:
+                        yield event
+                else:
+                    yield SegmentsEnded(sched.handle_ready([ref]))
+        sched.tick()
+        yield Waited()
+
+
+class _Prefetch:
+    """Finished calls' data objects on their way to the learner (``PREFETCH_*``)."""
+
+    def __init__(self, learner):
+        self.learner, self.waiting, self.sent_at = learner, {}, time.perf_counter()
+
+    def add(self, outcomes: list[SegmentOutcome]) -> None:
+        for o in outcomes:  # one data object per call
+            self.waiting.setdefault(o.data.ref.hex(), o.data.ref)
+
+    def send_if_due(self, last: bool) -> bool:
+        due = (len(self.waiting) >= PREFETCH_OBJECTS or last
+               or time.perf_counter() - self.sent_at > PREFETCH_EVERY_S)
+        if self.learner is None or not self.waiting or not due:
+            return False
+        self.learner.prefetch(list(self.waiting.values()))
+        self.waiting, self.sent_at = {}, time.perf_counter()
+        return True
+
+
+class _Iteration:
+    """One ``collect``'s state: its rollouts, the events it emits (each phase once), its clock."""
+
+    def __init__(self, config: Config, iteration: int, on_event):
+        self.config, self.iteration, self.emit = config, iteration, on_event or (lambda e: None)
+        self.trajectories: dict[int, RolloutSummary] = {}
+        self.said: set[str] = set()
+        self.began = time.perf_counter()
+        self.search_began = self.rollouts_done_at = None
+        self.waited = 0.0  # in ray.wait: the rest of the search phase the driver was busy
+
+    def phase(self, name: str) -> None:
+        if name not in self.said:
+            self.said.add(name)
+            self.emit(PhaseStarted(self.iteration, name))
+
+    def tasks(self, event: StartsArrived) -> list[SegmentTask]:
+        seed, it, j = self.config.run.seed, self.iteration, event.trajectory
+        return [SegmentTask((it, j, s.index), s.snapshot, segment_seed(seed, it, j, s.index))
+                for s in event.starts]
+
+    def ended(self, event: RolloutEnded) -> None:
+        self.trajectories[event.trajectory] = event.summary
+        if len(self.trajectories) == self.config.algo.rollouts:
+            self.rollouts_done_at = time.perf_counter()
+
+    def progress(self, sched: SegmentScheduler) -> None:
+        self.emit(Progress(self.iteration, len(sched.done), len(sched.expected),
+                           len(self.trajectories), self.config.algo.rollouts,
+                           time.perf_counter() - self.search_began))
+
+
 class SegmentPipeline:
     def __init__(self, config: Config, mcts: ActorGroup, rollout: ActorGroup | None = None,
                  learner=None):
@@ -75,114 +223,60 @@ class SegmentPipeline:
         self.scheduler: SegmentScheduler | None = None  # the current job's
 
     def _scheduler(self, weights_ref, t: int) -> SegmentScheduler:
-        f = self.config.fault_tolerance
-        self.scheduler = SegmentScheduler(self.mcts.actors, weights_ref, t, self.config.search,
+        self.scheduler = SegmentScheduler(self.mcts, weights_ref, t, self.config.search,
                                           MAX_IN_FLIGHT_PER_WORKER * len(self.mcts),
-                                          f.segment_timeout_s, f.max_retries,
-                                          batch=self.config.scheduling.segment_batch,
-                                          group=self.mcts)
+                                          batch=self.config.scheduling.segment_batch)
         return self.scheduler
 
     # ------------------------------------------------------------------ a training iteration
     def collect(self, weights_ref, iteration: int, on_event=None) -> Collected:
         """Roll out ``algo.rollouts`` trajectories with ``weights_ref`` and search every start
         state's segment; returns when the last segment is back."""
-        c = self.config
-        t, n = c.algo.segment_length, c.algo.rollouts
-        emit = on_event or (lambda event: None)
-        began = time.perf_counter()
-        sched = self._scheduler(weights_ref, t)
-        seeds = [rollout_seed(c.run.seed, iteration, j) for j in range(n)]
-        trajectories: dict[int, RolloutSummary] = {}
-        rollouts_done_at = None
-
-        def task(j: int, index: int, snap) -> SegmentTask:
-            return SegmentTask((iteration, j, index), snap,
-                               segment_seed(c.run.seed, iteration, j, index))
-
-        streams: dict = {}  # streaming generator -> trajectory index
-
-        def stream(j: int, worker: int) -> None:
-            actor = self.rollout[worker % len(self.rollout)]
-            streams[actor.rollout_stream.remote(weights_ref, t, seeds[j],
-                                                c.scheduling.stream_interval_s)] = j
-
-        emit(PhaseStarted(iteration, "rollouts"))
-        if c.scheduling.pipeline:
-            for j in range(n):
-                stream(j, j)
-        else:
-            results = self.rollout.call_all("rollout", [(weights_ref, t, s) for s in seeds],
-                                            where=f"rollouts of iteration {iteration}")
-            for j, (starts, summary) in enumerate(results):
-                trajectories[j] = summary
-                sched.add(*(task(j, index, snap) for index, snap in enumerate(starts)))
-            rollouts_done_at = time.perf_counter()
-        emit(RolloutsSubmitted(iteration))
-        search_began = time.perf_counter()
-        waited = 0.0  # in ray.wait: the rest of the search phase the driver was busy
-        to_prefetch, flushed_at = {}, search_began  # data objects not yet sent to the learner
-        phases = {"search": False, "fetch": False}  # each said once
-
-        def phase(name: str) -> None:
-            if not phases[name]:
-                phases[name] = True
-                emit(PhaseStarted(iteration, name))
-
-        while streams or sched.pending:
+        run = _Iteration(self.config, iteration, on_event)
+        sched = self._scheduler(weights_ref, self.config.algo.segment_length)
+        run.phase("rollouts")
+        streams, first = self._roll_out(weights_ref, iteration)
+        run.emit(RolloutsSubmitted(iteration))
+        run.search_began = time.perf_counter()
+        prefetch = _Prefetch(self.learner)
+        for event in itertools.chain(first, events(sched, streams, run)):
+            if isinstance(event, StartsArrived):
+                sched.add(*run.tasks(event))
+            elif isinstance(event, RolloutEnded):
+                run.ended(event)
+            elif isinstance(event, SegmentsEnded):
+                prefetch.add(event.outcomes)
+            elif isinstance(event, Waited):
+                if prefetch.send_if_due(last=not sched.pending):
+                    run.phase("fetch")
+                run.progress(sched)
             if sched.calls:
-                phase("search")
-            wait_on = list(streams) + sched.refs()
-            if not wait_on:  # everything queued is backing off while a worker restarts
-                time.sleep(0.1)
-                sched.tick()
-                continue
-            wait_began = time.perf_counter()
-            ready, _ = ray.wait(wait_on, num_returns=1, timeout=1.0)
-            waited += time.perf_counter() - wait_began
-            for ref in ready:
-                if ref not in streams:
-                    for o in sched.handle_ready([ref]):  # one data object per call
-                        to_prefetch.setdefault(o.data.ref.hex(), o.data.ref)
-                    continue
-                j = streams[ref]
-                try:
-                    item = ray.get(next(ref), timeout=c.fault_tolerance.call_timeout_s)
-                except StopIteration:
-                    del streams[ref]
-                    continue
-                except ray.exceptions.RayError as exc:
-                    where = f"rollout {j} of iteration {iteration}"
-                    raise_if_code_error(exc, where)
-                    # The rollout worker died: roll out the same trajectory again (same seed,
-                    # same start states; segments already handed out are kept), elsewhere.
-                    self.rollout.failed((iteration, j), where, exc, "rolling it out again")
-                    del streams[ref]
-                    self.rollout.until_alive((j + 1) % len(self.rollout))
-                    stream(j, j + 1)
-                    continue
-                if isinstance(item, StartsReached):
-                    sched.add(*(task(j, s.index, s.snapshot) for s in item.starts))
-                else:
-                    trajectories[j] = item
-                    if len(trajectories) == n:
-                        rollouts_done_at = time.perf_counter()
-            # the finished calls' data moves to the learner now, behind the search, several
-            # objects a call (at t = 1 there are thousands of segments: a call each would cost
-            # more than it hides)
-            if self.learner is not None and to_prefetch and (
-                    len(to_prefetch) >= 32 or not sched.pending
-                    or time.perf_counter() - flushed_at > 0.05):
-                self.learner.prefetch(list(to_prefetch.values()))
-                to_prefetch, flushed_at = {}, time.perf_counter()
-                phase("fetch")
-            sched.tick()
-            emit(Progress(iteration, len(sched.done), len(sched.expected), len(trajectories), n,
-                          time.perf_counter() - search_began))
-        outcomes = [sched.done[k] for k in sorted(sched.done)]
-        search_done = time.perf_counter()
-        return Collected(trajectories, outcomes, sched.stats, began, search_began,
-                         rollouts_done_at, search_done, search_done - search_began - waited)
+                run.phase("search")
+        done = time.perf_counter()
+        return Collected(run.trajectories, [sched.done[k] for k in sorted(sched.done)],
+                         sched.stats, run.began, run.search_began, run.rollouts_done_at, done,
+                         done - run.search_began - run.waited)
+
+    def _roll_out(self, weights_ref, iteration: int):
+        """The iteration's rollouts: streaming (pipelined: each start state the moment it is
+        reached) or all at once (their events, in order). Returns (streams, events so far)."""
+        c = self.config
+        seeds = [rollout_seed(c.run.seed, iteration, j) for j in range(c.algo.rollouts)]
+        streams = RolloutStreams(self.rollout, weights_ref, c.algo.segment_length, seeds,
+                                 c.scheduling.stream_interval_s, iteration)
+        if c.scheduling.pipeline:
+            for j in range(len(seeds)):
+                streams.start(j, j)
+            return streams, []
+        results = self.rollout.call_all(
+            "rollout", [(weights_ref, c.algo.segment_length, s) for s in seeds],
+            where=f"rollouts of iteration {iteration}")
+        first = []
+        for j, (starts, summary) in enumerate(results):
+            first += [StartsArrived(j, tuple(StartReached(i, snap)
+                                             for i, snap in enumerate(starts))),
+                      RolloutEnded(j, summary)]
+        return streams, first
 
     # ------------------------------------------------------------------ search only
     def search(self, weights_ref, tasks: list[SegmentTask], t: int, on_event=None
@@ -193,14 +287,8 @@ class SegmentPipeline:
         sched = self._scheduler(weights_ref, t)
         began = time.perf_counter()
         sched.add(*tasks)
-        while sched.pending:
-            refs = sched.refs()
-            if refs:
-                ready, _ = ray.wait(refs, num_returns=1, timeout=1.0)
-                sched.handle_ready(ready)
-            else:
-                time.sleep(0.1)  # queued tasks backing off while a worker restarts
-            sched.tick()
-            emit(Progress(0, len(sched.done), len(sched.expected), 0, 0,
-                          time.perf_counter() - began))
+        for event in events(sched):
+            if isinstance(event, Waited):
+                emit(Progress(0, len(sched.done), len(sched.expected), 0, 0,
+                              time.perf_counter() - began))
         return [sched.done[k] for k in sorted(sched.done)], time.perf_counter() - began

@@ -27,8 +27,7 @@ class SearchPool:
         c = config.run
         self.started = connect(c.address, c.num_cpus)
         self.workers = actors.mcts_actors(config, workers or c.workers, cpus)
-        f = config.fault_tolerance
-        group = ActorGroup(self.workers, f.call_timeout_s, f.max_retries, "MCTS worker")
+        group = ActorGroup(self.workers, config.fault_tolerance, "MCTS worker")
         group.wait_up()
         self.pipeline = SegmentPipeline(config, group)
 

@@ -1,5 +1,7 @@
-"""Handing segments to MCTS workers: a bounded number of calls in flight, results streamed back
-with ``ray.wait``, failed or hung calls re-run elsewhere.
+"""Handing segments to MCTS workers: which worker gets which segments, how many at once, and a
+bounded number of calls in flight. What happens to a lost or hung call is the actor group's
+decision (``group.ActorGroup.answer`` / ``overdue``); the scheduler puts back in its queue what
+the group says runs again.
 
 Calls are idempotent (a segment's result depends only on its inputs and seed), so re-running one
 is always safe; the first result for a key is kept and any later duplicate is dropped, which
@@ -20,29 +22,28 @@ reads, and its results, which the learner reads (docs/speedup.md, "Short segment
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 from collections import deque
 from dataclasses import dataclass
 
-import ray
-from ray.exceptions import ActorUnavailableError, RayActorError, RayError
+from polish_dist.distributed.group import ActorGroup, InFlight, Lost
+from polish_dist.distributed.messages import SegmentData, SegmentSummary
 
-from polish_dist.distributed.group import ActorGroup, raise_if_code_error
-from polish_dist.distributed.messages import Key, SegmentData, SegmentSummary
-
-log = logging.getLogger("polish_dist")
+__all__ = ["SchedulerStats", "SegmentOutcome", "SegmentScheduler", "SegmentTask"]
 
 
 @dataclass
 class SegmentTask:
-    key: Key
+    """A segment to search, with what its recovery needs (the group reads and sets the last
+    three)."""
+
+    key: tuple
     start: object  # Snapshot
     seed: int
-    attempts: int = 0
-    submitted: float = 0.0
-    not_before: float = 0.0  # retry backoff: don't dispatch before this time
+    attempts: int = 0  # failures counted against its budget so far
+    submitted: float = 0.0  # when it was first queued (perf_counter)
+    not_before: float = 0.0  # backoff: not sent again before this (perf_counter)
 
 
 # Ray's cost per call, paid serially by the driver (docs/speedup.md), and how busy automatic
@@ -53,22 +54,13 @@ DRIVER_BUSY = 0.5
 # emulated workers sharing 2 cores, against 0.27 s segments at t = 1); automatic batch sizes
 # keep it under this share of a call (0.2% measured better than 1% at t = 4: docs/speedup.md).
 WORKER_WAIT = 0.002
-
-
-@dataclass
-class _Call:
-    tasks: list[SegmentTask]
-    worker: int
-    summary_ref: object  # the list of the call's summaries (the driver reads it)
-    data_ref: object  # the list of its full results, one object (the learner reads it)
-    started: float | None  # when the worker began it: None while queued behind another call
-    behind: _Call | None = None  # the call it was queued behind on its worker
-    finished: float | None = None  # when its last segment ended (the worker's clock)
+# how often the calls in flight are checked against their deadlines
+DEADLINE_CHECK_S = 1.0
 
 
 @dataclass
 class SegmentOutcome:
-    key: Key
+    key: tuple
     summary: SegmentSummary
     data: SegmentData  # where the full SegmentResult is (the learner fetches it)
     worker: int
@@ -84,28 +76,23 @@ class SchedulerStats:
 
 
 class SegmentScheduler:
-    def __init__(self, workers: list, weights_ref, t: int, settings, max_in_flight: int,
-                 segment_timeout_s: float, max_retries: int, batch: int | None = None,
-                 group: ActorGroup | None = None):
-        """``group``: the MCTS workers' ``ActorGroup``, which restarts a hung worker and keeps
-        every segment's retry budget (by default a group of ``workers``)."""
-        self.workers = workers
-        self.group = group or ActorGroup(workers, segment_timeout_s, max_retries, "MCTS worker")
+    def __init__(self, group: ActorGroup, weights_ref, t: int, settings, max_in_flight: int,
+                 batch: int | None = None):
+        """``group``: the MCTS workers (and what to do when one fails); ``batch``: segments
+        per call (None: sized from the measured segment time)."""
+        self.group = group
         self.weights_ref = weights_ref
         self.t = t
         self.settings = settings
         self.max_in_flight = max_in_flight
-        self.segment_timeout_s = segment_timeout_s
-        self.max_retries = max_retries
         self.queue: deque[SegmentTask] = deque()
-        self.calls: dict = {}  # summary_ref -> _Call
-        self.queued: list[list] = [[] for _ in workers]  # each worker's calls, in its order
-        self.suspect_until = [0.0] * len(workers)  # prefer other workers while one restarts
+        self.calls: dict = {}  # summary_ref -> InFlight
+        self.queued: list[list] = [[] for _ in range(len(group))]  # each worker's calls, in order
         self.done: dict[tuple, SegmentOutcome] = {}
         self.stats = SchedulerStats()
         self.expected: set[tuple] = set()
-        self._last_deadline_check = time.time()
-        self.batch = batch  # segments per call; None: sized from the measured segment time
+        self._last_deadline_check = time.perf_counter()
+        self.batch = batch
         self._segment_s: float | None = None  # moving average of a segment's time on a worker
         self._gap_s: float | None = None  # moving average of a worker's wait between calls
 
@@ -117,7 +104,7 @@ class SegmentScheduler:
             if task.key in self.expected:
                 continue  # a re-run rollout re-yields starts we already have
             self.expected.add(task.key)
-            task.submitted = time.time()
+            task.submitted = time.perf_counter()
             self.queue.append(task)
         self._dispatch()
 
@@ -127,23 +114,23 @@ class SegmentScheduler:
         measured wait between calls under WORKER_WAIT of a call (1 until a segment time is
         known); never more than an even share of the queue over the workers, rounded down: no
         batch forms while fewer segments wait than there are workers."""
+        workers = len(self.group)
         if self.batch is not None:
             wanted = self.batch
         elif self._segment_s is None:
             wanted = 1
         else:
-            per_call = max(len(self.workers) * CALL_COST_S / DRIVER_BUSY,
-                           (self._gap_s or 0.0) / WORKER_WAIT)
+            per_call = max(workers * CALL_COST_S / DRIVER_BUSY, (self._gap_s or 0.0) / WORKER_WAIT)
             wanted = math.ceil(per_call / self._segment_s)
-        return max(1, min(wanted, len(self.queue) // len(self.workers)))
+        return max(1, min(wanted, len(self.queue) // workers))
 
     def _dispatch(self) -> None:
         while self.queue and len(self.calls) < self.max_in_flight:
-            now = time.time()
+            now = time.perf_counter()
             if self.queue[0].not_before > now:
-                break  # backing off (a worker is restarting); check_deadlines dispatches later
-            worker = min(range(len(self.workers)),
-                         key=lambda i: (self.suspect_until[i] > now, len(self.queued[i]), i))
+                break  # backing off (a worker is restarting); tick dispatches later
+            worker = min(range(len(self.group)),
+                         key=lambda i: (self.group.suspect(i, now), len(self.queued[i]), i))
             size = self.batch_size()
             if size > 1 and self.queued[worker]:
                 # While the queue is long enough to batch, calls go only to idle workers: a
@@ -153,19 +140,21 @@ class SegmentScheduler:
             tasks = [self.queue.popleft()]
             while self.queue and len(tasks) < size and self.queue[0].not_before <= now:
                 tasks.append(self.queue.popleft())
-            actor = self.workers[worker]
-            submit_began = time.perf_counter()
-            summary_ref, data_ref = actor.run_segments.options(num_returns=2).remote(
-                [task.start for task in tasks], self.weights_ref, self.t, self.settings,
-                [task.seed for task in tasks], [task.key for task in tasks])
-            self.stats.calls += 1
-            self.stats.driver_s += time.perf_counter() - submit_began
-            # An actor runs its calls one after another: a call's clock starts when it reaches
-            # the head of its worker's queue.
-            behind = self.queued[worker][-1] if self.queued[worker] else None
-            call = _Call(tasks, worker, summary_ref, data_ref, None if behind else now, behind)
-            self.calls[summary_ref] = call
-            self.queued[worker].append(call)
+            self._submit(tasks, worker, now)
+
+    def _submit(self, tasks: list[SegmentTask], worker: int, now: float) -> None:
+        submit_began = time.perf_counter()
+        summary_ref, data_ref = self.group[worker].run_segments.options(num_returns=2).remote(
+            [task.start for task in tasks], self.weights_ref, self.t, self.settings,
+            [task.seed for task in tasks], [task.key for task in tasks])
+        self.stats.calls += 1
+        self.stats.driver_s += time.perf_counter() - submit_began
+        # An actor runs its calls one after another: a call's clock starts when it reaches the
+        # head of its worker's queue.
+        behind = self.queued[worker][-1] if self.queued[worker] else None
+        call = InFlight(tasks, worker, summary_ref, data_ref, None if behind else now, behind)
+        self.calls[summary_ref] = call
+        self.queued[worker].append(call)
 
     # ------------------------------------------------------------------ collecting
     @property
@@ -182,18 +171,15 @@ class SegmentScheduler:
             call = self.calls.pop(ref, None)
             if call is None:
                 continue
-            now = time.time()
-            self._dequeue(call, now)
+            self._dequeue(call, time.perf_counter())
             read_began = time.perf_counter()
-            try:
-                summaries = ray.get(ref, timeout=60)
-            except RayError as exc:  # a lost worker or node (retried), or the code raised
-                self._retry(call, exc)
+            answer = self.group.answer(call)
+            self.stats.driver_s += time.perf_counter() - read_began
+            if answer.lost is not None:
+                self._again(answer.lost)
                 continue
-            finally:
-                self.stats.driver_s += time.perf_counter() - read_began
-            self._measure_gap(call, summaries)
-            for index, (task, summary) in enumerate(zip(call.tasks, summaries)):
+            self._measure_gap(call, answer.value)
+            for index, (task, summary) in enumerate(zip(call.tasks, answer.value)):
                 self._segment_s = _moving_average(self._segment_s, summary.seconds)
                 if task.key in self.done:
                     continue  # a re-run whose first result came back after all
@@ -204,7 +190,7 @@ class SegmentScheduler:
         self._dispatch()
         return out
 
-    def _measure_gap(self, call: _Call, summaries: list[SegmentSummary]) -> None:
+    def _measure_gap(self, call: InFlight, summaries: list[SegmentSummary]) -> None:
         """A call queued behind another one on its worker: the worker's wait between the two
         (its own clock), which is Ray's per-call cost on the worker side."""
         call.finished = summaries[-1].finished
@@ -215,70 +201,30 @@ class SegmentScheduler:
                                       max(0.0, summaries[0].received - previous.finished))
 
     def tick(self) -> None:
-        """Call between waits: dispatches tasks whose backoff ended, checks deadlines (1/s)."""
-        now = time.time()
-        if now - self._last_deadline_check >= 1.0:
+        """Call between waits: checks the deadlines (once a second), dispatches what can go."""
+        now = time.perf_counter()
+        if now - self._last_deadline_check >= DEADLINE_CHECK_S:
             self._last_deadline_check = now
-            self.check_deadlines()
+            for call, lost in self.group.overdue(list(self.calls.values()), now):
+                self.calls.pop(call.summary_ref)
+                self._dequeue(call, now)
+                self._again(lost)
         self._dispatch()
 
-    def _dequeue(self, call: _Call, now: float) -> None:
+    def _again(self, lost: Lost) -> None:
+        """A lost call's tasks back at the head of the queue, in their order."""
+        self.stats.retries += len(lost.again)
+        self.stats.timeouts += lost.timed_out
+        self.stats.worker_failures += lost.worker_lost
+        self.queue.extendleft(reversed(lost.again))
+
+    def _dequeue(self, call: InFlight, now: float) -> None:
         queue = self.queued[call.worker]
         if call in queue:
             queue.remove(call)
         if queue and queue[0].started is None:
             queue[0].started = now
 
-    def check_deadlines(self) -> None:
-        """A call running past ``segment_timeout_s`` gets its worker restarted and runs again."""
-        now = time.time()
-        for ref, call in list(self.calls.items()):
-            limit = self.segment_timeout_s * len(call.tasks)
-            if call.started is not None and now - call.started > limit:
-                self.stats.timeouts += 1
-                log.warning("segment %s exceeded %.0f s on worker %d: restarting the worker and "
-                            "running the segment again", _keys(call), limit, call.worker)
-                self.group.restart(call.worker)
-                # Its result, if it ever comes, is dropped as a duplicate or ignored.
-                self.calls.pop(ref)
-                self._dequeue(call, now)
-                self._retry(call, TimeoutError("segment timeout"))
-        self._dispatch()
-
-    def _retry(self, call: _Call, exc: BaseException) -> None:
-        raise_if_code_error(exc, f"segment {_keys(call)}")
-        now = time.time()
-        restarting = all(self._waits_on_restart(t, exc, now) for t in call.tasks)
-        if isinstance(exc, (RayActorError, TimeoutError)) and not restarting:
-            self.stats.worker_failures += isinstance(exc, RayActorError)
-            self.suspect_until[call.worker] = now + 30.0
-        for task in reversed(call.tasks):  # back at the head of the queue, in their order
-            self._retry_task(task, call.worker, exc, now)
-
-    def _waits_on_restart(self, task: SegmentTask, exc: BaseException, now: float) -> bool:
-        """The worker it went to is still restarting after an earlier failure: not a new
-        failure."""
-        return (isinstance(exc, ActorUnavailableError) and task.attempts > 0
-                and now - task.submitted < self.segment_timeout_s * (self.max_retries + 1))
-
-    def _retry_task(self, task: SegmentTask, worker: int, exc: BaseException,
-                    now: float) -> None:
-        if self._waits_on_restart(task, exc, now):
-            # Wait a little and send it again (to whichever worker is free then).
-            task.not_before = now + 0.5
-            self.queue.appendleft(task)
-            self.stats.retries += 1
-            return
-        task.attempts = self.group.failed(task.key, f"segment {task.key}", exc,
-                                          f"running it again (it was on worker {worker})")
-        self.stats.retries += 1
-        self.queue.appendleft(task)
-
 
 def _moving_average(average: float | None, value: float) -> float:
     return value if average is None else 0.8 * average + 0.2 * value
-
-
-def _keys(call: _Call) -> str:
-    keys = [t.key for t in call.tasks]
-    return str(keys[0]) if len(keys) == 1 else f"{keys[0]} (and {len(keys) - 1} more in its batch)"

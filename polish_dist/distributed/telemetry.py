@@ -57,17 +57,17 @@ def releases(collected: Collected, rollout_workers: int, pipeline: bool) -> list
     return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class IterationTimes:
     """When each phase of an iteration ended (``time.perf_counter``), as the driver saw it."""
 
     began: float
-    search_done: float = math.nan
-    train_began: float = math.nan
-    train_done: float = math.nan
-    broadcast_done: float = math.nan
-    validated: float = math.nan
-    eval_done: float = math.nan
+    search_done: float
+    train_began: float
+    train_done: float
+    broadcast_done: float
+    validated: float
+    eval_done: float
 
 
 @dataclass(frozen=True)

@@ -129,8 +129,7 @@ def measure(spec: SpeedupSpec, t: int, workers: list, rollout_workers: list, pip
         cfg = spec.config(t, len(workers), pipeline, tmp, emulate_step_s, batch)
         driver = Driver(cfg, overwrite=True, display=Display(enabled=False), workers=workers,
                         rollout_workers=rollout_workers)
-        f = cfg.fault_tolerance
-        group = ActorGroup(workers, f.call_timeout_s, f.max_retries, "MCTS worker")
+        group = ActorGroup(workers, cfg.fault_tolerance, "MCTS worker")
         pids = group.call_all("pid", [()] * len(workers))
         native = all(group.call_all("native", [()] * len(workers)))
         cpu0, busy0, wall0 = _proc_cpu_seconds(pids), _machine_busy_seconds(), time.perf_counter()
@@ -292,8 +291,7 @@ def run_real(spec: SpeedupSpec, display: Display) -> tuple[list[dict], dict]:
         cfg = spec.config(spec.t_values[0], max(spec.workers), True, "unused")
         pool = actors.mcts_actors(cfg, max(spec.workers))
         rollout = actors.rollout_actors(cfg, 1)
-        f = cfg.fault_tolerance
-        ActorGroup(pool + rollout, f.call_timeout_s, f.max_retries, "worker").wait_up()
+        ActorGroup(pool + rollout, cfg.fault_tolerance, "worker").wait_up()
         local = [W for W in spec.workers if W > 1 and started and W <= (os.cpu_count() or 1)]
         settings = cfg.search
         steps = min(64, spec.episode_steps)
@@ -345,8 +343,7 @@ def run_emulated(spec: SpeedupSpec, display: Display) -> tuple[list[dict], float
         cfg = cfg.replace(**{"run.address": cluster.address})
         pool = actors.mcts_actors(cfg, W_max, cpus=1.0)
         rollout = actors.rollout_actors(cfg, 1)
-        f = cfg.fault_tolerance
-        ActorGroup(pool + rollout, f.call_timeout_s, f.max_retries, "worker").wait_up()
+        ActorGroup(pool + rollout, cfg.fault_tolerance, "worker").wait_up()
         for W in sorted(set(spec.emulated_workers) | {1}):
             for t in spec.t_values:
                 if (W == 1) != (t == spec.episode_steps):

@@ -31,8 +31,8 @@ class _KnowsWorkers(Callback):
     behind its segment calls, which run in order)."""
 
     def on_start(self, driver):
-        self.pids = ray.get([w.pid.remote() for w in driver.workers], timeout=60)
-        self.nodes = ray.get([w.node_id.remote() for w in driver.workers], timeout=60)
+        self.pids = ray.get([w.pid.remote() for w in driver.mcts.actors], timeout=60)
+        self.nodes = ray.get([w.node_id.remote() for w in driver.mcts.actors], timeout=60)
 
 
 class SignalBusyWorker(_KnowsWorkers):
@@ -60,7 +60,7 @@ class KillRolloutWorker(Callback):
         self.iteration, self.fired = iteration, False
 
     def on_start(self, driver):
-        self.pid = ray.get(driver.rollout_workers[0].pid.remote(), timeout=30)
+        self.pid = ray.get(driver.rollouts[0].pid.remote(), timeout=30)
 
     def on_rollouts_submitted(self, driver, iteration):
         if iteration == self.iteration and not self.fired:
@@ -77,7 +77,7 @@ class KillLearner(Callback):
         self.iteration, self.during, self.fired = iteration, during, False
 
     def on_start(self, driver):
-        self.pid = ray.get(driver.learner.pid.remote(), timeout=30)
+        self.pid = ray.get(driver.learner.actor.pid.remote(), timeout=30)
 
     def _kill(self, iteration):
         if iteration == self.iteration and not self.fired:
@@ -89,7 +89,7 @@ class KillLearner(Callback):
             self._kill(iteration)
             while self.fired:  # until Ray has it back, so the next call meets the new one
                 try:
-                    if ray.get(driver.learner.pid.remote(), timeout=30) != self.pid:
+                    if ray.get(driver.learner.actor.pid.remote(), timeout=30) != self.pid:
                         return
                 except ray.exceptions.RayActorError:
                     time.sleep(0.2)
@@ -170,7 +170,7 @@ class FaultSchedule(_KnowsWorkers):
 
     def _fire(self, driver, kind: str, index: int) -> None:
         if kind == "kill":
-            ray.kill(driver.workers[index], no_restart=False)
+            ray.kill(driver.mcts[index], no_restart=False)
             self.killed.add(index)
         elif kind == "hang":
             os.kill(self.pids[index], signal.SIGSTOP)
@@ -188,8 +188,8 @@ class FaultSchedule(_KnowsWorkers):
 
 # ---------------------------------------------------------------------- a kill at a named moment
 def _role_actors(driver, role: str) -> list:
-    return {"MCTS worker": driver.workers, "rollout worker": driver.rollout_workers,
-            "learner": [driver.learner]}[role]
+    return {"MCTS worker": driver.mcts.actors, "rollout worker": driver.rollouts.actors,
+            "learner": [driver.learner.actor]}[role]
 
 
 class KillAtPhase(Callback):
