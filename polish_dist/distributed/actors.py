@@ -33,7 +33,8 @@ from polish_dist.algorithm.learning.train_stats import TrainStats
 from polish_dist.algorithm.weights import PolicyWeights
 from polish_dist.config import Config
 from polish_dist.distributed.messages import (LearnerRestarted, RolloutSummary, SegmentData,
-                                              SegmentSummary, StartReached, StartsReached)
+                                              SegmentJob, SegmentSummary, StartReached,
+                                              StartsReached)
 from polish_dist.runtime import one_torch_thread
 
 
@@ -89,19 +90,19 @@ def for_this_incarnation(method):
 
 @ray.remote
 class MCTSActor(_EnvActor):
-    def run_segments(self, starts: list, weights: PolicyWeights, t: int,
-                     settings: SearchConfig, seeds: list[int], keys: list[tuple]):
+    def run_segments(self, jobs: list[SegmentJob], weights: PolicyWeights, t: int,
+                     settings: SearchConfig):
         """One or several segments in one call (short segments: a call and an object each
         would cost Ray more than the search). Called with ``num_returns = 2``: the list of
         summaries, which the driver reads, and the list of full results, one object the
         learner reads. Same results as one call per segment."""
         summaries, results = [], []
         policy = self.policies.get(weights)
-        for start, seed, key in zip(starts, seeds, keys):
+        for job in jobs:
             received = time.time()
-            result = run_segment(start, policy, t, settings, seed, env=self.env)
-            result.key = tuple(key)
-            summaries.append(SegmentSummary.of(result, key, received))
+            result = run_segment(job.start, policy, t, settings, job.seed, env=self.env)
+            result.key = tuple(job.key)
+            summaries.append(SegmentSummary.of(result, job.key, received))
             results.append(result)
         return summaries, results
 

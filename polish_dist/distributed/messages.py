@@ -57,6 +57,15 @@ class LearnerRestarted:
 
 
 @dataclass(frozen=True)
+class SegmentJob:
+    """One segment to search: its key, its start snapshot and the seed derived from its key."""
+
+    key: Key
+    start: Snapshot
+    seed: int
+
+
+@dataclass(frozen=True)
 class SegmentData:
     """Where a finished segment's full data is: item ``index`` of the list of results that its
     call put in the object store (one object per call, however many segments the call

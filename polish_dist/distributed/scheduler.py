@@ -28,7 +28,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from polish_dist.distributed.group import ActorGroup, InFlight, Lost
-from polish_dist.distributed.messages import SegmentData, SegmentSummary
+from polish_dist.distributed.messages import SegmentData, SegmentJob, SegmentSummary
 
 __all__ = ["SchedulerStats", "SegmentOutcome", "SegmentScheduler", "SegmentTask"]
 
@@ -44,6 +44,10 @@ class SegmentTask:
     attempts: int = 0  # failures counted against its budget so far
     submitted: float = 0.0  # when it was first queued (perf_counter)
     not_before: float = 0.0  # backoff: not sent again before this (perf_counter)
+
+    def job(self) -> SegmentJob:
+        """What the worker needs of it."""
+        return SegmentJob(self.key, self.start, self.seed)
 
 
 # Ray's cost per call, paid serially by the driver (docs/speedup.md), and how busy automatic
@@ -145,8 +149,7 @@ class SegmentScheduler:
     def _submit(self, tasks: list[SegmentTask], worker: int, now: float) -> None:
         submit_began = time.perf_counter()
         summary_ref, data_ref = self.group[worker].run_segments.options(num_returns=2).remote(
-            [task.start for task in tasks], self.weights_ref, self.t, self.settings,
-            [task.seed for task in tasks], [task.key for task in tasks])
+            [task.job() for task in tasks], self.weights_ref, self.t, self.settings)
         self.stats.calls += 1
         self.stats.driver_s += time.perf_counter() - submit_began
         # An actor runs its calls one after another: a call's clock starts when it reaches the
