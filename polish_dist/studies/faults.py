@@ -48,7 +48,8 @@ def _weights(logdir):
     return torch.load(io.BytesIO(files["learner.pt"]), weights_only=False)["weights"]
 
 
-def _same(a, b) -> bool:
+def same_weights(a, b) -> bool:
+    """Whether two runs' newest checkpoints hold bit-identical weights."""
     wa, wb = _weights(a), _weights(b)
     return wa.keys() == wb.keys() and all(np.array_equal(wa[k], wb[k]) for k in wa)
 
@@ -57,7 +58,7 @@ def _row(name, what, faulty, ref, iteration, fired) -> dict:
     f, r = faulty.history[iteration], ref.history[iteration]
     return {"fault": name, "injected": bool(fired), "what the system did": what,
             "finished": faulty.finished,
-            "same weights as undisturbed": _same(faulty.logdir, ref.logdir),
+            "same weights as undisturbed": same_weights(faulty.logdir, ref.logdir),
             "rows": f[mk.TRAIN_DATASET_SIZE], "rows undisturbed": r[mk.TRAIN_DATASET_SIZE],
             "recovery_s": f[mk.TIME_ITERATION_S] - r[mk.TIME_ITERATION_S],
             "retries": f.get(mk.SEARCH_RETRIES, 0), "timeouts": f.get(mk.SEARCH_TIMEOUTS, 0)}
@@ -157,7 +158,7 @@ def _beside_undisturbed(config: Config | None):
             out = train(cfg.replace(**{"run.logdir": str(tmp / name)}), display=False,
                         callbacks=callbacks)
             return out, {"finished": out.finished,
-                         "same weights as undisturbed": _same(out.logdir, ref.logdir),
+                         "same weights as undisturbed": same_weights(out.logdir, ref.logdir),
                          "recovery_s": out.final[mk.TIME_RUN_CLOCK_S]
                          - ref.final[mk.TIME_RUN_CLOCK_S]}
 

@@ -55,7 +55,7 @@ def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
     from polish_dist.api import train
     from polish_dist.distributed.cluster import emulated_cluster
     from polish_dist.testing.live_faults import FaultSchedule
-    from polish_dist.studies.faults import _same
+    from polish_dist.studies.faults import same_weights
 
     display = display or Display()
     per_node = math.ceil(spec.workers / spec.nodes)
@@ -90,7 +90,7 @@ def run_soak(spec: SoakSpec, display: Display | None = None) -> dict:
                 "workers": spec.workers, "nodes": spec.nodes, "iterations": iterations,
                 "seed": spec.seed, "planned": planned, "fired": schedule.fired,
                 "finished": faulty.finished,
-                "same_weights": _same(faulty.logdir, ref.logdir),
+                "same_weights": same_weights(faulty.logdir, ref.logdir),
                 "same_segments_every_iteration": rows_ref == rows_faulty and [
                     r[mk.SEARCH_SEGMENTS] for r in ref.history[1:]] == [
                     r[mk.SEARCH_SEGMENTS] for r in faulty.history[1:]],
