@@ -169,11 +169,12 @@ class Driver:
         self.rollouts = ActorGroup(self.given_rollout_workers or actors.rollout_actors(
             self.config, c.rollout_workers), f, "rollout worker")
         # the learner reads its starting state from the run directory (a resume's checkpoint)
-        learner = actors.learner_actor(self.config, self.logdir / CHECKPOINTS)
+        self.learner = LearnerClient(actors.learner_actor(self.config, self.logdir / CHECKPOINTS),
+                                     f, self.logdir / CHECKPOINTS)
         self._phase("start-up", self.start_iteration)
         self.mcts.wait_up()
         self.rollouts.wait_up()
-        self.learner = LearnerClient(learner, f, self.logdir / CHECKPOINTS)
+        self.learner.wait_up()
         self.pipeline = SegmentPipeline(self.config, self.mcts, self.rollouts, self.learner)
         self.episodes = Episodes(self.rollouts)
         self.display.line(telemetry.cluster_line(

@@ -17,7 +17,7 @@ would only fail again and spend the budget):
   run again and from when; ``overdue`` restarts the workers of calls past their deadline
   (``fault_tolerance.segment_timeout_s`` a segment) and decides the same for them; a
   worker that lost a call is avoided for a while (``suspect``). A lost rollout stream is
-  counted and a live worker chosen for it again (``restream``). The scheduler only places
+  counted and a live worker chosen for it again (``read_stream``). The scheduler only places
   what these return; no Ray exception leaves this module except a lost actor's inside
   ``retrying``.
 
@@ -100,6 +100,16 @@ class Lost:
 class Answer:
     value: object = None
     lost: Lost | None = None
+
+
+@dataclass
+class StreamRead:
+    """A streaming call's next item, or that it ended, or, lost with its actor, the worker to
+    run it again on."""
+
+    item: object = None
+    ended: bool = False
+    again_on: int | None = None
 
 
 @dataclass
@@ -225,14 +235,20 @@ class ActorGroup:
         return (isinstance(exc, ActorUnavailableError) and task.attempts > 0
                 and now - task.submitted < self.task_timeout_s * (self.max_retries + 1))
 
-    def restream(self, key, where: str, exc: BaseException, worker: int) -> int:
-        """A rollout stream was lost: count it against ``key``'s budget and return the worker
-        to roll it out again on (the next one, once it answers)."""
-        raise_if_code_error(exc, where)
-        self.failed(key, where, exc, "rolling it out again")
-        worker = (worker + 1) % len(self.actors)
-        self.until_alive(worker)
-        return worker
+    def read_stream(self, ref, key, where: str, worker: int) -> StreamRead:
+        """The next item of a streaming call (a rollout stream) made on ``worker``. If the
+        worker was lost, the stream is counted against ``key``'s budget and the next worker,
+        once it answers, is the one to roll it out again on."""
+        try:
+            return StreamRead(ray.get(next(ref), timeout=self.call_timeout_s))
+        except StopIteration:
+            return StreamRead(ended=True)
+        except RayError as exc:
+            raise_if_code_error(exc, where)
+            self.failed(key, where, exc, "rolling it out again")
+            worker = (worker + 1) % len(self.actors)
+            self.until_alive(worker)
+            return StreamRead(again_on=worker)
 
     def failed(self, key, where: str, exc: BaseException, again: str = "running it again"
                ) -> int:

@@ -23,9 +23,13 @@ class LearnerClient:
         self.actor = actor
         self.group = ActorGroup([actor], fault_tolerance, "learner")
         self.checkpoints = checkpoints
+        self.incarnation: str | None = None  # known once it is up (``wait_up``)
+
+    def wait_up(self) -> None:
+        """The learner constructed (however often it is lost meanwhile), and its incarnation."""
         self.group.wait_up()
         self.incarnation = self.group.retrying("starting the learner", lambda: self.group.get(
-            actor.incarnation.remote(), "starting the learner"))
+            self.actor.incarnation.remote(), "starting the learner"))
 
     def prefetch(self, refs: list) -> None:
         """Finished calls' data objects, sent to the learner behind the search; not waited

@@ -123,19 +123,16 @@ class RolloutStreams:
     def read(self, ref):
         """The stream's next item as an event (None: it ended, or was lost and runs again)."""
         j, worker = self.streams[ref]
-        try:
-            item = ray.get(next(ref), timeout=self.group.call_timeout_s)
-        except StopIteration:
+        read = self.group.read_stream(ref, (self.iteration, j),
+                                      f"rollout {j} of iteration {self.iteration}", worker)
+        if read.ended or read.again_on is not None:
             del self.streams[ref]
+            if read.again_on is not None:
+                self.start(j, read.again_on)
             return None
-        except ray.exceptions.RayError as exc:
-            del self.streams[ref]
-            where = f"rollout {j} of iteration {self.iteration}"
-            self.start(j, self.group.restream((self.iteration, j), where, exc, worker))
-            return None
-        if isinstance(item, StartsReached):
-            return StartsArrived(j, item.starts)
-        return RolloutEnded(j, item)
+        if isinstance(read.item, StartsReached):
+            return StartsArrived(j, read.item.starts)
+        return RolloutEnded(j, read.item)
 
 
 def events(sched: SegmentScheduler, streams: RolloutStreams | None = None, clock=None):
