@@ -102,8 +102,7 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
     assert dead.any()
     np.testing.assert_array_equal(root.child_value[dead], 0.0)
     for k in np.flatnonzero(dead):
-        node = root.nodes[k]
-        assert node is None or not node.expanded
+        assert root.child(k).terminated and not root.child(k).expanded
 
 
 def test_refinements_redraw_the_root_around_its_q_weighted_mean(hopper):

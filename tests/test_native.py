@@ -10,7 +10,7 @@ import pytest
 from polish_dist.algorithm import native
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.policy import Policy
-from polish_dist.algorithm.search import native_tree
+from polish_dist.algorithm.search import mcts
 from polish_dist.algorithm.search.native_tree import NativeMCTS
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.segments import SegmentResult, run_segment
@@ -134,7 +134,7 @@ def test_tree_growth_and_release_change_nothing(monkeypatch):
     # From 4 nodes the arrays are reallocated several times, and with a low threshold the
     # Python objects of the nodes left behind are released at most steps.
     made = []
-    monkeypatch.setattr(native_tree, "RELEASE_AFTER", 8)
+    monkeypatch.setattr(mcts, "RELEASE_AFTER", 8)
     original = NativeMCTS.__init__
 
     def small(self, env, policy, settings, rng, capacity=256):

@@ -71,64 +71,179 @@ class SearchResult:
     reward: float  # its raw reward
 
 
+# Node flags (``_native.c`` reads them too).
+TERMINATED, TRUNCATED, EXPANDED = 1, 2, 4
+# Drop the Python objects (children's states) of nodes the search has moved past once this
+# many nodes have them; below it the memory is small and the bookkeeping not worth its time.
+RELEASE_AFTER = 1024
+
+
 class Node:
-    """A state in the tree. Its children's edge statistics live in arrays on the node."""
+    """A state in the tree: row ``id`` of its tree's arrays (its children's edge statistics,
+    one column per action) and its Python objects (its state, its children's states)."""
 
-    __slots__ = ("snapshot", "value", "terminated", "truncated", "actions", "prior",
-                 "prior_clean", "c_prior", "n", "n_total", "w", "q", "u", "children",
-                 "child_value", "nodes")
+    __slots__ = ("tree", "id")
 
-    def __init__(self, snapshot: Snapshot, value: float, terminated: bool, truncated: bool):
-        self.snapshot = snapshot
-        self.value = value  # network V(s), 0 when terminated; in the policy's reward units
-        self.terminated = terminated
-        self.truncated = truncated
-        self.children: Children | None = None  # set by expansion
+    def __init__(self, tree: "MCTS", node_id: int):
+        self.tree = tree
+        self.id = node_id
 
     @property
-    def expanded(self) -> bool:
-        return self.children is not None
+    def snapshot(self) -> Snapshot:
+        return self.tree.snapshots[self.id]
 
     @property
     def obs(self) -> np.ndarray:
         return self.snapshot.obs
 
+    @property
+    def value(self) -> float:
+        """Network V(s), 0 when terminated; in the policy's reward units."""
+        return float(self.tree.value[self.id])
+
+    @property
+    def terminated(self) -> bool:
+        return bool(self.tree.flags[self.id] & TERMINATED)
+
+    @property
+    def truncated(self) -> bool:
+        return bool(self.tree.flags[self.id] & TRUNCATED)
+
+    @property
+    def expanded(self) -> bool:
+        return bool(self.tree.flags[self.id] & EXPANDED)
+
+    @property
+    def children(self) -> Children:
+        return self.tree.children[self.id]
+
+    @property
+    def actions(self) -> np.ndarray:
+        return self.tree.actions[self.id]
+
+    @property
+    def prior_clean(self) -> np.ndarray:
+        return self.tree.prior_clean[self.id]
+
+    @property
+    def child_value(self) -> np.ndarray:
+        return self.tree.child_value[self.id]
+
+    @property
+    def n(self) -> np.ndarray:
+        return self.tree.n[self.id]
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.tree.q[self.id]
+
+    @property
+    def w(self) -> np.ndarray:
+        return self.tree.w[self.id]
+
     def set_prior(self, prior: np.ndarray, c_puct: float) -> None:
-        self.prior = prior
-        self.c_prior = c_puct * prior
-        self.u = self.c_prior / np.sqrt(self.n)
+        t, i = self.tree, self.id
+        t.c_prior[i] = c_puct * prior
+        t.u[i] = t.c_prior[i] / np.sqrt(t.n[i])  # c * prior / sqrt(n), kept up by backups
 
     def child(self, k: int) -> "Node":
-        node = self.nodes[k]
-        if node is None:
-            c = self.children
-            node = Node(c.snapshot(k), float(self.child_value[k]), bool(c.terminated[k]),
-                        bool(c.truncated[k]))
-            self.nodes[k] = node
-        return node
+        """Child ``k`` (made, with its state, the first time it is asked for)."""
+        return Node(self.tree, self.tree.child_id(self.id, k))
 
 
 class MCTS:
     """One search tree, advanced step by step along the expert's own trajectory."""
 
     def __init__(self, env: SnapshotModel, policy: NumpyPolicy, settings: SearchConfig,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, capacity: int = 256):
         self.env = env
         self.policy = policy
         self.s = settings
         self.rng = rng
-        self.q_min = math.inf
-        self.q_max = -math.inf
+        self.k = settings.num_actions
+        self.bounds = np.array([math.inf, -math.inf])  # the tree-wide Q bounds
+        self.counts = np.zeros(1, dtype=np.int64)  # nodes made
+        self._allocate(capacity)
+        # per node, Python objects: its state, the K children's states, its K actions, prior
+        self.snapshots: dict[int, Snapshot] = {}
+        self.children: dict[int, Children] = {}
+        self.actions: dict[int, np.ndarray] = {}
+        self.prior_clean: dict[int, np.ndarray] = {}
         self._per_node = settings.q_normalization == "node"
         # the std the search samples with: the policy's, floored at settings.sample_std
         self.std = np.maximum(policy.std, settings.sample_std)
         self.env_steps = 0  # every env step the search takes (all K children of each expansion)
         self.root: Node | None = None
 
+    # The tree-wide Q bounds live in an array (the C walk updates it during backups).
+    @property
+    def q_min(self) -> float:
+        return float(self.bounds[0])
+
+    @q_min.setter
+    def q_min(self, v: float) -> None:
+        self.bounds[0] = v
+
+    @property
+    def q_max(self) -> float:
+        return float(self.bounds[1])
+
+    @q_max.setter
+    def q_max(self, v: float) -> None:
+        self.bounds[1] = v
+
+    # ------------------------------------------------------------------ storage
+    def _allocate(self, capacity: int) -> None:
+        """One row per node of (capacity, K) arrays; growing keeps every node."""
+        k, old = self.k, getattr(self, "q", None)
+        fresh = {
+            "q": np.zeros((capacity, k)), "u": np.zeros((capacity, k)),
+            "n": np.zeros((capacity, k)), "w": np.zeros((capacity, k)),
+            "c_prior": np.zeros((capacity, k)), "rewards": np.zeros((capacity, k)),
+            "child_value": np.zeros((capacity, k)),
+            "child": np.full((capacity, k), -1, dtype=np.int64),
+            "cflags": np.zeros((capacity, k), dtype=np.int8),
+            "n_total": np.zeros(capacity), "value": np.zeros(capacity),
+            "flags": np.zeros(capacity, dtype=np.int8),
+            "path_node": np.zeros(capacity, dtype=np.int64),
+            "path_k": np.zeros(capacity, dtype=np.int64),
+        }
+        if old is not None:
+            used = int(self.counts[0])
+            for name, array in fresh.items():
+                array[:used] = getattr(self, name)[:used]
+        for name, array in fresh.items():
+            setattr(self, name, array)
+        self.capacity = capacity
+
+    def _ensure_room(self) -> None:
+        """Room for one more node (a descent makes at most one)."""
+        if self.counts[0] >= self.capacity:
+            self._allocate(2 * self.capacity)
+
+    def _new_node(self, value: float, flags: int) -> int:
+        self._ensure_room()
+        i = int(self.counts[0])
+        self.counts[0] = i + 1
+        self.value[i] = value
+        self.flags[i] = flags
+        return i
+
+    def child_id(self, parent: int, k: int) -> int:
+        """Child ``k`` of ``parent``, made (with its state) if the search never selected it."""
+        c = int(self.child[parent, k])
+        if c < 0:
+            c = self._new_node(self.child_value[parent, k], self.cflags[parent, k])
+            self.child[parent, k] = c
+        if c not in self.snapshots:
+            self.snapshots[c] = self.children[parent].snapshot(k)
+        return c
+
     # ------------------------------------------------------------------ tree building
     def set_root(self, snapshot: Snapshot) -> None:
-        value = float(self.policy.value(snapshot.obs))
-        self.root = Node(snapshot, value, False, False)
+        i = self._new_node(float(self.policy.value(snapshot.obs)), 0)
+        self.snapshots[i] = snapshot
+        self.root = Node(self, i)
 
     def _expansion(self, node, centre: np.ndarray | None = None) -> tuple:
         """Sample K actions at ``node`` (around ``centre``, else the policy's mean), step and
@@ -161,18 +276,22 @@ class MCTS:
         value all K children; return the node's value. Expanding an expanded node replaces its
         children (a refinement)."""
         actions, prior, children, values, q0 = self._expansion(node, centre)
-        node.actions = actions
-        node.prior_clean = prior
-        node.n = np.ones(len(actions))
-        node.n_total = float(len(actions))
-        node.w = q0.copy()
-        node.q = q0  # w / n, kept up to date by the backups
-        node.set_prior(prior, self.s.c_puct)  # u = c * prior / sqrt(n), likewise
-        node.children = children
-        node.child_value = values
-        node.nodes = [None] * len(actions)
+        i, s = node.id, self.s
+        self.actions[i] = actions
+        self.prior_clean[i] = prior
+        self.children[i] = children
+        self.n[i] = 1.0
+        self.n_total[i] = float(len(actions))
+        self.w[i] = q0
+        self.q[i] = q0  # w / n, kept up to date by the backups
+        node.set_prior(prior, s.c_puct)
+        self.rewards[i] = children.rewards
+        self.child_value[i] = values
+        self.cflags[i] = (children.terminated * TERMINATED) | (children.truncated * TRUNCATED)
+        self.child[i] = -1  # (a refinement's new children are new nodes)
+        self.flags[i] |= EXPANDED
         self._update_bounds(q0)
-        return BACKUP_RULES[self.s.backup](q0, prior)
+        return BACKUP_RULES[s.backup](q0, prior)
 
     def add_root_noise(self) -> None:
         s, root = self.s, self.root
@@ -189,41 +308,43 @@ class MCTS:
         if hi > self.q_max:
             self.q_max = hi
 
-    def _select(self, node: Node) -> int:
-        # UCT = (Q - q_min) / span + c * prior * sqrt(log n(s)) / sqrt(n(s,a)), with node.u
-        # holding c * prior / sqrt(n(s,a)) so the hot loop does few array operations.
-        q = node.q
+    def _select(self, i: int) -> int:
+        # UCT = (Q - q_min) / span + c * prior * sqrt(log n(s)) / sqrt(n(s,a)), with u holding
+        # c * prior / sqrt(n(s,a)) so the hot loop does few array operations.
+        q = self.q[i]
         lo, hi = (q.min(), q.max()) if self._per_node else (self.q_min, self.q_max)
-        score = node.u * math.sqrt(math.log(node.n_total)) + normalized_q(q, lo, hi)
+        score = self.u[i] * math.sqrt(math.log(self.n_total[i])) + normalized_q(q, lo, hi)
         return int(score.argmax())
 
     def simulate(self) -> None:
-        path: list[tuple[Node, int]] = []
-        node = self.root
+        """Walk down by UCT to a leaf, value it, back the value up the path (``NativeMCTS``
+        does the same walk in C)."""
+        path: list[tuple[int, int]] = []
+        i = self.root.id
         while True:
-            k = self._select(node)
-            path.append((node, k))
-            child = node.child(k)
-            if child.terminated:
+            k = self._select(i)
+            path.append((i, k))
+            c = self.child_id(i, k)
+            if self.flags[c] & TERMINATED:
                 value = 0.0
                 break
-            if child.truncated:
-                value = child.value
+            if self.flags[c] & TRUNCATED:
+                value = float(self.value[c])
                 break
-            if not child.expanded:
-                value = self.expand(child)
+            if not self.flags[c] & EXPANDED:
+                value = self.expand(Node(self, c))
                 break
-            node = child
+            i = c
         scale, gamma = self.policy.reward_scale, self.s.discount
-        for parent, k in reversed(path):
-            value = parent.children.rewards[k] * scale + gamma * value
-            n = parent.n[k] + 1.0
-            parent.n[k] = n
-            parent.n_total += 1.0
-            parent.w[k] += value
-            q = parent.w[k] / n
-            parent.q[k] = q
-            parent.u[k] = parent.c_prior[k] / math.sqrt(n)
+        for i, k in reversed(path):
+            value = self.rewards[i, k] * scale + gamma * value
+            n = self.n[i, k] + 1.0
+            self.n[i, k] = n
+            self.n_total[i] += 1.0
+            self.w[i, k] += value
+            q = self.w[i, k] / n
+            self.q[i, k] = q
+            self.u[i, k] = self.c_prior[i, k] / math.sqrt(n)
             if q < self.q_min:
                 self.q_min = q
             if q > self.q_max:
@@ -272,6 +393,18 @@ class MCTS:
 
     def advance(self, k: int) -> Node:
         """Make child ``k`` the root (its subtree is kept); the rest of the tree is dropped."""
-        self.root = self.root.child(k)
+        self.root = Node(self, self.child_id(self.root.id, k))
+        if len(self.children) > RELEASE_AFTER:
+            self._release_outside(self.root.id)
         return self.root
 
+    def _release_outside(self, root: int) -> None:
+        """Forget the Python objects of nodes outside ``root``'s subtree (never visited again)."""
+        keep, frontier = {root}, [root]
+        while frontier:
+            ids = self.child[frontier]
+            frontier = [int(c) for c in ids[ids >= 0] if int(c) not in keep]
+            keep.update(frontier)
+        for table in (self.snapshots, self.children, self.actions, self.prior_clean):
+            for i in [i for i in table if i not in keep]:
+                del table[i]
