@@ -1,11 +1,15 @@
-"""How the segment scheduler sizes its calls (no Ray: the rule alone, fed measured times)."""
+"""How the segment scheduler sizes its calls, and what the actor group decides for a lost or
+hung call (no Ray cluster: the rules alone, fed measured times and Ray's exceptions)."""
 
 from dataclasses import replace
+
+import pytest
 
 from polish_dist.config import FaultToleranceConfig
 from polish_dist.distributed.group import ActorGroup, InFlight
 from polish_dist.distributed.messages import SegmentSummary
 from polish_dist.distributed.scheduler import WORKER_WAIT, SegmentScheduler, SegmentTask
+from polish_dist.errors import PolishError
 
 
 def _scheduler(workers=4, queued=40, batch=None):
@@ -82,3 +86,45 @@ def test_a_segments_summary_carries_its_results_numbers_by_name():
     assert len(shared) == 12
     for name in shared:
         assert getattr(summary, name) == getattr(result, name), name
+
+
+# ---------------------------------------------------------------------- the group's decisions
+def _lost_call(group, keys, worker=1):
+    return InFlight([SegmentTask(k, None, 0) for k in keys], worker, None, None, 0.0)
+
+
+def test_a_call_lost_with_its_worker_runs_again_counted_and_the_worker_is_avoided():
+    import time
+
+    from ray.exceptions import RayActorError
+
+    group = ActorGroup([object()] * 3, FaultToleranceConfig(max_retries=1), "MCTS worker")
+    call = _lost_call(group, [(0, 0, 0), (0, 0, 1)])
+    lost = group._lost(call, RayActorError())
+    assert [t.key for t in lost.again] == [(0, 0, 0), (0, 0, 1)]  # in their order
+    assert all(t.attempts == 1 for t in lost.again) and lost.worker_lost and not lost.timed_out
+    now = time.perf_counter()
+    assert group.suspect(1, now) and not group.suspect(0, now)
+    # the scheduler's placement prefers the others while it restarts
+    s = SegmentScheduler(group, None, 1, None, max_in_flight=0)
+    assert min(range(3), key=lambda i: (group.suspect(i, now), len(s.queued[i]), i)) == 0
+    # over the budget: the one line that stops the run
+    with pytest.raises(PolishError, match="max_retries = 1"):
+        group._lost(_lost_call(group, [(0, 0, 0)]), RayActorError())
+
+
+def test_a_call_that_raised_stops_the_run_with_its_message_and_a_hung_one_restarts_its_worker():
+    from ray.exceptions import RayTaskError
+
+    group = ActorGroup([object()] * 2, FaultToleranceConfig(segment_timeout_s=5.0), "MCTS worker")
+    raised = RayTaskError("run_segments", "Traceback ...", ValueError("bad start state"))
+    with pytest.raises(PolishError, match="segment \\(0, 0, 3\\) failed: ValueError: bad start"):
+        group._lost(_lost_call(group, [(0, 0, 3)]), raised)
+    restarted = []
+    group.restart = restarted.append
+    on_time, late = _lost_call(group, [(1, 0, 0)], 0), _lost_call(group, [(1, 0, 1), (1, 0, 2)])
+    on_time.started, late.started = 96.0, 90.5  # 5 s a segment: a batch of 2 may take 10 s
+    assert group.overdue([on_time, late], now=100.0) == []
+    [(call, lost)] = group.overdue([on_time, late], now=101.0)
+    assert call is late and restarted == [1] and lost.timed_out and not lost.worker_lost
+    assert [t.key for t in lost.again] == [(1, 0, 1), (1, 0, 2)]
