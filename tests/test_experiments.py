@@ -66,6 +66,16 @@ def _read(path):
         return list(csv.DictReader(f))
 
 
+def test_figure2_refuses_a_request_that_runs_nothing(tmp_path, capsys):
+    # the controls run the first --baseline-seeds of --seeds: with 0 and no polish, nothing
+    assert main(["figure", "2", "--env", "Hopper-v5", "--init", "policies/Hopper-v5/ppo.zip",
+                 "--seeds", "0", "--baseline-seeds", "0", "--methods", "noise", "flip",
+                 "--out", str(tmp_path / "fig2")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--baseline-seeds 0 runs nothing" in err[0], err
+    assert not (tmp_path / "fig2").exists()
+
+
 @pytest.mark.slow
 def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, capsys):
     out = tmp_path / "fig2"

@@ -197,6 +197,10 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
         return write_figure2(rows, spec.out)
     rows = []
     n_base = spec.baseline_seeds if spec.baseline_seeds is not None else len(spec.seeds)
+    if "polish" not in spec.methods and n_base == 0:
+        raise PolishError(f"--methods {' '.join(spec.methods)} with --baseline-seeds 0 runs "
+                          "nothing: every method but polish runs the first --baseline-seeds "
+                          "of --seeds")
     for env_id in spec.envs:
         for i, seed in enumerate(spec.seeds):
             budget = steps = None
