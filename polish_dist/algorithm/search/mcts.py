@@ -205,8 +205,6 @@ class MCTS:
             "cflags": np.zeros((capacity, k), dtype=np.int8),
             "n_total": np.zeros(capacity), "value": np.zeros(capacity),
             "flags": np.zeros(capacity, dtype=np.int8),
-            "path_node": np.zeros(capacity, dtype=np.int64),
-            "path_k": np.zeros(capacity, dtype=np.int64),
         }
         if old is not None:
             used = int(self.counts[0])

@@ -31,6 +31,9 @@ class NativeMCTS(MCTS):
     def _allocate(self, capacity: int) -> None:
         """The arrays, and the kernel's view of them (made again when they grow)."""
         super()._allocate(capacity)
+        # the C descent's path (scratch: written afresh by every descent, so not kept)
+        self.path_node = np.zeros(capacity, dtype=np.int64)
+        self.path_k = np.zeros(capacity, dtype=np.int64)
         a = native.address
         self._tree = self._kernel.make_tree(
             self.k, capacity, a(self.q), a(self.u), a(self.n), a(self.w), a(self.c_prior),
