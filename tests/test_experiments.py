@@ -29,6 +29,35 @@ def test_pretrain_writes_a_policy_with_its_normalisation(pretrained):
     assert policy.reward_scale != 1.0  # reward normalisation carried into the value's units
 
 
+def test_pretrain_refuses_an_out_that_holds_a_policy(pretrained, capsys):
+    before = pretrained.read_bytes()
+    assert main(["pretrain", "--env", "Hopper-v5", "--out", str(pretrained.parent),
+                 "--iterations", "1", "--n-steps", "64"]) != 0
+    assert "already holds ppo.zip" in capsys.readouterr().err
+    assert pretrained.read_bytes() == before
+
+
+def test_pretrain_with_the_zoo_tuned_set_trains_with_its_hyperparameters(tmp_path, capsys):
+    from stable_baselines3 import PPO
+
+    from polish_dist.studies.ppo import ZOO_TUNED
+
+    out = tmp_path / "ant"
+    assert main(["pretrain", "--env", "Ant-v5", "--out", str(out), "--iterations", "2",
+                 "--hyperparams", "zoo-tuned", "--max-episode-steps", "50"]) == 0
+    record = json.loads((out / "pretrain.json").read_text())
+    assert record["timesteps"] == 2 * ZOO_TUNED["Ant-v5"]["n_steps"] == 1024
+    assert record["ppo_kwargs"] == ZOO_TUNED["Ant-v5"]
+    model = PPO.load(out / "ppo.zip", device="cpu")
+    assert (model.gamma, model.gae_lambda, model.batch_size) == (0.98, 0.8, 32)
+    assert Policy.load_sb3(out / "ppo.zip").obs_norm is not None
+    # a set the zoo has no tuned entry for is a one-line error, before any training
+    assert main(["pretrain", "--env", "Hopper-v5", "--out", str(tmp_path / "h"),
+                 "--hyperparams", "zoo-tuned"]) != 0
+    assert "no tuned set for 'Hopper-v5'" in capsys.readouterr().err
+    assert not (tmp_path / "h" / "ppo.zip").exists()
+
+
 def test_ppo_evaluates_by_training_time_under_a_wall_clock_budget():
     from polish_dist.metrics import Display
     from polish_dist.studies.ppo import ProgressCallback

@@ -11,7 +11,7 @@ def cmd_pretrain(args) -> int:
 
     pretrain(args.env, args.out, iterations=args.iterations, n_steps=args.n_steps,
              seed=args.seed, normalize=not args.no_normalize,
-             max_episode_steps=args.max_episode_steps)
+             max_episode_steps=args.max_episode_steps, hyperparams=args.hyperparams)
     return 0
 
 
@@ -38,7 +38,12 @@ def register(sub) -> None:
                      "statistics and TensorBoard logs")
     pre.add_argument("--iterations", type=int, default=1000,
                      help="PPO iterations (the paper: 1000)")
-    pre.add_argument("--n-steps", type=int, default=2048, help="env steps per PPO iteration")
+    pre.add_argument("--n-steps", type=int,
+                     help="env steps per PPO iteration (default: 2048, or the set's)")
+    pre.add_argument("--hyperparams", default="sb3", choices=["sb3", "zoo-tuned"],
+                     help="sb3: SB3's defaults (the paper's recipe); zoo-tuned: "
+                     "rl-baselines3-zoo's tuned set for the env (Ant: n_steps 512, batch 32, "
+                     "gamma 0.98, ...)")
     pre.add_argument("--seed", type=int, default=0, help="PPO's seed")
     pre.add_argument("--max-episode-steps", type=int,
                      help="episode horizon (default: the env's own limit)")

@@ -242,16 +242,54 @@ class ProgressCallback(BaseCallback):
                           f"{self.real_steps():,} real steps{kept}  {self.train_seconds():.0f}s")
 
 
-def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_steps: int = 2048,
-             seed: int = 0, normalize: bool = True, env_kwargs=None,
-             max_episode_steps: int | None = None, display: Display | None = None) -> Path:
-    """SB3 PPO for ``iterations`` updates of ``n_steps`` env steps; writes ``out/ppo.zip`` (+
-    ``out/ppo_vecnormalize.pkl``) and TensorBoard logs under ``out/tb``."""
+# rl-baselines3-zoo's tuned PPO for Ant (hyperparams/ppo.yml, the "Ant-v4" entry under "Tuned",
+# tuned for 1e7 steps). The zoo ships it commented out: its active Ant entry is SB3's defaults
+# with VecNormalize, the recipe of the first Ant policy. No policy_kwargs there: the network is
+# SB3's default MlpPolicy, so the policy loads like the others.
+ZOO_TUNED = {
+    "Ant-v5": {"n_steps": 512, "batch_size": 32, "gamma": 0.98, "learning_rate": 1.90609e-05,
+               "ent_coef": 4.9646e-07, "clip_range": 0.1, "n_epochs": 10, "gae_lambda": 0.8,
+               "max_grad_norm": 0.6, "vf_coef": 0.677239},
+}
+HYPERPARAMS = ("sb3", "zoo-tuned")
+
+
+def pretrain_kwargs(env_id: str, hyperparams: str = "sb3", n_steps: int | None = None) -> dict:
+    """PPO's keyword arguments for a named set: ``sb3`` (SB3's defaults, the paper's recipe) or
+    ``zoo-tuned`` (``ZOO_TUNED``); ``n_steps`` given overrides the set's."""
+    if hyperparams not in HYPERPARAMS:
+        raise PolishError(f"--hyperparams = {hyperparams!r}: expected one of "
+                          f"{', '.join(HYPERPARAMS)}")
+    kwargs = {"n_steps": 2048}
+    if hyperparams == "zoo-tuned":
+        if env_id not in ZOO_TUNED:
+            raise PolishError(f"--hyperparams zoo-tuned: no tuned set for {env_id!r} (have "
+                              f"{', '.join(ZOO_TUNED)})")
+        kwargs = dict(ZOO_TUNED[env_id])
+    if n_steps is not None:
+        kwargs["n_steps"] = n_steps
+    if kwargs["n_steps"] < 1:
+        raise PolishError(f"--n-steps = {kwargs['n_steps']}: must be >= 1")
+    return kwargs
+
+
+def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000,
+             n_steps: int | None = None, seed: int = 0, normalize: bool = True, env_kwargs=None,
+             max_episode_steps: int | None = None, hyperparams: str = "sb3",
+             display: Display | None = None) -> Path:
+    """SB3 PPO for ``iterations`` updates of ``n_steps`` env steps with the named hyperparameter
+    set (``pretrain_kwargs``); writes ``out/ppo.zip`` (+ ``out/ppo_vecnormalize.pkl``),
+    ``out/pretrain.json`` and TensorBoard logs under ``out/tb``. An ``out`` that already holds a
+    policy is refused: a pretrained policy is hours of work."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     if iterations < 1:
         raise PolishError(f"--iterations = {iterations}: must be >= 1")
+    kwargs = pretrain_kwargs(env_id, hyperparams, n_steps)
+    n_steps = kwargs["n_steps"]
+    if (Path(out) / "ppo.zip").exists():
+        raise PolishError(f"--out {out}: already holds ppo.zip; give another directory")
     one_torch_thread()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -259,8 +297,8 @@ def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_step
     venv = _make_vec_env(env_id, 1, seed, env_kwargs, max_episode_steps)
     if normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
-    model = PPO("MlpPolicy", venv, n_steps=n_steps, seed=seed, device="cpu",
-                tensorboard_log=str(out / "tb"), verbose=0)
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", tensorboard_log=str(out / "tb"),
+                verbose=0, **kwargs)
     total = iterations * n_steps
     began = time.perf_counter()
     model.learn(total, callback=ProgressCallback(total, display), tb_log_name="pretrain")
@@ -273,7 +311,8 @@ def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000, n_step
     seconds = time.perf_counter() - began
     (out / "pretrain.json").write_text(json.dumps(
         {"env": env_id, "iterations": iterations, "n_steps": n_steps, "timesteps": total,
-         "seed": seed, "normalize": normalize, "seconds": seconds}, indent=1))
+         "seed": seed, "normalize": normalize, "hyperparams": hyperparams, "ppo_kwargs": kwargs,
+         "seconds": seconds}, indent=1))
     display.line(f"pretrained {env_id}: {iterations} PPO iterations ({total:,} steps) in "
                  f"{seconds:.0f}s -> {path}")
     return path
