@@ -58,6 +58,39 @@ def test_pretrain_with_the_zoo_tuned_set_trains_with_its_hyperparameters(tmp_pat
     assert not (tmp_path / "h" / "ppo.zip").exists()
 
 
+def test_an_interrupted_pretraining_resumes_where_it_was_saved(tmp_path, monkeypatch):
+    from stable_baselines3 import PPO
+
+    from polish_dist.errors import PolishError
+    from polish_dist.studies import ppo
+
+    saves = []
+    real_save = ppo.PretrainCheckpoint.save
+
+    def save_then_die(self):
+        real_save(self)
+        saves.append(self.num_timesteps)
+        if len(saves) == 2:
+            raise KeyboardInterrupt  # the session ends mid-run
+
+    monkeypatch.setattr(ppo.PretrainCheckpoint, "save", save_then_die)
+    run = dict(iterations=4, n_steps=64, max_episode_steps=50, save_every_s=0.0)
+    with pytest.raises(KeyboardInterrupt):
+        ppo.pretrain("Hopper-v5", tmp_path, **run)
+    assert saves == [64, 128] and not (tmp_path / "ppo.zip").exists()
+    progress = json.loads((tmp_path / "resume" / "progress.json").read_text())
+    assert progress["timesteps"] == 128
+    with pytest.raises(PolishError, match="other settings \\(iterations\\)"):
+        ppo.pretrain("Hopper-v5", tmp_path, **{**run, "iterations": 5})
+    monkeypatch.setattr(ppo.PretrainCheckpoint, "save", real_save)
+    ppo.pretrain("Hopper-v5", tmp_path, **run)
+    record = json.loads((tmp_path / "pretrain.json").read_text())
+    assert record["resumed_at"] == [128] and record["timesteps"] == 256
+    assert PPO.load(tmp_path / "ppo.zip", device="cpu").num_timesteps == 256
+    assert not (tmp_path / "resume").exists()
+    assert Policy.load_sb3(tmp_path / "ppo.zip").obs_norm is not None
+
+
 def test_ppo_evaluates_by_training_time_under_a_wall_clock_budget():
     from polish_dist.metrics import Display
     from polish_dist.studies.ppo import ProgressCallback

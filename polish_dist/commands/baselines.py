@@ -11,7 +11,8 @@ def cmd_pretrain(args) -> int:
 
     pretrain(args.env, args.out, iterations=args.iterations, n_steps=args.n_steps,
              seed=args.seed, normalize=not args.no_normalize,
-             max_episode_steps=args.max_episode_steps, hyperparams=args.hyperparams)
+             max_episode_steps=args.max_episode_steps, hyperparams=args.hyperparams,
+             save_every_s=args.save_every_s)
     return 0
 
 
@@ -48,6 +49,9 @@ def register(sub) -> None:
     pre.add_argument("--max-episode-steps", type=int,
                      help="episode horizon (default: the env's own limit)")
     pre.add_argument("--no-normalize", action="store_true", help="no VecNormalize")
+    pre.add_argument("--save-every-s", type=float, default=300.0,
+                     help="seconds between the saves in OUT/resume that the same command "
+                     "resumes from")
     pre.set_defaults(func=cmd_pretrain)
 
     ppo = sub.add_parser("ppo", help="the PPO baseline: continue PPO from an initial policy",

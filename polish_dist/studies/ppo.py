@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -273,46 +274,131 @@ def pretrain_kwargs(env_id: str, hyperparams: str = "sb3", n_steps: int | None =
     return kwargs
 
 
+class PretrainCheckpoint(BaseCallback):
+    """Every ``every_s`` seconds, the model, its VecNormalize statistics and the steps done go to
+    ``folder`` (written beside, then renamed: a kill mid-save leaves the last whole one), so an
+    interrupted pretraining resumes there instead of starting over."""
+
+    def __init__(self, folder: Path, settings: dict, venv, every_s: float,
+                 seconds_before: float = 0.0, resumed_at: list[int] | None = None):
+        super().__init__()
+        self.folder, self.settings, self.venv, self.every_s = folder, settings, venv, every_s
+        self.seconds_before, self.resumed_at = seconds_before, list(resumed_at or [])
+        self.began = self.saved_at = time.perf_counter()
+
+    def seconds(self) -> float:
+        return self.seconds_before + time.perf_counter() - self.began
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:  # after each update: the model is whole here
+        if self.num_timesteps and time.perf_counter() - self.saved_at >= self.every_s:
+            self.save()
+
+    def save(self) -> None:
+        tmp = self.folder.with_name(self.folder.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self.model.save(tmp / "ppo.zip")
+        if isinstance(self.venv, _vecnormalize()):
+            self.venv.save(str(tmp / "ppo_vecnormalize.pkl"))
+        (tmp / "progress.json").write_text(json.dumps(
+            {"settings": self.settings, "timesteps": int(self.num_timesteps),
+             "seconds": self.seconds(), "resumed_at": self.resumed_at}, indent=1))
+        old = self.folder.with_name(self.folder.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        if self.folder.exists():
+            self.folder.rename(old)
+        tmp.rename(self.folder)
+        shutil.rmtree(old, ignore_errors=True)
+        self.saved_at = time.perf_counter()
+
+
+def _vecnormalize():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return VecNormalize
+
+
+def _read_resume(folder: Path, settings: dict) -> dict | None:
+    """The progress of an interrupted pretraining in ``folder`` (None if there is none); one made
+    with other settings is refused, not continued."""
+    old = folder.with_name(folder.name + ".old")
+    if not folder.is_dir() and old.is_dir():  # killed between the two renames
+        old.rename(folder)
+    progress = folder / "progress.json"
+    if not progress.is_file():
+        return None
+    saved = json.loads(progress.read_text())
+    if saved["settings"] != settings:
+        diff = sorted(k for k in settings if saved["settings"].get(k) != settings[k])
+        raise PolishError(f"{folder} holds a pretraining with other settings ({', '.join(diff)})"
+                          f": give the same ones to resume it, or another --out")
+    return saved
+
+
 def pretrain(env_id: str, out: str | os.PathLike, iterations: int = 1000,
              n_steps: int | None = None, seed: int = 0, normalize: bool = True, env_kwargs=None,
              max_episode_steps: int | None = None, hyperparams: str = "sb3",
-             display: Display | None = None) -> Path:
+             save_every_s: float = 300.0, display: Display | None = None) -> Path:
     """SB3 PPO for ``iterations`` updates of ``n_steps`` env steps with the named hyperparameter
     set (``pretrain_kwargs``); writes ``out/ppo.zip`` (+ ``out/ppo_vecnormalize.pkl``),
     ``out/pretrain.json`` and TensorBoard logs under ``out/tb``. An ``out`` that already holds a
-    policy is refused: a pretrained policy is hours of work."""
+    policy is refused: a pretrained policy is hours of work. Every ``save_every_s`` seconds the
+    run is kept in ``out/resume`` and the same command resumes it from there (from the model and
+    statistics saved, not bit for bit the run that was cut: the env's state is not saved)."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecNormalize
 
     if iterations < 1:
         raise PolishError(f"--iterations = {iterations}: must be >= 1")
     kwargs = pretrain_kwargs(env_id, hyperparams, n_steps)
     n_steps = kwargs["n_steps"]
-    if (Path(out) / "ppo.zip").exists():
-        raise PolishError(f"--out {out}: already holds ppo.zip; give another directory")
-    one_torch_thread()
     out = Path(out)
+    if (out / "ppo.zip").exists():
+        raise PolishError(f"--out {out}: already holds ppo.zip; give another directory")
+    settings = {"env": env_id, "iterations": iterations, "seed": seed, "normalize": normalize,
+                "hyperparams": hyperparams, "ppo_kwargs": kwargs, "env_kwargs": env_kwargs,
+                "max_episode_steps": max_episode_steps}
+    resume_dir = out / "resume"
+    saved = _read_resume(resume_dir, settings)
+    one_torch_thread()
     out.mkdir(parents=True, exist_ok=True)
     display = display or Display()
     venv = _make_vec_env(env_id, 1, seed, env_kwargs, max_episode_steps)
-    if normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
-    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", tensorboard_log=str(out / "tb"),
-                verbose=0, **kwargs)
     total = iterations * n_steps
-    began = time.perf_counter()
-    model.learn(total, callback=ProgressCallback(total, display), tb_log_name="pretrain")
+    if saved is None:
+        if normalize:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
+        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", tensorboard_log=str(out / "tb"),
+                    verbose=0, **kwargs)
+        done, seconds_before, resumed_at = 0, 0.0, []
+    else:
+        if normalize:
+            venv = VecNormalize.load(str(resume_dir / "ppo_vecnormalize.pkl"), venv)
+        model = PPO.load(resume_dir / "ppo.zip", env=venv, device="cpu",
+                         tensorboard_log=str(out / "tb"))
+        done, seconds_before = saved["timesteps"], saved["seconds"]
+        resumed_at = saved.get("resumed_at", []) + [done]
+        display.line(f"resuming the pretraining in {resume_dir} at {done:,} of {total:,} steps")
+    keeper = PretrainCheckpoint(resume_dir, settings, venv, save_every_s, seconds_before,
+                                resumed_at)
+    model.learn(total - done, callback=CallbackList([ProgressCallback(total, display), keeper]),
+                tb_log_name="pretrain", reset_num_timesteps=saved is None)
     path = out / "ppo.zip"
     # Record the env id where polish-dist looks for it (its VecNormalize file sits beside).
     setattr(model, METADATA_KEY, {"env_id": env_id, "reward_scale": 1.0, "obs_norm": None})
-    model.save(path)
     if normalize:
         venv.save(str(vecnormalize_path(path)))
-    seconds = time.perf_counter() - began
+    model.save(path)  # (last: a ppo.zip present means the pretraining finished)
+    seconds = keeper.seconds()
     (out / "pretrain.json").write_text(json.dumps(
         {"env": env_id, "iterations": iterations, "n_steps": n_steps, "timesteps": total,
          "seed": seed, "normalize": normalize, "hyperparams": hyperparams, "ppo_kwargs": kwargs,
-         "seconds": seconds}, indent=1))
+         "seconds": seconds, "resumed_at": resumed_at}, indent=1))
+    shutil.rmtree(resume_dir, ignore_errors=True)
     display.line(f"pretrained {env_id}: {iterations} PPO iterations ({total:,} steps) in "
                  f"{seconds:.0f}s -> {path}")
     return path
