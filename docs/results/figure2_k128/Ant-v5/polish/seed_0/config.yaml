@@ -58,6 +58,7 @@ train:
   value_data: search
   ppo_coef: 0.0
   target_noise: 0.0
+  target_scale: 1.0
   on_nonfinite: stop
 eval:
   episodes: 30
