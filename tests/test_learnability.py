@@ -108,6 +108,8 @@ def test_a_student_learns_a_deterministic_expert_and_ignores_one_equal_to_itself
     # the offset is 0.5 std in every dim: the policy starts 0.5 from its target
     assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
     assert fit.held_out_error < 0.5 * fit.start_held_out_error and fit.epoch > 0
+    assert len(fit.curve) == 31 and fit.curve[0][1] == fit.start_held_out_error
+    assert min(h for _, h in fit.curve) == fit.held_out_error
     same = Labelled(held.obs, policy.numpy().mean_rows(held.obs))
     control = fit_student(policy, same, same, epochs=5)
     assert control.epoch == 0 and control.held_out_error < 1e-4

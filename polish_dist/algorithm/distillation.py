@@ -12,7 +12,7 @@ amount of POLISH's imitation of this expert can give.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -99,6 +99,9 @@ class Fit:
     held_out_error: float  # the same on the held-out states, at the kept epoch
     start_held_out_error: float  # the policy's own, before training
     epoch: int  # the kept epoch (0: the policy as it was)
+    # (train, held-out) error after each epoch, from epoch 0: a training error that falls while
+    # the held-out one rises is the student fitting what is not a function of the state
+    curve: list[tuple[float, float]] = field(default_factory=list)
 
 
 def copy_policy(policy: Policy, weights: dict | None = None) -> Policy:
@@ -143,6 +146,7 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
     rng = np.random.default_rng(seed)
     start = best = rms(hx, hy)
     best_state, best_epoch = copy.deepcopy(student.torch.state_dict()), 0
+    curve = [(rms(x, y), start)]
     for epoch in range(1, epochs + 1):
         for idx in np.array_split(rng.permutation(len(x)), max(1, len(x) // batch_size)):
             loss = (((_mean(student, x[idx]) - y[idx]) / std) ** 2).mean()
@@ -150,8 +154,9 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
             loss.backward()
             optimizer.step()
         err = rms(hx, hy)
+        curve.append((rms(x, y), err))
         if err < best:
             best, best_epoch = err, epoch
             best_state = copy.deepcopy(student.torch.state_dict())
     student.torch.load_state_dict(best_state)
-    return Fit(student, rms(x, y), best, start, best_epoch)
+    return Fit(student, rms(x, y), best, start, best_epoch, curve)

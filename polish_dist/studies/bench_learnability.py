@@ -223,11 +223,12 @@ def _distill(pool, config, n_episodes, rounds, dagger_episodes, eval_episodes, e
         out["rounds"].append({"round": r, "states": len(train), "epoch": fit.epoch,
                               "train_error": fit.train_error, "held_out_error": fit.held_out_error,
                               "start_held_out_error": fit.start_held_out_error,
-                              "student_return": ret})
+                              "lowest_train_error": min(c[0] for c in fit.curve),
+                              "curve": fit.curve, "student_return": ret})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
-                     f"{fit.epoch}), student {ret:.1f} (start {start:.1f}, expert "
-                     f"{expert_return:.1f})")
+                     f"{fit.epoch}; training error down to {min(c[0] for c in fit.curve):.3f})"
+                     f", student {ret:.1f} (start {start:.1f}, expert {expert_return:.1f})")
         if r == rounds:
             break
         more = pool.map(_student_episode, [(weights, DAGGER_SEEDS + 100 * r + e, True)
