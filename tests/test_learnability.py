@@ -132,6 +132,10 @@ def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     assert [r["round"] for r in s["distillation"]["rounds"]] == [0, 1]
     assert s["distillation"]["rounds"][1]["states"] > s["distillation"]["rounds"][0]["states"]
     assert "systematic share" in (out / "learnability.md").read_text()
+    first = s["distillation"]["rounds"][0]
+    assert first["learning_rate"] in (1e-3, 1e-4, 1e-5) and len(first["by_learning_rate"]) == 3
+    assert first["held_out_error"] == min(f["held_out_error"] for f in first["by_learning_rate"])
+    assert len(first["curve"]) == 4  # epoch 0 and 3 epochs
     assert not (out / "expert.json").exists()  # --episodes 0 --starts 0: only these
     capsys.readouterr()
     assert main(["bench", "expert", "--table", str(out)]) == 0
@@ -171,3 +175,28 @@ def test_a_perturbed_state_is_a_nearby_state_of_the_same_step(hopper):
     seeds = [[j for j in range(3)] for _ in states[:20]]
     d = deviations(env, policy.numpy(), _fixed_offset(policy), states[:20], seeds, perturb=1e-3)
     assert 0.8 < systematic_share(d["taken"]) <= 1.0 + 1e-9
+
+
+def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tmp_path,
+                                                                            capsys):
+    out = tmp_path / "d"
+    run = ["bench", "expert", "--config", "configs/hopper.yaml",
+           "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
+           "--set", "search.rollout_steps=4", "--episodes", "0", "--starts", "0",
+           "--distill-episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1",
+           "--student-episodes", "1", "--epochs", "2", "--out", str(out)]
+    assert main(run) == 0
+    expert = sorted((out / "distill_expert").glob("*.npz"))
+    assert [p.stem for p in expert] == ["6000000", "6000001"]
+    assert len(list((out / "distill_dagger_0").glob("*.npz"))) == 1
+    assert not list(out.rglob("*.tmp"))
+    # a kept episode is read, not searched again (its return, changed here, is what is reported)
+    with np.load(expert[0]) as z:
+        kept = dict(z)
+    np.savez(expert[0], **{**kept, "episode_return": 1e5})
+    assert main(run) == 0
+    s = json.loads((out / "learnability.json").read_text())
+    assert s["distillation"]["expert_return"] > 1e5 / 2
+    capsys.readouterr()
+    assert main(run[:-2] + ["--distill-lr", "0", "--out", str(out)]) == 2
+    assert "--distill-lr 0: must be > 0" in capsys.readouterr().err

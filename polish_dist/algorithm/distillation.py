@@ -102,6 +102,7 @@ class Fit:
     # (train, held-out) error after each epoch, from epoch 0: a training error that falls while
     # the held-out one rises is the student fitting what is not a function of the state
     curve: list[tuple[float, float]] = field(default_factory=list)
+    learning_rate: float = float("nan")
 
 
 def copy_policy(policy: Policy, weights: dict | None = None) -> Policy:
@@ -159,4 +160,4 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
             best, best_epoch = err, epoch
             best_state = copy.deepcopy(student.torch.state_dict())
     student.torch.load_state_dict(best_state)
-    return Fit(student, rms(x, y), best, start, best_epoch, curve)
+    return Fit(student, rms(x, y), best, start, best_epoch, curve, learning_rate)

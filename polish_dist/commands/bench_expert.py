@@ -83,6 +83,9 @@ def cmd_bench_expert(args) -> int:
                                          "denoised_episodes": 0, "distill_episodes": 0,
                                          "dagger_rounds": 0, "dagger_episodes": 1,
                                          "student_episodes": 1, "epochs": 1})
+    bad = [lr for lr in args.distill_lr if not lr > 0]
+    if bad:
+        raise PolishError(f"bench expert: --distill-lr {bad[0]:g}: must be > 0")
     if args.learnability or args.denoised_episodes or args.distill_episodes:
         from polish_dist.studies.bench_learnability import bench_learnability
 
@@ -91,7 +94,8 @@ def cmd_bench_expert(args) -> int:
             rollouts=args.rollouts, denoised_episodes=args.denoised_episodes,
             distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
-            epochs=args.epochs, perturb=args.perturb, jobs=args.jobs)
+            epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
+            jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -188,6 +192,9 @@ def _add_expert(bench_sub) -> None:
     lb.add_argument("--student-episodes", type=int, default=10,
                     help="whole episodes each student is evaluated on")
     lb.add_argument("--epochs", type=int, default=100, help="the student's training epochs")
+    lb.add_argument("--distill-lr", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5],
+                    help="the student's learning rates (Adam): one fit each, the best on the "
+                    "held-out episode kept")
     be.add_argument("--table", nargs="+", metavar="DIR",
                     help="measure nothing: print one table of the settings measured in these "
                          "--out directories")

@@ -12,7 +12,9 @@ the policy's mean action:
 - (c) the distillation ceiling: the policy's mean regressed onto ``distill_episodes`` whole
   episodes of the expert (reset seeds 6000000+; the last held out), then ``dagger_rounds``
   rounds of DAgger (the student's own episodes, seeds 6100000+, labelled by the expert), the
-  student's whole-episode return after each round on the same resets as (b).
+  student's whole-episode return after each round on the same resets as (b); the student fitted
+  at each of ``learning_rates``, the best on the held-out episode kept. The expert's and each
+  round's episodes are kept as they end, so a rerun fits again without searching again.
 
 Each work item is seeded by what it is, so the figures don't depend on ``jobs``.
 """
@@ -34,6 +36,8 @@ from polish_dist.studies.bench_expert import (EPISODE_SEEDS, ROLLOUT_SEEDS, inte
 
 DISTILL_SEEDS = 6_000_000
 DAGGER_SEEDS = 6_100_000
+# the student's learning rates, the best on held-out states kept (``_best_fit``)
+DISTILL_LEARNING_RATES = (1e-3, 1e-4, 1e-5)
 
 _WORKER: dict = {}
 
@@ -104,7 +108,9 @@ def _student_episode(item):
 def bench_learnability(config: Config, init: str, out: Path, states: int = 150, seeds: int = 4,
                        rollouts: int = 8, denoised_episodes: int = 3, distill_episodes: int = 0,
                        dagger_rounds: int = 0, dagger_episodes: int = 3,
-                       eval_episodes: int = 10, epochs: int = 100, perturb: float = 0.0,
+                       eval_episodes: int = 10, epochs: int = 100,
+                       learning_rates: tuple[float, ...] = DISTILL_LEARNING_RATES,
+                       perturb: float = 0.0,
                        jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
@@ -130,8 +136,10 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
             display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
                          f"mean action {s['denoised']['a']:.1f} over {len(eps)} episodes")
         if distill_episodes:
-            s["distillation"] = _distill(pool, config, distill_episodes, dagger_rounds,
-                                         dagger_episodes, eval_episodes, epochs, display)
+            s["distillation"] = _distill(
+                pool, {k: s[k] for k in ("env", "T", "init", "search", "target")}, out,
+                distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
+                learning_rates, display)
     (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
@@ -139,32 +147,63 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
 
 
 def _resumable(pool, fn, folder: Path, items: list, settings: dict,
-               display: Display) -> list[dict]:
+               display: Display, codec: "_Codec | None" = None, name=None) -> list:
     """``pool.map(fn, items)``, each result kept in ``folder`` as it comes (an episode of the
     denoised expert can take an hour): a rerun with the same settings computes only what is
     missing. A folder of results made with other settings is refused, not mixed in."""
     from polish_dist.errors import PolishError
 
-    folder.mkdir(exist_ok=True)
+    codec = codec or JSON_ROWS
+    name = name or _item_name
+    folder.mkdir(parents=True, exist_ok=True)
     made_with = folder / "settings.json"
     wanted = json.loads(json.dumps(settings, default=float))
     if made_with.is_file() and json.loads(made_with.read_text()) != wanted:
         raise PolishError(f"{folder} holds results made with other settings: use another --out")
     made_with.write_text(json.dumps(wanted, indent=1))
-    done = {p.stem: json.loads(p.read_text()) for p in folder.glob("*.json")
+    done = {p.name[:-len(codec.suffix)]: codec.load(p) for p in folder.glob(f"*{codec.suffix}")
             if p != made_with}
-    todo = [it for it in items if _item_name(it) not in done]
+    todo = [it for it in items if name(it) not in done]
     if done:
         display.line(f"[learnability] {len(items) - len(todo)} of {len(items)} already in "
                      f"{folder}")
     for item, row in zip(todo, pool.map(fn, todo)):
-        (folder / f"{_item_name(item)}.json").write_text(json.dumps(row, default=float))
-        done[_item_name(item)] = row
-    return [done[_item_name(it)] for it in items]
+        path = folder / f"{name(item)}{codec.suffix}"
+        tmp = path.with_name(path.name + ".tmp")
+        codec.save(tmp, row)
+        tmp.rename(path)  # (whole or absent: a kill mid-write leaves no half result)
+        done[name(item)] = row
+    return [done[name(it)] for it in items]
+
+
+class _Codec:
+    def __init__(self, suffix: str, save, load):
+        self.suffix, self.save, self.load = suffix, save, load
+
+
+def _save_json(path: Path, row) -> None:
+    path.write_text(json.dumps(row, default=float))
+
+
+def _save_labelled(path: Path, data) -> None:
+    with open(path, "wb") as f:  # (a file object: np.savez would add .npz to the .tmp name)
+        np.savez(f, obs=data.obs, targets=data.targets, episode_return=data.episode_return,
+                 env_steps=data.env_steps)
+
+
+def _load_labelled(path: Path):
+    from polish_dist.algorithm.distillation import Labelled
+
+    with np.load(path) as z:
+        return Labelled(z["obs"], z["targets"], float(z["episode_return"]), int(z["env_steps"]))
+
+
+JSON_ROWS = _Codec(".json", _save_json, lambda p: json.loads(p.read_text()))
+LABELLED = _Codec(".npz", _save_labelled, _load_labelled)
 
 
 def _item_name(item) -> str:
-    return "_".join(str(x) for x in item)
+    return "_".join(str(x) for x in item) if isinstance(item, tuple) else str(item)
 
 
 def shares(rows: list[dict], seeds: int) -> dict:
@@ -192,12 +231,17 @@ def paired(rows: list[dict], key: str) -> dict:
             "ahead": int(np.sum(b > a)), "behind": int(np.sum(b < a))}
 
 
-def _distill(pool, config, n_episodes, rounds, dagger_episodes, eval_episodes, epochs,
-             display) -> dict:
-    from polish_dist.algorithm.distillation import Labelled, fit_student
+def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
+             eval_episodes, epochs, learning_rates, display) -> dict:
+    """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
+    are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
+    rerun with the same settings fits again without searching again."""
+    from polish_dist.algorithm.distillation import Labelled
 
     policy = _WORKER["policy"]
-    expert = list(pool.map(_expert_episode, [DISTILL_SEEDS + e for e in range(n_episodes)]))
+    expert = _resumable(pool, _expert_episode, out / "distill_expert",
+                        [DISTILL_SEEDS + e for e in range(n_episodes)], settings, display,
+                        LABELLED)
     expert_return = float(np.mean([e.episode_return for e in expert]))
     held_out = expert[-1]
     train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
@@ -214,32 +258,59 @@ def _distill(pool, config, n_episodes, rounds, dagger_episodes, eval_episodes, e
     base = float(np.mean([e.episode_return for e in pool.map(
         _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, False)
                            for e in range(n_episodes)])]))
-    out = {"expert_episodes": n_episodes, "expert_return": expert_return,
-           "expert_mean_action_return": base, "start_return": start, "rounds": []}
+    out_rows = {"expert_episodes": n_episodes, "expert_return": expert_return,
+                "expert_mean_action_return": base, "start_return": start,
+                "learning_rates": list(learning_rates), "rounds": []}
+    fitting = {**settings, "epochs": epochs, "learning_rates": list(learning_rates),
+               "expert_episodes": n_episodes, "eval_episodes": eval_episodes}
     for r in range(rounds + 1):
-        fit = fit_student(policy, train, held_out, epochs=epochs, seed=r)
+        fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r)
         weights = fit.student.get_weights()
         ret = evaluate(weights)
-        out["rounds"].append({"round": r, "states": len(train), "epoch": fit.epoch,
-                              "train_error": fit.train_error, "held_out_error": fit.held_out_error,
-                              "start_held_out_error": fit.start_held_out_error,
-                              "lowest_train_error": min(c[0] for c in fit.curve),
-                              "curve": fit.curve, "student_return": ret})
+        out_rows["rounds"].append({
+            "round": r, "states": len(train), "epoch": fit.epoch,
+            "learning_rate": fit.learning_rate, "train_error": fit.train_error,
+            "held_out_error": fit.held_out_error,
+            "start_held_out_error": fit.start_held_out_error,
+            "lowest_train_error": min(c[0] for c in fit.curve), "curve": fit.curve,
+            "by_learning_rate": by_lr, "student_return": ret})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
-                     f"{fit.epoch}; training error down to {min(c[0] for c in fit.curve):.3f})"
-                     f", student {ret:.1f} (start {start:.1f}, expert {expert_return:.1f})")
+                     f"{fit.epoch}, learning rate {fit.learning_rate:g}; training error down to "
+                     f"{min(c[0] for c in fit.curve):.3f}), student {ret:.1f} (start "
+                     f"{start:.1f}, expert {expert_return:.1f})")
         if r == rounds:
             break
-        more = pool.map(_student_episode, [(weights, DAGGER_SEEDS + 100 * r + e, True)
-                                           for e in range(dagger_episodes)])
+        more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display)
         train = Labelled.join([train, *more])
     # the last student's gain over the mean action (on the evaluation resets) as a share of the
     # expert's (on its own resets); undefined where the expert is no better
     span = expert_return - base
-    gain = out["rounds"][-1]["student_return"] - start
-    out["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
-    return out
+    gain = out_rows["rounds"][-1]["student_return"] - start
+    out_rows["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
+    return out_rows
+
+
+def _dagger_round(pool, out: Path, r: int, weights, episodes: int, fitting: dict,
+                  display) -> list:
+    """Round ``r``'s student episodes, each state labelled by the expert; kept as they end.
+    (The student is the fit of the rounds before, itself fixed by ``fitting``.)"""
+    return _resumable(pool, _student_episode, out / f"distill_dagger_{r}",
+                      [(weights, DAGGER_SEEDS + 100 * r + e, True) for e in range(episodes)],
+                      fitting, display, LABELLED, name=lambda item: str(item[1]))
+
+
+def _best_fit(policy, train, held_out, epochs: int, learning_rates, seed: int):
+    """The student fitted at each learning rate; the one with the lowest held-out error is
+    kept (a rate too large for a converged policy moves it further than the target asks in
+    one epoch, and the policy itself, epoch 0, then wins)."""
+    from polish_dist.algorithm.distillation import fit_student
+
+    fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr, seed=seed)
+            for lr in learning_rates]
+    by_lr = [{"learning_rate": f.learning_rate, "held_out_error": f.held_out_error,
+              "epoch": f.epoch, "lowest_train_error": min(c[0] for c in f.curve)} for f in fits]
+    return min(fits, key=lambda f: f.held_out_error), by_lr
 
 
 def format_learnability(s: dict) -> str:
@@ -273,10 +344,14 @@ def format_learnability(s: dict) -> str:
                   f"{g['expert_mean_action_return']:.1f}); the mean action on the evaluation "
                   f"resets {g['start_return']:.1f}; {gap}.",
                   "", "| round | states | held-out error (policy stds): before / after | kept "
-                  "epoch | student return |", "| ---: | ---: | ---: | ---: | ---: |"]
+                  "epoch | learning rate | lowest training error | student return |",
+                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for r in g["rounds"]:
             lines.append(f"| {r['round']} | {r['states']} | {r['start_held_out_error']:.3f} / "
-                         f"{r['held_out_error']:.3f} | {r['epoch']} | {r['student_return']:.1f} |")
+                         f"{r['held_out_error']:.3f} | {r['epoch']} | "
+                         f"{r.get('learning_rate', 1e-3):g} | "
+                         f"{r.get('lowest_train_error', float('nan')):.3f} | "
+                         f"{r['student_return']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
