@@ -23,7 +23,9 @@ def test_emulated_env_takes_its_calibrated_time_with_almost_no_cpu():
     for _ in range(40):
         env.step(np.zeros(8))  # 40 more
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    assert wall == pytest.approx(200 * 2e-3, rel=0.1)
+    # never less than the calibrated time; more only by late wake-ups, which a loaded machine
+    # (CI beside other work) delays by tens of ms: the deadline pays them back but the last
+    assert 0.97 * 200 * 2e-3 <= wall < 1.5 * 200 * 2e-3
     assert cpu < 0.1 * wall
 
 
