@@ -104,6 +104,10 @@ class Fit:
     curve: list[tuple[float, float]] = field(default_factory=list)
     learning_rate: float = float("nan")
 
+    @property
+    def lowest_train_error(self) -> float:
+        return min(train for train, _ in self.curve)
+
 
 def copy_policy(policy: Policy, weights: dict | None = None) -> Policy:
     """An independent copy of ``policy`` (its network, normaliser and reward scale), with

@@ -272,12 +272,12 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
             "held_out_error": fit.held_out_error,
             "start_held_out_error": fit.start_held_out_error,
-            "lowest_train_error": min(c[0] for c in fit.curve), "curve": fit.curve,
+            "lowest_train_error": fit.lowest_train_error, "curve": fit.curve,
             "by_learning_rate": by_lr, "student_return": ret})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
                      f"{fit.epoch}, learning rate {fit.learning_rate:g}; training error down to "
-                     f"{min(c[0] for c in fit.curve):.3f}), student {ret:.1f} (start "
+                     f"{fit.lowest_train_error:.3f}), student {ret:.1f} (start "
                      f"{start:.1f}, expert {expert_return:.1f})")
         if r == rounds:
             break
@@ -309,7 +309,7 @@ def _best_fit(policy, train, held_out, epochs: int, learning_rates, seed: int):
     fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr, seed=seed)
             for lr in learning_rates]
     by_lr = [{"learning_rate": f.learning_rate, "held_out_error": f.held_out_error,
-              "epoch": f.epoch, "lowest_train_error": min(c[0] for c in f.curve)} for f in fits]
+              "epoch": f.epoch, "lowest_train_error": f.lowest_train_error} for f in fits]
     return min(fits, key=lambda f: f.held_out_error), by_lr
 
 

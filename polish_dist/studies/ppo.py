@@ -301,7 +301,7 @@ class PretrainCheckpoint(BaseCallback):
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         self.model.save(tmp / "ppo.zip")
-        if isinstance(self.venv, _vecnormalize()):
+        if self.settings["normalize"]:
             self.venv.save(str(tmp / "ppo_vecnormalize.pkl"))
         (tmp / "progress.json").write_text(json.dumps(
             {"settings": self.settings, "timesteps": int(self.num_timesteps),
@@ -313,12 +313,6 @@ class PretrainCheckpoint(BaseCallback):
         tmp.rename(self.folder)
         shutil.rmtree(old, ignore_errors=True)
         self.saved_at = time.perf_counter()
-
-
-def _vecnormalize():
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    return VecNormalize
 
 
 def _read_resume(folder: Path, settings: dict) -> dict | None:
