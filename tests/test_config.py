@@ -54,8 +54,9 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     assert not unused, f"knobs nothing sets: {unused}"
     # the config grows only by what a study measures (69: search.refinements and
     # refine_temperature, the iterated-sampling expert of the learnable-expert work; 70:
-    # train.target_scale, the sign-flip control)
-    assert len(_knobs()) <= 70
+    # train.target_scale, the sign-flip control; 72: search.smooth_samples and smooth_scale,
+    # the neighbourhood-scored expert)
+    assert len(_knobs()) <= 72
 
 
 def test_a_moved_knob_reads_under_its_old_name():

@@ -133,6 +133,7 @@ def test_refinements_redraw_the_root_around_its_q_weighted_mean(hopper):
 
 @pytest.mark.parametrize("key,value", [("num_actions", 0), ("rollout_steps", -1), ("guard", "always"),
                                        ("refinements", -1), ("refine_temperature", 0.0),
+                                       ("smooth_samples", -1), ("smooth_scale", 0.0),
                                        ("simulations", -1), ("discount", 0.0),
                                        ("dirichlet_weight", 1.5), ("backup", "median")])
 def test_bad_search_settings_name_the_value(key, value):
@@ -188,3 +189,55 @@ def test_antithetic_samples_average_to_the_policy_mean(hopper):
     plain = run_segment(start, policy, 2, SearchConfig(num_actions=9, antithetic=False), seed=0,
                         env=env)
     assert np.abs(plain.actions[0, 1:].mean(axis=0) - fast.mean(plain.obs[0])).max() > 1e-3
+
+
+def test_a_smoothed_score_averages_q_over_nearby_copies_of_the_state(hopper):
+    """With smooth_samples = M, each candidate's Q is its mean over the exact state and M
+    perturbed copies, the same copies for every candidate; the draws, the children (the state
+    the expert steps to) and their own values are the exact state's, and the cost is M + 1
+    expansions. A scale too small to move the physics gives the exact state's Q back."""
+    from polish_dist.algorithm.search.leaf_rollouts import leaf_values
+    from polish_dist.algorithm.search.trees import search_tree
+
+    env, policy, start = hopper
+    fast = policy.numpy()
+    exact = SearchConfig(num_actions=6, simulations=0, rollout_steps=3)
+    plain = search_tree(env, fast, exact, np.random.default_rng(4))
+    plain.set_root(start)
+    plain.search()
+    smooth = SearchConfig(num_actions=6, simulations=0, rollout_steps=3, smooth_samples=2,
+                          smooth_scale=0.01)
+    tree = search_tree(env, fast, smooth, np.random.default_rng(4))
+    tree.set_root(start)
+    tree.search()
+    np.testing.assert_array_equal(tree.root.actions, plain.root.actions)  # drawn first
+    np.testing.assert_array_equal(tree.root.children.rewards, plain.root.children.rewards)
+    np.testing.assert_array_equal(tree.root.child_value, plain.root.child_value)
+    assert tree.env_steps == 3 * plain.env_steps  # (no candidate falls within 3 steps here)
+    # the same two copies, redrawn from the rng the search left after sampling
+    rng = np.random.default_rng(4)
+    fast.sample(fast.mean(start.obs), 5, rng, True, std=plain.std)
+    q = [plain.root.q]
+    for _ in range(2):
+        near = env.perturbed(start, 0.01, rng)
+        kids = env.expand(near, plain.root.actions)
+        v, _ = leaf_values(env, fast, kids, 3, exact.discount)
+        q.append(kids.rewards * fast.reward_scale + exact.discount * v)
+    np.testing.assert_allclose(tree.root.q, np.mean(q, axis=0), rtol=1e-12)
+    assert not np.allclose(tree.root.q, plain.root.q)
+    tiny = SearchConfig(num_actions=6, simulations=0, rollout_steps=3, smooth_samples=2,
+                        smooth_scale=1e-14)
+    same = search_tree(env, fast, tiny, np.random.default_rng(4))
+    same.set_root(start)
+    same.search()
+    np.testing.assert_allclose(same.root.q, plain.root.q, rtol=1e-9, atol=1e-9)
+
+
+def test_a_smoothed_score_needs_a_simulator_state():
+    from polish_dist.algorithm.envs.emulated import EmulatedEnv
+    from polish_dist.errors import EnvError
+
+    env = EmulatedEnv("Hopper-v5", step_seconds=1e-6)
+    policy = Policy.create(env.observation_space, env.action_space, "Hopper-v5", seed=0)
+    with pytest.raises(EnvError, match="search.smooth_samples = 2: EmulatedEnv"):
+        MCTS(env, policy.numpy(), SearchConfig(smooth_samples=2), np.random.default_rng(0))

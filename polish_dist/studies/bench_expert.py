@@ -232,6 +232,8 @@ def describe_search(search: dict) -> str:
         what += f", std >= {search['sample_std']:g}"
     if search.get("refinements"):
         what += f", {search['refinements']} refinements"
+    if search.get("smooth_samples"):
+        what += f", Q over {search['smooth_samples']} + 1 states ({search['smooth_scale']:g})"
     return what + (", guarded" if search.get("guard", "none") != "none" else "")
 
 

@@ -35,6 +35,7 @@ from polish_dist.algorithm.learning.targets import q_weights
 from polish_dist.algorithm.numpy_policy import NumpyPolicy
 from polish_dist.algorithm.search.leaf_rollouts import leaf_values
 from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.errors import EnvError
 
 
 def max_backup(q: np.ndarray, prior: np.ndarray) -> float:
@@ -156,6 +157,9 @@ class MCTS:
 
     def __init__(self, env: SnapshotModel, policy: NumpyPolicy, settings: SearchConfig,
                  rng: np.random.Generator, capacity: int = 256):
+        if settings.smooth_samples and not hasattr(env, "perturbed"):
+            raise EnvError(f"search.smooth_samples = {settings.smooth_samples}: "
+                           f"{type(env).__name__} has no simulator state to perturb")
         self.env = env
         self.policy = policy
         self.s = settings
@@ -258,7 +262,20 @@ class MCTS:
         prior /= prior.sum()
 
         children = self.env.expand(node.snapshot, actions)
-        self.env_steps += len(actions)
+        values, q0 = self._first_values(children)
+        if s.smooth_samples:  # the same K actions from nearby copies of the state
+            total = q0.copy()
+            for _ in range(s.smooth_samples):
+                near = self.env.perturbed(node.snapshot, s.smooth_scale, self.rng)
+                total += self._first_values(self.env.expand(near, actions))[1]
+            q0 = total / (1 + s.smooth_samples)
+        return actions, prior, children, values, q0
+
+    def _first_values(self, children: Children) -> tuple[np.ndarray, np.ndarray]:
+        """Each child's value (an h-step rollout plus V, or V alone; 0 where it terminated)
+        and q0 = r + discount * value; the steps taken are counted."""
+        s = self.s
+        self.env_steps += len(children)
         if s.rollout_steps > 0:  # what follows each child, on the simulator (leaf_rollouts.py)
             values, steps = leaf_values(self.env, self.policy, children, s.rollout_steps,
                                         s.discount)
@@ -266,8 +283,7 @@ class MCTS:
         else:
             values = self.policy.value(children.obs)
             values = np.where(children.terminated, 0.0, values)
-        q0 = children.rewards * self.policy.reward_scale + s.discount * values
-        return actions, prior, children, values, q0
+        return values, children.rewards * self.policy.reward_scale + s.discount * values
 
     def expand(self, node: Node, centre: np.ndarray | None = None) -> float:
         """Sample K actions at ``node`` (around ``centre``, else the policy's mean), step and

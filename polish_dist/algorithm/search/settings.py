@@ -62,6 +62,15 @@ class SearchConfig:
     # Measured for learnability in docs/results.md. Costs (1 + refinements) root expansions.
     refinements: int = 0
     refine_temperature: float = 1.0
+    # Score each of the K candidates over the state's neighbourhood as well as at the state:
+    # its Q is the mean over the exact state and ``smooth_samples`` copies of it with
+    # N(0, smooth_scale^2) added to every qpos and qvel, the same copies for all K (common random
+    # numbers: a candidate wins by what holds across them). On Ant the best of K at one exact
+    # state is partly a property of that state's exact contacts, which no network seeing the
+    # observation can fit (docs/results.md). The expert still steps from the exact state.
+    # 0: the exact state alone. Costs (1 + smooth_samples) expansions per expansion.
+    smooth_samples: int = 0
+    smooth_scale: float = 1e-3
 
     def __post_init__(self):
         def need(ok: bool, key: str, why: str):
@@ -76,6 +85,9 @@ class SearchConfig:
         need(isinstance(self.refinements, int) and self.refinements >= 0, "refinements",
              "must be an integer >= 0")
         need(self.refine_temperature > 0, "refine_temperature", "must be > 0")
+        need(isinstance(self.smooth_samples, int) and self.smooth_samples >= 0,
+             "smooth_samples", "must be an integer >= 0")
+        need(self.smooth_scale > 0, "smooth_scale", "must be > 0")
         need(self.guard in GUARDS, "guard", f"must be one of {GUARDS}")
         need(self.c_puct >= 0, "c_puct", "must be >= 0")
         need(self.dirichlet_alpha > 0, "dirichlet_alpha", "must be > 0")
