@@ -114,6 +114,7 @@ SETTINGS = [
     ("Walker2d-v5", SearchConfig(sample_std=0.3, dirichlet_weight=0.0)),
     ("Ant-v5", SearchConfig(num_actions=8, simulations=4)),
     ("Hopper-v5", SearchConfig(num_actions=8, simulations=0, rollout_steps=3, refinements=2)),
+    ("Hopper-v5", SearchConfig(num_actions=6, simulations=4, rollout_steps=2, smooth_samples=1)),
 ]
 
 
