@@ -200,3 +200,18 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
     capsys.readouterr()
     assert main(run[:-2] + ["--distill-lr", "0", "--out", str(out)]) == 2
     assert "--distill-lr 0: must be > 0" in capsys.readouterr().err
+    # kept episodes made before a search setting existed are read while it holds its default
+    # (and DAgger episodes that recorded the students' evaluation episodes, which never changed
+    # them); more evaluation episodes search nothing again
+    made = out / "distill_expert" / "settings.json"
+    old = json.loads(made.read_text())
+    del old["search"]["smooth_samples"], old["search"]["smooth_scale"]
+    made.write_text(json.dumps(old))
+    dagger = out / "distill_dagger_0" / "settings.json"
+    dagger.write_text(json.dumps({**json.loads(dagger.read_text()), "eval_episodes": 1}))
+    kept = {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")}
+    assert main(run + ["--student-episodes", "2"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")} == kept
+    capsys.readouterr()
+    assert main(run + ["--set", "search.smooth_samples=1"]) == 2
+    assert "holds results made with other settings" in capsys.readouterr().err

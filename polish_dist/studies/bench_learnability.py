@@ -158,9 +158,12 @@ def _resumable(pool, fn, folder: Path, items: list, settings: dict,
     folder.mkdir(parents=True, exist_ok=True)
     made_with = folder / "settings.json"
     wanted = json.loads(json.dumps(settings, default=float))
-    if made_with.is_file() and json.loads(made_with.read_text()) != wanted:
-        raise PolishError(f"{folder} holds results made with other settings: use another --out")
-    made_with.write_text(json.dumps(wanted, indent=1))
+    if made_with.is_file():
+        if not _same_settings(json.loads(made_with.read_text()), wanted):
+            raise PolishError(f"{folder} holds results made with other settings: use another "
+                              "--out")
+    else:
+        made_with.write_text(json.dumps(wanted, indent=1))
     done = {p.name[:-len(codec.suffix)]: codec.load(p) for p in folder.glob(f"*{codec.suffix}")
             if p != made_with}
     todo = [it for it in items if name(it) not in done]
@@ -174,6 +177,25 @@ def _resumable(pool, fn, folder: Path, items: list, settings: dict,
         tmp.rename(path)  # (whole or absent: a kill mid-write leaves no half result)
         done[name(item)] = row
     return [done[name(it)] for it in items]
+
+
+def _same_settings(made: dict, wanted: dict) -> bool:
+    """Whether results made with ``made`` are what ``wanted`` would make. A search setting
+    added since they were made (absent from ``made``) must hold its default, the value that
+    reproduces the search they came from."""
+    from polish_dist.algorithm.search.settings import SearchConfig
+
+    # DAgger stores made before kept how many episodes evaluate the students, which never
+    # changed what they hold
+    made = {k: v for k, v in made.items() if k != "eval_episodes"}
+    if "search" in made and "search" in wanted:
+        defaults = json.loads(json.dumps(SearchConfig().to_dict(), default=float))
+        added = set(wanted["search"]) - set(made["search"])
+        if any(wanted["search"][k] != defaults[k] for k in added):
+            return False
+        wanted = {**wanted, "search": {k: v for k, v in wanted["search"].items()
+                                       if k not in added}}
+    return made == wanted
 
 
 class _Codec:
@@ -261,8 +283,10 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     out_rows = {"expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
                 "learning_rates": list(learning_rates), "rounds": []}
+    # what a round's student (and so its labelled episodes) depends on; not on how many
+    # episodes evaluate it
     fitting = {**settings, "epochs": epochs, "learning_rates": list(learning_rates),
-               "expert_episodes": n_episodes, "eval_episodes": eval_episodes}
+               "expert_episodes": n_episodes}
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r)
         weights = fit.student.get_weights()
