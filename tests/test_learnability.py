@@ -189,7 +189,16 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
     expert = sorted((out / "distill_expert").glob("*.npz"))
     assert [p.stem for p in expert] == ["6000000", "6000001"]
     assert len(list((out / "distill_dagger_0").glob("*.npz"))) == 1
-    assert not list(out.rglob("*.tmp"))
+    assert not list(out.rglob("*.tmp")) and not list(out.rglob("*.tmp*"))
+    # each round's student is kept as a policy that loads, and is paired with the mean action
+    # on the same resets
+    s = json.loads((out / "learnability.json").read_text())["distillation"]
+    for r in (0, 1):
+        student = Policy.load_sb3(out / f"student_{r}.zip")
+        assert student.env_id == "Hopper-v5"
+        row = s["rounds"][r]
+        assert row["gain"] == pytest.approx(row["student_return"] - s["start_return"])
+        assert len(row["student_returns"]) == len(s["start_returns"]) == 1
     # a kept episode is read, not searched again (its return, changed here, is what is reported)
     with np.load(expert[0]) as z:
         kept = dict(z)

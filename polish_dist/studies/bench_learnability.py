@@ -270,18 +270,20 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
                  f"{len(train)} training states, {len(held_out)} held out")
 
-    def evaluate(weights) -> float:
+    def evaluate(weights) -> np.ndarray:
         eps = pool.map(_student_episode, [(weights, EPISODE_SEEDS + e, False)
                                           for e in range(eval_episodes)])
-        return float(np.mean([e.episode_return for e in eps]))
+        return np.array([e.episode_return for e in eps])
 
-    start = evaluate(policy.get_weights())
+    start_returns = evaluate(policy.get_weights())
+    start = float(start_returns.mean())
     # the mean action from the expert episodes' own resets: the gap the student may close
     base = float(np.mean([e.episode_return for e in pool.map(
         _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, False)
                            for e in range(n_episodes)])]))
     out_rows = {"expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
+                "start_returns": start_returns.tolist(),
                 "learning_rates": list(learning_rates), "rounds": []}
     # what a round's student (and so its labelled episodes) depends on; not on how many
     # episodes evaluate it
@@ -290,19 +292,24 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r)
         weights = fit.student.get_weights()
-        ret = evaluate(weights)
+        _save_student(fit.student, out / f"student_{r}.zip")
+        returns = evaluate(weights)
+        ret = float(returns.mean())
+        # paired by reset: the student against the mean action on the same episodes
+        gain, gain_ci = interval(returns - start_returns)
         out_rows["rounds"].append({
             "round": r, "states": len(train), "epoch": fit.epoch,
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
             "held_out_error": fit.held_out_error,
             "start_held_out_error": fit.start_held_out_error,
             "lowest_train_error": fit.lowest_train_error, "curve": fit.curve,
-            "by_learning_rate": by_lr, "student_return": ret})
+            "by_learning_rate": by_lr, "student_return": ret,
+            "student_returns": returns.tolist(), "gain": gain, "gain_ci": gain_ci})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
                      f"{fit.epoch}, learning rate {fit.learning_rate:g}; training error down to "
                      f"{fit.lowest_train_error:.3f}), student {ret:.1f} (start "
-                     f"{start:.1f}, expert {expert_return:.1f})")
+                     f"{start:.1f}, {gain:+.1f} ± {gain_ci:.1f}; expert {expert_return:.1f})")
         if r == rounds:
             break
         more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display)
@@ -313,6 +320,17 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     gain = out_rows["rounds"][-1]["student_return"] - start
     out_rows["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
     return out_rows
+
+
+def _save_student(student, path: Path) -> None:
+    """Round r's student as an SB3 PPO .zip (and its VecNormalize statistics), written beside
+    and then renamed: ``polish-dist eval`` and ``run --init`` open it."""
+    from polish_dist.algorithm.policy import vecnormalize_path
+
+    tmp = student.save_sb3(path.with_name(path.stem + ".tmp.zip"))
+    if vecnormalize_path(tmp).is_file():
+        vecnormalize_path(tmp).rename(vecnormalize_path(path))
+    tmp.rename(path)
 
 
 def _dagger_round(pool, out: Path, r: int, weights, episodes: int, fitting: dict,
@@ -368,14 +386,16 @@ def format_learnability(s: dict) -> str:
                   f"{g['expert_mean_action_return']:.1f}); the mean action on the evaluation "
                   f"resets {g['start_return']:.1f}; {gap}.",
                   "", "| round | states | held-out error (policy stds): before / after | kept "
-                  "epoch | learning rate | lowest training error | student return |",
-                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  "epoch | learning rate | lowest training error | student return | against "
+                  "the mean action, same resets (95% CI) |",
+                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for r in g["rounds"]:
+            paired = (f"{r['gain']:+.1f} ± {r['gain_ci']:.1f}" if "gain" in r else "")
             lines.append(f"| {r['round']} | {r['states']} | {r['start_held_out_error']:.3f} / "
                          f"{r['held_out_error']:.3f} | {r['epoch']} | "
                          f"{r.get('learning_rate', 1e-3):g} | "
                          f"{r.get('lowest_train_error', float('nan')):.3f} | "
-                         f"{r['student_return']:.1f} |")
+                         f"{r['student_return']:.1f} | {paired} |")
     return "\n".join(lines) + "\n"
 
 
