@@ -189,7 +189,7 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
     expert = sorted((out / "distill_expert").glob("*.npz"))
     assert [p.stem for p in expert] == ["6000000", "6000001"]
     assert len(list((out / "distill_dagger_0").glob("*.npz"))) == 1
-    assert not list(out.rglob("*.tmp")) and not list(out.rglob("*.tmp*"))
+    assert not list(out.rglob("*.tmp*"))  # (episodes and students: whole or absent)
     # each round's student is kept as a policy that loads, and is paired with the mean action
     # on the same resets
     s = json.loads((out / "learnability.json").read_text())["distillation"]
