@@ -105,23 +105,28 @@ def test_terminal_children_are_worth_zero_and_not_expanded(hopper):
         assert root.child(k).terminated and not root.child(k).expanded
 
 
+def _searched_root(env, fast, settings, start, seed):
+    """A tree with its root at ``start``, searched once (one step's search)."""
+    from polish_dist.algorithm.search.trees import search_tree
+
+    tree = search_tree(env, fast, settings, np.random.default_rng(seed))
+    tree.set_root(start)
+    tree.search()
+    return tree
+
+
 def test_refinements_redraw_the_root_around_its_q_weighted_mean(hopper):
     """Each refinement re-draws the root's K around the Q-weighted mean of the previous draw
     (the centre first among them), at one more expansion's cost."""
     from polish_dist.algorithm.learning.targets import q_weights
-    from polish_dist.algorithm.search.trees import search_tree
 
     env, policy, start = hopper
     fast = policy.numpy()
     one = SearchConfig(num_actions=9, simulations=0, rollout_steps=3)
-    first = search_tree(env, fast, one, np.random.default_rng(3))
-    first.set_root(start)
-    first.search()
+    first = _searched_root(env, fast, one, start, 3)
     twice = SearchConfig(num_actions=9, simulations=0, rollout_steps=3, refinements=1,
                          refine_temperature=2.0)
-    refined = search_tree(env, fast, twice, np.random.default_rng(3))
-    refined.set_root(start)
-    refined.search()
+    refined = _searched_root(env, fast, twice, start, 3)
     # the same first draw (same rng), then a second around its Q-weighted mean
     centre = q_weights(first.root.q, 2.0) @ first.root.actions
     np.testing.assert_allclose(refined.root.actions[0], centre, atol=1e-12)
@@ -197,19 +202,14 @@ def test_a_smoothed_score_averages_q_over_nearby_copies_of_the_state(hopper):
     the expert steps to) and their own values are the exact state's, and the cost is M + 1
     expansions. A scale too small to move the physics gives the exact state's Q back."""
     from polish_dist.algorithm.search.leaf_rollouts import leaf_values
-    from polish_dist.algorithm.search.trees import search_tree
 
     env, policy, start = hopper
     fast = policy.numpy()
     exact = SearchConfig(num_actions=6, simulations=0, rollout_steps=3)
-    plain = search_tree(env, fast, exact, np.random.default_rng(4))
-    plain.set_root(start)
-    plain.search()
+    plain = _searched_root(env, fast, exact, start, 4)
     smooth = SearchConfig(num_actions=6, simulations=0, rollout_steps=3, smooth_samples=2,
                           smooth_scale=0.01)
-    tree = search_tree(env, fast, smooth, np.random.default_rng(4))
-    tree.set_root(start)
-    tree.search()
+    tree = _searched_root(env, fast, smooth, start, 4)
     np.testing.assert_array_equal(tree.root.actions, plain.root.actions)  # drawn first
     np.testing.assert_array_equal(tree.root.children.rewards, plain.root.children.rewards)
     np.testing.assert_array_equal(tree.root.child_value, plain.root.child_value)
@@ -227,9 +227,7 @@ def test_a_smoothed_score_averages_q_over_nearby_copies_of_the_state(hopper):
     assert not np.allclose(tree.root.q, plain.root.q)
     tiny = SearchConfig(num_actions=6, simulations=0, rollout_steps=3, smooth_samples=2,
                         smooth_scale=1e-14)
-    same = search_tree(env, fast, tiny, np.random.default_rng(4))
-    same.set_root(start)
-    same.search()
+    same = _searched_root(env, fast, tiny, start, 4)
     np.testing.assert_allclose(same.root.q, plain.root.q, rtol=1e-9, atol=1e-9)
 
 
