@@ -10,7 +10,7 @@ from polish_dist.algorithm.distillation import Labelled, fit_student, student_ep
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
-                                                search_choice, systematic_share)
+                                                search_choice, seed_averaged, systematic_share)
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.rollout import rollout
 from polish_dist.algorithm.search.settings import SearchConfig
@@ -96,6 +96,36 @@ def test_the_denoised_expert_of_a_target_equal_to_the_policy_is_the_mean_action(
                                                                          abs=1e-9)
     moved = denoised_episode(env, fast, _fixed_offset(policy), 11, lambda n: [n, n + 1])
     assert moved.episode_return != pytest.approx(base.episode_return, abs=1e-6)
+
+
+def test_the_seed_averaged_expert_keeps_what_is_systematic_and_shrinks_the_luck(hopper):
+    env, policy, states = hopper
+    fast = policy.numpy()
+    fixed, noise = _fixed_offset(policy), _pure_noise(policy)
+    s = states[10]
+    a = fixed(env, s, 0)
+    assert np.allclose(seed_averaged(fixed, 4)(env, s, 123).target, a.target)
+    # pure noise of 0.5 std per call: the average of 16 calls has 1/4 of its size
+    mean = fast.mean(env.restore(s))
+    d = np.stack([(seed_averaged(noise, 16)(env, s, k).target - mean) / fast.std
+                  for k in range(40)])
+    assert 0.08 < np.sqrt(np.mean(d ** 2)) < 0.18
+    # the denoised episode labels each state it visits with that average
+    e = denoised_episode(env, fast, fixed, 11, lambda n: [n, n + 1])
+    assert e.obs.shape == (e.length, env.obs_dim) and e.targets.shape == (e.length, env.act_dim)
+    assert np.allclose(e.targets[5], fixed(env, _state_after(env, fast, fixed, 11, 5), 0).target)
+
+
+def _state_after(env, fast, expert, seed, n):
+    """The state the denoised episode of a deterministic ``expert`` reaches after n steps."""
+    env.reset(seed=seed)
+    low, high = env.action_space.low, env.action_space.high
+    for _ in range(n):
+        st = env.snapshot()
+        a = np.clip(expert(env, st, 0).target, low, high)
+        env.restore(st)
+        env.step(a)
+    return env.snapshot()
 
 
 def test_a_student_learns_a_deterministic_expert_and_ignores_one_equal_to_itself(hopper):
@@ -224,3 +254,30 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
     capsys.readouterr()
     assert main(run + ["--set", "search.smooth_samples=1"]) == 2
     assert "holds results made with other settings" in capsys.readouterr().err
+
+
+def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets(tmp_path,
+                                                                                 capsys):
+    out = tmp_path / "dn"
+    run = ["bench", "expert", "--config", "configs/hopper.yaml",
+           "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
+           "--set", "search.rollout_steps=4", "--episodes", "0", "--starts", "0",
+           "--expert-seeds", "2", "--out", str(out)]
+    assert main(run + ["--denoised-episodes", "1"]) == 0
+    capsys.readouterr()
+    assert main(run + ["--distill-from", "denoised"]) == 2  # one episode: nothing held out
+    assert "1 denoised episode(s)" in capsys.readouterr().err
+    assert main(run + ["--denoised-episodes", "2"]) == 0
+    labels = sorted((out / "denoised").glob("*.npz"))
+    assert [p.stem for p in labels] == ["3000000_2", "3000001_2"]
+    assert main(run + ["--distill-from", "denoised", "--dagger-rounds", "1",
+                       "--dagger-episodes", "1", "--student-episodes", "2",
+                       "--epochs", "2"]) == 0
+    s = json.loads((out / "learnability.json").read_text())["distillation"]
+    assert s["expert"] == "denoised" and s["label_seeds"] == 2 and s["expert_episodes"] == 2
+    assert s["eval_seeds_from"] == 3000002  # after the resets it was trained on
+    rows = [json.loads(p.with_suffix(".json").read_text()) for p in labels]
+    assert s["expert_return"] == pytest.approx(np.mean([r["denoised_return"] for r in rows]))
+    assert s["rounds"][1]["states"] > s["rounds"][0]["states"]
+    assert len(list((out / "distill_denoised_dagger_0").glob("*.npz"))) == 1
+    assert "labels averaged over 2 seeds" in (out / "learnability.md").read_text()

@@ -60,6 +60,23 @@ def search_choice(policy: NumpyPolicy, settings, target_spec) -> Expert:
     return choose
 
 
+def seed_averaged(expert: Expert, seeds: int) -> Expert:
+    """``expert`` called ``seeds`` times at the same state (seeds derived from the one given) and
+    averaged: the label of the denoised expert, E[target | s] estimated, with the per-seed luck
+    averaged out. Its taken action is the average of the clipped targets, the action
+    ``denoised_episode`` takes."""
+    from polish_dist.seeds import derive_seed
+
+    def choose(env: SnapshotModel, state: Snapshot, seed: int) -> ExpertChoice:
+        low, high = env.action_space.low, env.action_space.high
+        calls = [expert(env, state, derive_seed(seed, "averaged", j)) for j in range(seeds)]
+        return ExpertChoice(np.mean([np.clip(c.target, low, high) for c in calls], axis=0),
+                            np.mean([c.target for c in calls], axis=0),
+                            sum(c.env_steps for c in calls))
+
+    return choose
+
+
 def deviations(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, states: list[Snapshot],
                seeds: list[list[int]], perturb: float = 0.0) -> dict:
     """The expert at each state with each of its seeds (``seeds[i]``: state i's): deviations of
@@ -113,6 +130,10 @@ class DenoisedEpisode:
     length: int
     fell: bool
     env_steps: int  # the expert's calls (every seed) and the steps taken
+    # each visited state's raw observation and the seed-averaged target (not clipped, as the
+    # learner gets targets): labels a student can be fitted to, with the per-seed luck averaged
+    obs: np.ndarray | None = None
+    targets: np.ndarray | None = None
 
 
 def denoised_episode(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, seed: int,
@@ -123,14 +144,18 @@ def denoised_episode(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, se
     obs = env.reset(seed=seed)
     low, high = env.action_space.low, env.action_space.high
     total, n, fell, steps = 0.0, 0, False, 0
+    rows, labels = [], []
     while True:
         state = env.snapshot()
         mean = np.clip(policy.mean(obs), low, high)
-        offsets = []
+        offsets, targets = [], []
         for s in expert_seeds(n):
             c = expert(env, state, s)
             steps += c.env_steps
             offsets.append(np.clip(c.target, low, high) - mean)
+            targets.append(c.target)
+        rows.append(obs)
+        labels.append(np.mean(targets, axis=0))
         env.restore(state)
         r = env.step(mean + np.mean(offsets, axis=0))
         steps += 1
@@ -140,4 +165,4 @@ def denoised_episode(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, se
         if r.terminated or r.truncated:
             fell = r.terminated
             break
-    return DenoisedEpisode(seed, total, n, fell, steps)
+    return DenoisedEpisode(seed, total, n, fell, steps, np.asarray(rows), np.asarray(labels))

@@ -86,7 +86,8 @@ def cmd_bench_expert(args) -> int:
     bad = [lr for lr in args.distill_lr if not lr > 0]
     if bad:
         raise PolishError(f"bench expert: --distill-lr {bad[0]:g}: must be > 0")
-    if args.learnability or args.denoised_episodes or args.distill_episodes:
+    if (args.learnability or args.denoised_episodes or args.distill_episodes
+            or args.distill_from == "denoised"):
         from polish_dist.studies.bench_learnability import bench_learnability
 
         result = bench_learnability(
@@ -95,7 +96,7 @@ def cmd_bench_expert(args) -> int:
             distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
             epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
-            jobs=args.jobs)
+            distill_from=args.distill_from, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -186,6 +187,11 @@ def _add_expert(bench_sub) -> None:
     lb.add_argument("--distill-episodes", type=int, default=0,
                     help="whole expert episodes a student is trained on (the last held out; "
                     "0: no distillation)")
+    lb.add_argument("--distill-from", choices=("expert", "denoised"), default="expert",
+                    help="the student's data: --distill-episodes episodes of the expert acting, "
+                    "or the denoised episodes kept in this --out (each state labelled with the "
+                    "target averaged over --expert-seeds seeds; the last held out; the student "
+                    "evaluated from the resets after theirs)")
     lb.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds after it: the student's episodes labelled by the expert")
     lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")

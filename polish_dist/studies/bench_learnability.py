@@ -15,6 +15,10 @@ the policy's mean action:
   student's whole-episode return after each round on the same resets as (b); the student fitted
   at each of ``learning_rates``, the best on the held-out episode kept. The expert's and each
   round's episodes are kept as they end, so a rerun fits again without searching again.
+  With ``distill_from="denoised"`` the student is trained on (b)'s episodes instead, each state
+  labelled with the target averaged over the seeds (the last episode held out), its DAgger
+  rounds labelled the same way, and it is evaluated from the resets after (b)'s: it never
+  meets a reset it was trained on.
 
 Each work item is seeded by what it is, so the figures don't depend on ``jobs``.
 """
@@ -82,7 +86,7 @@ def _denoised(item) -> dict:
     return {"seed": seed, "mean_action_return": base.episode_return,
             "mean_action_length": base.length, "denoised_return": e.episode_return,
             "denoised_length": e.length, "denoised_fell": e.fell,
-            "env_steps_per_step": e.env_steps / e.length}
+            "env_steps_per_step": e.env_steps / e.length, "obs": e.obs, "targets": e.targets}
 
 
 def _expert_episode(seed: int):
@@ -96,12 +100,17 @@ def _expert_episode(seed: int):
 def _student_episode(item):
     from polish_dist.algorithm.distillation import copy_policy, student_episode
 
+    from polish_dist.algorithm.learnability import seed_averaged
+
+    # label: 0 the student alone; 1 each state labelled by the expert; S > 1 by the expert's
+    # target averaged over S seeds
     weights, seed, label = item
     w = _WORKER
     student = copy_policy(w["policy"], weights)
     if not label:
         return student_episode(w["env"], student.numpy(), seed)
-    return student_episode(w["env"], student.numpy(), seed, w["expert"],
+    expert = w["expert"] if label == 1 else seed_averaged(w["expert"], label)
+    return student_episode(w["env"], student.numpy(), seed, expert,
                            lambda n: derive_seed(seed, "dagger", n))
 
 
@@ -110,7 +119,7 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        dagger_rounds: int = 0, dagger_episodes: int = 3,
                        eval_episodes: int = 10, epochs: int = 100,
                        learning_rates: tuple[float, ...] = DISTILL_LEARNING_RATES,
-                       perturb: float = 0.0,
+                       perturb: float = 0.0, distill_from: str = "expert",
                        jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
@@ -130,16 +139,16 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
             eps = _resumable(pool, _denoised, out / "denoised",
                              [(EPISODE_SEEDS + e, seeds) for e in range(denoised_episodes)],
                              {k: s[k] for k in ("env", "T", "init", "search", "target")},
-                             display)
+                             display, DENOISED)
             s["denoised"] = paired(eps, "denoised_return")
             s["denoised"]["episodes"] = eps
             display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
                          f"mean action {s['denoised']['a']:.1f} over {len(eps)} episodes")
-        if distill_episodes:
+        if distill_episodes or distill_from == "denoised":
             s["distillation"] = _distill(
                 pool, {k: s[k] for k in ("env", "T", "init", "search", "target")}, out,
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
-                learning_rates, display)
+                learning_rates, display, seeds if distill_from == "denoised" else 1)
     (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
@@ -175,7 +184,7 @@ def _resumable(pool, fn, folder: Path, items: list, settings: dict,
         tmp = path.with_name(path.name + ".tmp")
         codec.save(tmp, row)
         tmp.rename(path)  # (whole or absent: a kill mid-write leaves no half result)
-        done[name(item)] = row
+        done[name(item)] = codec.load(path)
     return [done[name(it)] for it in items]
 
 
@@ -220,8 +229,27 @@ def _load_labelled(path: Path):
         return Labelled(z["obs"], z["targets"], float(z["episode_return"]), int(z["env_steps"]))
 
 
+def _labels_path(path: Path) -> Path:
+    """Where a denoised episode's labelled states lie beside its row (``<name>.json``, or the
+    ``.json.tmp`` it is written as)."""
+    return path.with_name(path.name.split(".json")[0] + ".npz")
+
+
+def _save_denoised(path: Path, row: dict) -> None:
+    """A denoised episode: its row as JSON and, beside it, its states and seed-averaged
+    targets (written first, so a row on disk always has whole labels)."""
+    from polish_dist.algorithm.distillation import Labelled
+
+    labels = _labels_path(path)
+    tmp = labels.with_name(labels.name + ".tmp")
+    _save_labelled(tmp, Labelled(row["obs"], row["targets"], row["denoised_return"]))
+    tmp.rename(labels)
+    _save_json(path, {k: v for k, v in row.items() if k not in ("obs", "targets")})
+
+
 JSON_ROWS = _Codec(".json", _save_json, lambda p: json.loads(p.read_text()))
 LABELLED = _Codec(".npz", _save_labelled, _load_labelled)
+DENOISED = _Codec(".json", _save_denoised, JSON_ROWS.load)
 
 
 def _item_name(item) -> str:
@@ -253,17 +281,49 @@ def paired(rows: list[dict], key: str) -> dict:
             "ahead": int(np.sum(b > a)), "behind": int(np.sum(b < a))}
 
 
+def _denoised_labels(out: Path, settings: dict) -> tuple[list, list[dict]]:
+    """The denoised episodes under ``out/denoised`` that kept their labelled states (in reset
+    order), and their rows; refused when they were made with other settings or fewer than two
+    have labels (one to train on, one held out)."""
+    from polish_dist.errors import PolishError
+
+    folder = out / "denoised"
+    made_with = folder / "settings.json"
+    if not made_with.is_file():
+        raise PolishError(f"--distill-from denoised: no denoised episodes in {folder} (run "
+                          "--denoised-episodes with this --out first)")
+    if not _same_settings(json.loads(made_with.read_text()),
+                          json.loads(json.dumps(settings, default=float))):
+        raise PolishError(f"{folder} holds results made with other settings: use another "
+                          "--out")
+    found = sorted(((json.loads(p.read_text()), p) for p in folder.glob("*.json")
+                    if p != made_with and _labels_path(p).is_file()),
+                   key=lambda row_path: row_path[0]["seed"])
+    if len(found) < 2:
+        raise PolishError(f"--distill-from denoised: {len(found)} denoised episode(s) in "
+                          f"{folder} kept their states; need 2 (one held out)")
+    return [_load_labelled(_labels_path(p)) for _, p in found], [row for row, _ in found]
+
+
 def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
-             eval_episodes, epochs, learning_rates, display) -> dict:
+             eval_episodes, epochs, learning_rates, display, label_seeds: int = 1) -> dict:
     """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
     are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
-    rerun with the same settings fits again without searching again."""
+    rerun with the same settings fits again without searching again. ``label_seeds`` > 1: the
+    denoised episodes' labels instead of the expert's, DAgger's labels averaged as theirs."""
     from polish_dist.algorithm.distillation import Labelled
 
     policy = _WORKER["policy"]
-    expert = _resumable(pool, _expert_episode, out / "distill_expert",
-                        [DISTILL_SEEDS + e for e in range(n_episodes)], settings, display,
-                        LABELLED)
+    eval_from = EPISODE_SEEDS
+    if label_seeds > 1:
+        expert, rows = _denoised_labels(out, settings)
+        n_episodes = len(expert)
+        eval_from = max(r["seed"] for r in rows) + 1  # (never a reset it was trained on)
+        base = float(np.mean([r["mean_action_return"] for r in rows]))
+    else:
+        expert = _resumable(pool, _expert_episode, out / "distill_expert",
+                            [DISTILL_SEEDS + e for e in range(n_episodes)], settings, display,
+                            LABELLED)
     expert_return = float(np.mean([e.episode_return for e in expert]))
     held_out = expert[-1]
     train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
@@ -271,17 +331,20 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                  f"{len(train)} training states, {len(held_out)} held out")
 
     def evaluate(weights) -> np.ndarray:
-        eps = pool.map(_student_episode, [(weights, EPISODE_SEEDS + e, False)
+        eps = pool.map(_student_episode, [(weights, eval_from + e, 0)
                                           for e in range(eval_episodes)])
         return np.array([e.episode_return for e in eps])
 
     start_returns = evaluate(policy.get_weights())
     start = float(start_returns.mean())
-    # the mean action from the expert episodes' own resets: the gap the student may close
-    base = float(np.mean([e.episode_return for e in pool.map(
-        _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, False)
-                           for e in range(n_episodes)])]))
-    out_rows = {"expert_episodes": n_episodes, "expert_return": expert_return,
+    if label_seeds == 1:
+        # the mean action from the expert episodes' own resets: the gap the student may close
+        base = float(np.mean([e.episode_return for e in pool.map(
+            _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, 0)
+                               for e in range(n_episodes)])]))
+    out_rows = {"expert": "denoised" if label_seeds > 1 else "expert",
+                "label_seeds": label_seeds, "eval_seeds_from": eval_from,
+                "expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
                 "start_returns": start_returns.tolist(),
                 "learning_rates": list(learning_rates), "rounds": []}
@@ -289,6 +352,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     # episodes evaluate it
     fitting = {**settings, "epochs": epochs, "learning_rates": list(learning_rates),
                "expert_episodes": n_episodes}
+    if label_seeds > 1:
+        fitting["denoised_labels"] = label_seeds
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r)
         weights = fit.student.get_weights()
@@ -312,7 +377,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                      f"{start:.1f}, {gain:+.1f} ± {gain_ci:.1f}; expert {expert_return:.1f})")
         if r == rounds:
             break
-        more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display)
+        more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display,
+                             label_seeds)
         train = Labelled.join([train, *more])
     # the last student's gain over the mean action (on the evaluation resets) as a share of the
     # expert's (on its own resets); undefined where the expert is no better
@@ -334,11 +400,14 @@ def _save_student(student, path: Path) -> None:
 
 
 def _dagger_round(pool, out: Path, r: int, weights, episodes: int, fitting: dict,
-                  display) -> list:
-    """Round ``r``'s student episodes, each state labelled by the expert; kept as they end.
-    (The student is the fit of the rounds before, itself fixed by ``fitting``.)"""
-    return _resumable(pool, _student_episode, out / f"distill_dagger_{r}",
-                      [(weights, DAGGER_SEEDS + 100 * r + e, True) for e in range(episodes)],
+                  display, label_seeds: int = 1) -> list:
+    """Round ``r``'s student episodes, each state labelled by the expert (averaged over
+    ``label_seeds`` seeds); kept as they end. (The student is the fit of the rounds before,
+    itself fixed by ``fitting``.)"""
+    folder = f"distill_dagger_{r}" if label_seeds == 1 else f"distill_denoised_dagger_{r}"
+    return _resumable(pool, _student_episode, out / folder,
+                      [(weights, DAGGER_SEEDS + 100 * r + e, label_seeds)
+                       for e in range(episodes)],
                       fitting, display, LABELLED, name=lambda item: str(item[1]))
 
 
@@ -381,7 +450,10 @@ def format_learnability(s: dict) -> str:
         gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
                "expert's gain" if np.isfinite(g["share_of_gap"]) else
                "the expert is no better than the mean action there")
-        lines += ["", f"Distillation: {g['expert_episodes']} expert episodes, return "
+        source = ("denoised expert episodes (labels averaged over "
+                  f"{g['label_seeds']} seeds)" if g.get("expert") == "denoised" else
+                  "expert episodes")
+        lines += ["", f"Distillation: {g['expert_episodes']} {source}, return "
                   f"{g['expert_return']:.1f} (the mean action from the same resets "
                   f"{g['expert_mean_action_return']:.1f}); the mean action on the evaluation "
                   f"resets {g['start_return']:.1f}; {gap}.",
