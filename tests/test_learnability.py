@@ -6,12 +6,14 @@ import json
 import numpy as np
 import pytest
 
-from polish_dist.algorithm.distillation import Labelled, fit_student, student_episode
+from polish_dist.algorithm.distillation import (Labelled, fit_student, student_episode,
+                                                widen)
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
                                                 search_choice, seed_averaged, systematic_share)
 from polish_dist.algorithm.policy import Policy
+from polish_dist.errors import PolicyError
 from polish_dist.algorithm.rollout import rollout
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.learning.targets import TargetSpec
@@ -114,6 +116,25 @@ def test_the_seed_averaged_expert_keeps_what_is_systematic_and_shrinks_the_luck(
     e = denoised_episode(env, fast, fixed, 11, lambda n: [n, n + 1])
     assert e.obs.shape == (e.length, env.obs_dim) and e.targets.shape == (e.length, env.act_dim)
     assert np.allclose(e.targets[5], fixed(env, _state_after(env, fast, fixed, 11, 5), 0).target)
+
+
+def test_a_widened_student_starts_as_the_policy_and_learns(hopper):
+    env, policy, states = hopper
+    wide = widen(policy, 256)
+    assert wide.torch.net_arch["pi"] == [256, 256]
+    obs = np.stack([s.obs for s in states])
+    assert np.allclose(np.stack([wide.numpy().mean(o) for o in obs]),
+                       np.stack([policy.numpy().mean(o) for o in obs]), atol=1e-6)
+    assert np.array_equal(wide.numpy().std, policy.numpy().std)
+    with pytest.raises(PolicyError, match="width of 32"):
+        widen(policy, 32)
+    # fitted to a deterministic expert, it starts where the policy is and moves toward it
+    expert = _fixed_offset(policy)
+    train = Labelled.join([student_episode(env, policy.numpy(), s, expert, lambda n: n)
+                           for s in (1, 2)])
+    fit = fit_student(policy, train, train, epochs=30, learning_rate=1e-4, width=256)
+    assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
+    assert fit.held_out_error < 0.5 * fit.start_held_out_error
 
 
 def _state_after(env, fast, expert, seed, n):
@@ -272,7 +293,7 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert [p.stem for p in labels] == ["3000000_2", "3000001_2"]
     assert main(run + ["--distill-from", "denoised", "--dagger-rounds", "1",
                        "--dagger-episodes", "1", "--student-episodes", "2",
-                       "--epochs", "2"]) == 0
+                       "--epochs", "2", "--student-width", "96"]) == 0
     s = json.loads((out / "learnability.json").read_text())["distillation"]
     assert s["expert"] == "denoised" and s["label_seeds"] == 2 and s["expert_episodes"] == 2
     assert s["eval_seeds_from"] == 3000002  # after the resets it was trained on
@@ -281,3 +302,8 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert s["rounds"][1]["states"] > s["rounds"][0]["states"]
     assert len(list((out / "distill_denoised_dagger_0").glob("*.npz"))) == 1
     assert "labels averaged over 2 seeds" in (out / "learnability.md").read_text()
+    assert s["student_width"] == 96  # and each student is kept at that width
+    assert Policy.load_sb3(out / "student_1.zip").torch.net_arch["pi"] == [96, 96]
+    capsys.readouterr()
+    assert main(run + ["--distill-from", "denoised", "--student-width", "8"]) == 2
+    assert "width of 8" in capsys.readouterr().err

@@ -119,6 +119,41 @@ def copy_policy(policy: Policy, weights: dict | None = None) -> Policy:
     return out
 
 
+def widen(policy: Policy, width: int) -> Policy:
+    """A copy of ``policy`` whose actor's hidden layers have ``width`` units and that computes the
+    same mean: each added unit has its own fresh incoming weights and zero outgoing ones, and
+    the kept units read nothing from the added ones, so the function is unchanged until
+    training moves them. A student with room for a correction its 64-unit network can't hold;
+    the critic and the log-std are kept as they are."""
+    from polish_dist.errors import PolicyError
+
+    p = policy.torch
+    arch = p.net_arch if isinstance(p.net_arch, dict) else {"pi": p.net_arch, "vf": p.net_arch}
+    if not arch["pi"] or width < max(arch["pi"]):
+        raise PolicyError(f"a student width of {width}: the policy's actor has hidden layers "
+                          f"{arch['pi']}; it can only be widened")
+    kwargs = p._get_constructor_parameters()
+    kwargs["net_arch"] = {"pi": [width] * len(arch["pi"]), "vf": list(arch["vf"])}
+    if hasattr(p, "share_features_extractor"):
+        kwargs["share_features_extractor"] = p.share_features_extractor
+    wide = type(p)(**kwargs)
+    old, new = p.state_dict(), wide.state_dict()
+    for key, value in old.items():
+        if key.startswith(("mlp_extractor.policy_net.", "action_net.")):
+            target = new[key].clone()
+            if value.ndim == 2:
+                rows, cols = value.shape
+                target[:rows, :cols] = value
+                target[:rows, cols:] = 0.0  # the kept units (and the mean) don't read the added
+            else:
+                target[:len(value)] = value
+            new[key] = target
+        else:
+            new[key] = value.clone()
+    wide.load_state_dict(new)
+    return Policy(wide, policy.env_id, policy.obs_norm, policy.reward_scale)
+
+
 def _mean(policy: Policy, obs: torch.Tensor) -> torch.Tensor:
     p = policy.torch
     features = p.extract_features(obs)
@@ -127,10 +162,16 @@ def _mean(policy: Policy, obs: torch.Tensor) -> torch.Tensor:
 
 
 def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int = 100,
-                learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0) -> Fit:
-    """A copy of ``policy`` with its mean regressed onto ``train``'s targets; the epoch with the
-    lowest held-out error is kept (the policy itself when none beats it)."""
-    student = copy_policy(policy)
+                learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0,
+                width: int | None = None) -> Fit:
+    """A copy of ``policy`` (its actor widened to ``width`` units when given) with its mean
+    regressed onto ``train``'s targets; the epoch with the lowest held-out error is kept (the
+    policy itself when none beats it)."""
+    if width:
+        torch.manual_seed(seed)  # (the added units' initial weights)
+        student = widen(policy, width)
+    else:
+        student = copy_policy(policy)
     std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
 
     def tensors(data: Labelled):

@@ -96,7 +96,7 @@ def cmd_bench_expert(args) -> int:
             distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
             epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
-            distill_from=args.distill_from, jobs=args.jobs)
+            distill_from=args.distill_from, student_width=args.student_width, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -192,6 +192,9 @@ def _add_expert(bench_sub) -> None:
                     "or the denoised episodes kept in this --out (each state labelled with the "
                     "target averaged over --expert-seeds seeds; the last held out; the student "
                     "evaluated from the resets after theirs)")
+    lb.add_argument("--student-width", type=int, metavar="UNITS",
+                    help="the student's actor widened to UNITS per hidden layer, computing the "
+                    "policy's mean until trained (default: the policy's own network)")
     lb.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds after it: the student's episodes labelled by the expert")
     lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")

@@ -98,15 +98,19 @@ def _expert_episode(seed: int):
 
 
 def _student_episode(item):
-    from polish_dist.algorithm.distillation import copy_policy, student_episode
+    from polish_dist.algorithm.distillation import copy_policy, student_episode, widen
 
     from polish_dist.algorithm.learnability import seed_averaged
 
     # label: 0 the student alone; 1 each state labelled by the expert; S > 1 by the expert's
     # target averaged over S seeds
-    weights, seed, label = item
+    weights, seed, label, width = item
     w = _WORKER
-    student = copy_policy(w["policy"], weights)
+    if width:  # (a widened student: its shape first, then its weights)
+        student = widen(w["policy"], width)
+        student.set_weights(weights)
+    else:
+        student = copy_policy(w["policy"], weights)
     if not label:
         return student_episode(w["env"], student.numpy(), seed)
     expert = w["expert"] if label == 1 else seed_averaged(w["expert"], label)
@@ -120,12 +124,17 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        eval_episodes: int = 10, epochs: int = 100,
                        learning_rates: tuple[float, ...] = DISTILL_LEARNING_RATES,
                        perturb: float = 0.0, distill_from: str = "expert",
+                       student_width: int | None = None,
                        jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _setup(config, init)
+    if student_width:
+        from polish_dist.algorithm.distillation import widen
+
+        widen(_WORKER["policy"], student_width)  # (a width it can't take refused before any search)
     s: dict = {"env": config.env.id, "T": config.env.max_episode_steps, "init": str(init),
                "search": config.search.to_dict(), "target": asdict(config.train.target_spec())}
     with ProcessPoolExecutor(max(1, jobs), initializer=_setup, initargs=(config, init)) as pool:
@@ -148,7 +157,8 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
             s["distillation"] = _distill(
                 pool, {k: s[k] for k in ("env", "T", "init", "search", "target")}, out,
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
-                learning_rates, display, seeds if distill_from == "denoised" else 1)
+                learning_rates, display, seeds if distill_from == "denoised" else 1,
+                student_width)
     (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
@@ -306,11 +316,13 @@ def _denoised_labels(out: Path, settings: dict) -> tuple[list, list[dict]]:
 
 
 def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
-             eval_episodes, epochs, learning_rates, display, label_seeds: int = 1) -> dict:
+             eval_episodes, epochs, learning_rates, display, label_seeds: int = 1,
+             width: int | None = None) -> dict:
     """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
     are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
     rerun with the same settings fits again without searching again. ``label_seeds`` > 1: the
-    denoised episodes' labels instead of the expert's, DAgger's labels averaged as theirs."""
+    denoised episodes' labels instead of the expert's, DAgger's labels averaged as theirs.
+    ``width``: the student's actor widened to that many units (``distillation.widen``)."""
     from polish_dist.algorithm.distillation import Labelled
 
     policy = _WORKER["policy"]
@@ -331,31 +343,36 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                  f"{len(train)} training states, {len(held_out)} held out")
 
     def evaluate(weights) -> np.ndarray:
-        eps = pool.map(_student_episode, [(weights, eval_from + e, 0)
+        eps = pool.map(_student_episode, [(weights, eval_from + e, 0, width)
                                           for e in range(eval_episodes)])
         return np.array([e.episode_return for e in eps])
 
-    start_returns = evaluate(policy.get_weights())
+    start_returns = np.array([e.episode_return for e in pool.map(
+        _student_episode, [(policy.get_weights(), eval_from + e, 0, None)
+                           for e in range(eval_episodes)])])
     start = float(start_returns.mean())
     if label_seeds == 1:
         # the mean action from the expert episodes' own resets: the gap the student may close
         base = float(np.mean([e.episode_return for e in pool.map(
-            _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, 0)
+            _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, 0, None)
                                for e in range(n_episodes)])]))
     out_rows = {"expert": "denoised" if label_seeds > 1 else "expert",
                 "label_seeds": label_seeds, "eval_seeds_from": eval_from,
                 "expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
                 "start_returns": start_returns.tolist(),
-                "learning_rates": list(learning_rates), "rounds": []}
+                "learning_rates": list(learning_rates), "student_width": width, "rounds": []}
     # what a round's student (and so its labelled episodes) depends on; not on how many
     # episodes evaluate it
     fitting = {**settings, "epochs": epochs, "learning_rates": list(learning_rates),
                "expert_episodes": n_episodes}
     if label_seeds > 1:
         fitting["denoised_labels"] = label_seeds
+    if width:
+        fitting["student_width"] = width
     for r in range(rounds + 1):
-        fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r)
+        fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r,
+                               width=width)
         weights = fit.student.get_weights()
         _save_student(fit.student, out / f"student_{r}.zip")
         returns = evaluate(weights)
@@ -378,7 +395,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         if r == rounds:
             break
         more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display,
-                             label_seeds)
+                             label_seeds, width)
         train = Labelled.join([train, *more])
     # the last student's gain over the mean action (on the evaluation resets) as a share of the
     # expert's (on its own resets); undefined where the expert is no better
@@ -400,25 +417,26 @@ def _save_student(student, path: Path) -> None:
 
 
 def _dagger_round(pool, out: Path, r: int, weights, episodes: int, fitting: dict,
-                  display, label_seeds: int = 1) -> list:
+                  display, label_seeds: int = 1, width: int | None = None) -> list:
     """Round ``r``'s student episodes, each state labelled by the expert (averaged over
     ``label_seeds`` seeds); kept as they end. (The student is the fit of the rounds before,
     itself fixed by ``fitting``.)"""
     folder = f"distill_dagger_{r}" if label_seeds == 1 else f"distill_denoised_dagger_{r}"
     return _resumable(pool, _student_episode, out / folder,
-                      [(weights, DAGGER_SEEDS + 100 * r + e, label_seeds)
+                      [(weights, DAGGER_SEEDS + 100 * r + e, label_seeds, width)
                        for e in range(episodes)],
                       fitting, display, LABELLED, name=lambda item: str(item[1]))
 
 
-def _best_fit(policy, train, held_out, epochs: int, learning_rates, seed: int):
+def _best_fit(policy, train, held_out, epochs: int, learning_rates, seed: int,
+              width: int | None = None):
     """The student fitted at each learning rate; the one with the lowest held-out error is
     kept (a rate too large for a converged policy moves it further than the target asks in
     one epoch, and the policy itself, epoch 0, then wins)."""
     from polish_dist.algorithm.distillation import fit_student
 
-    fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr, seed=seed)
-            for lr in learning_rates]
+    fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr, seed=seed,
+                        width=width) for lr in learning_rates]
     by_lr = [{"learning_rate": f.learning_rate, "held_out_error": f.held_out_error,
               "epoch": f.epoch, "lowest_train_error": f.lowest_train_error} for f in fits]
     return min(fits, key=lambda f: f.held_out_error), by_lr
@@ -450,6 +468,8 @@ def format_learnability(s: dict) -> str:
         gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
                "expert's gain" if np.isfinite(g["share_of_gap"]) else
                "the expert is no better than the mean action there")
+        if g.get("student_width"):
+            gap += f" (the student's actor widened to {g['student_width']} units)"
         source = ("denoised expert episodes (labels averaged over "
                   f"{g['label_seeds']} seeds)" if g.get("expert") == "denoised" else
                   "expert episodes")
