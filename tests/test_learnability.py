@@ -228,14 +228,19 @@ def test_a_perturbed_state_is_a_nearby_state_of_the_same_step(hopper):
     assert 0.8 < systematic_share(d["taken"]) <= 1.0 + 1e-9
 
 
+def _small_bench(out, *flags) -> list[str]:
+    """``bench expert``'s learnability measurements on 40-step Hopper with a 4 x 4 search."""
+    return ["bench", "expert", "--config", "configs/hopper.yaml",
+            "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
+            "--set", "search.rollout_steps=4", "--episodes", "0", "--starts", "0",
+            *flags, "--out", str(out)]
+
+
 def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tmp_path,
                                                                             capsys):
     out = tmp_path / "d"
-    run = ["bench", "expert", "--config", "configs/hopper.yaml",
-           "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
-           "--set", "search.rollout_steps=4", "--episodes", "0", "--starts", "0",
-           "--distill-episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1",
-           "--student-episodes", "1", "--epochs", "2", "--out", str(out)]
+    run = _small_bench(out, "--distill-episodes", "2", "--dagger-rounds", "1",
+                       "--dagger-episodes", "1", "--student-episodes", "1", "--epochs", "2")
     assert main(run) == 0
     expert = sorted((out / "distill_expert").glob("*.npz"))
     assert [p.stem for p in expert] == ["6000000", "6000001"]
@@ -280,10 +285,7 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
 def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets(tmp_path,
                                                                                  capsys):
     out = tmp_path / "dn"
-    run = ["bench", "expert", "--config", "configs/hopper.yaml",
-           "--set", "env.max_episode_steps=40", "--set", "search.num_actions=4",
-           "--set", "search.rollout_steps=4", "--episodes", "0", "--starts", "0",
-           "--expert-seeds", "2", "--out", str(out)]
+    run = _small_bench(out, "--expert-seeds", "2")
     assert main(run + ["--denoised-episodes", "1"]) == 0
     capsys.readouterr()
     assert main(run + ["--distill-from", "denoised"]) == 2  # one episode: nothing held out
