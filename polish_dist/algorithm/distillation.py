@@ -168,8 +168,9 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
     regressed onto ``train``'s targets; the epoch with the lowest held-out error is kept (the
     policy itself when none beats it)."""
     if width:
-        torch.manual_seed(seed)  # (the added units' initial weights)
-        student = widen(policy, width)
+        with torch.random.fork_rng():  # (the added units' initial weights, seeded here only)
+            torch.manual_seed(seed)
+            student = widen(policy, width)
     else:
         student = copy_policy(policy)
     std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)

@@ -99,7 +99,6 @@ def _expert_episode(seed: int):
 
 def _student_episode(item):
     from polish_dist.algorithm.distillation import copy_policy, student_episode, widen
-
     from polish_dist.algorithm.learnability import seed_averaged
 
     # label: 0 the student alone; 1 each state labelled by the expert; S > 1 by the expert's
@@ -170,19 +169,13 @@ def _resumable(pool, fn, folder: Path, items: list, settings: dict,
     """``pool.map(fn, items)``, each result kept in ``folder`` as it comes (an episode of the
     denoised expert can take an hour): a rerun with the same settings computes only what is
     missing. A folder of results made with other settings is refused, not mixed in."""
-    from polish_dist.errors import PolishError
-
     codec = codec or JSON_ROWS
     name = name or _item_name
     folder.mkdir(parents=True, exist_ok=True)
     made_with = folder / "settings.json"
-    wanted = json.loads(json.dumps(settings, default=float))
-    if made_with.is_file():
-        if not _same_settings(json.loads(made_with.read_text()), wanted):
-            raise PolishError(f"{folder} holds results made with other settings: use another "
-                              "--out")
-    else:
-        made_with.write_text(json.dumps(wanted, indent=1))
+    if not _made_with(folder, settings):
+        made_with.write_text(json.dumps(json.loads(json.dumps(settings, default=float)),
+                                        indent=1))
     done = {p.name[:-len(codec.suffix)]: codec.load(p) for p in folder.glob(f"*{codec.suffix}")
             if p != made_with}
     todo = [it for it in items if name(it) not in done]
@@ -196,6 +189,20 @@ def _resumable(pool, fn, folder: Path, items: list, settings: dict,
         tmp.rename(path)  # (whole or absent: a kill mid-write leaves no half result)
         done[name(item)] = codec.load(path)
     return [done[name(it)] for it in items]
+
+
+def _made_with(folder: Path, settings: dict) -> bool:
+    """Whether ``folder`` holds kept results (its ``settings.json``); refused when they were made
+    with other settings than ``settings``, which they would be mixed with."""
+    from polish_dist.errors import PolishError
+
+    made_with = folder / "settings.json"
+    if not made_with.is_file():
+        return False
+    if not _same_settings(json.loads(made_with.read_text()),
+                          json.loads(json.dumps(settings, default=float))):
+        raise PolishError(f"{folder} holds results made with other settings: use another --out")
+    return True
 
 
 def _same_settings(made: dict, wanted: dict) -> bool:
@@ -298,16 +305,11 @@ def _denoised_labels(out: Path, settings: dict) -> tuple[list, list[dict]]:
     from polish_dist.errors import PolishError
 
     folder = out / "denoised"
-    made_with = folder / "settings.json"
-    if not made_with.is_file():
+    if not _made_with(folder, settings):
         raise PolishError(f"--distill-from denoised: no denoised episodes in {folder} (run "
                           "--denoised-episodes with this --out first)")
-    if not _same_settings(json.loads(made_with.read_text()),
-                          json.loads(json.dumps(settings, default=float))):
-        raise PolishError(f"{folder} holds results made with other settings: use another "
-                          "--out")
     found = sorted(((json.loads(p.read_text()), p) for p in folder.glob("*.json")
-                    if p != made_with and _labels_path(p).is_file()),
+                    if p.name != "settings.json" and _labels_path(p).is_file()),
                    key=lambda row_path: row_path[0]["seed"])
     if len(found) < 2:
         raise PolishError(f"--distill-from denoised: {len(found)} denoised episode(s) in "
@@ -342,20 +344,16 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
                  f"{len(train)} training states, {len(held_out)} held out")
 
-    def evaluate(weights) -> np.ndarray:
-        eps = pool.map(_student_episode, [(weights, eval_from + e, 0, width)
-                                          for e in range(eval_episodes)])
+    def returns(weights, first_seed: int, episodes: int, student_width=None) -> np.ndarray:
+        eps = pool.map(_student_episode, [(weights, first_seed + e, 0, student_width)
+                                          for e in range(episodes)])
         return np.array([e.episode_return for e in eps])
 
-    start_returns = np.array([e.episode_return for e in pool.map(
-        _student_episode, [(policy.get_weights(), eval_from + e, 0, None)
-                           for e in range(eval_episodes)])])
+    start_returns = returns(policy.get_weights(), eval_from, eval_episodes)
     start = float(start_returns.mean())
     if label_seeds == 1:
         # the mean action from the expert episodes' own resets: the gap the student may close
-        base = float(np.mean([e.episode_return for e in pool.map(
-            _student_episode, [(policy.get_weights(), DISTILL_SEEDS + e, 0, None)
-                               for e in range(n_episodes)])]))
+        base = float(returns(policy.get_weights(), DISTILL_SEEDS, n_episodes).mean())
     out_rows = {"expert": "denoised" if label_seeds > 1 else "expert",
                 "label_seeds": label_seeds, "eval_seeds_from": eval_from,
                 "expert_episodes": n_episodes, "expert_return": expert_return,
@@ -375,10 +373,10 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                                width=width)
         weights = fit.student.get_weights()
         _save_student(fit.student, out / f"student_{r}.zip")
-        returns = evaluate(weights)
-        ret = float(returns.mean())
+        student_returns = returns(weights, eval_from, eval_episodes, width)
+        ret = float(student_returns.mean())
         # paired by reset: the student against the mean action on the same episodes
-        gain, gain_ci = interval(returns - start_returns)
+        gain, gain_ci = interval(student_returns - start_returns)
         out_rows["rounds"].append({
             "round": r, "states": len(train), "epoch": fit.epoch,
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
@@ -386,7 +384,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             "start_held_out_error": fit.start_held_out_error,
             "lowest_train_error": fit.lowest_train_error, "curve": fit.curve,
             "by_learning_rate": by_lr, "student_return": ret,
-            "student_returns": returns.tolist(), "gain": gain, "gain_ci": gain_ci})
+            "student_returns": student_returns.tolist(), "gain": gain, "gain_ci": gain_ci})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
                      f"{fit.epoch}, learning rate {fit.learning_rate:g}; training error down to "
