@@ -11,7 +11,8 @@ from polish_dist.algorithm.distillation import (Labelled, fit_student, student_e
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
-                                                search_choice, seed_averaged, systematic_share)
+                                                in_neighbourhood, search_choice, seed_averaged,
+                                                systematic_share)
 from polish_dist.algorithm.policy import Policy
 from polish_dist.errors import PolicyError
 from polish_dist.algorithm.rollout import rollout
@@ -228,6 +229,33 @@ def test_a_perturbed_state_is_a_nearby_state_of_the_same_step(hopper):
     assert 0.8 < systematic_share(d["taken"]) <= 1.0 + 1e-9
 
 
+def test_the_neighbourhood_expert_searches_a_copy_and_carries_its_deviation_back(hopper):
+    env, policy, states = hopper
+    fast = policy.numpy()
+    s = states[30]
+    seen = []
+
+    def policy_itself(env, state, seed):  # no deviation, wherever it is asked
+        seen.append(state)
+        m = fast.mean(env.restore(state))
+        return ExpertChoice(m, m, 3)
+
+    near = in_neighbourhood(policy_itself, fast, 1e-2)
+    c = near(env, s, 5)
+    # it was asked at a copy, not at the state; its zero deviation is the mean at the state
+    assert not np.array_equal(seen[-1].physics, s.physics) and seen[-1].steps == s.steps
+    assert np.abs(fast.mean(seen[-1].obs) - fast.mean(s.obs)).max() > 1e-4
+    assert np.allclose(c.target, fast.mean(s.obs), atol=1e-12) and c.env_steps == 3
+    assert np.array_equal(seen[-1].physics, env.perturbed(s, 1e-2,
+                                                          np.random.default_rng([5, 7])).physics)
+    # a deviation that is a function of the state survives a hair's change of it
+    fixed = _fixed_offset(policy)
+    assert np.allclose(in_neighbourhood(fixed, fast, 1e-9)(env, s, 1).target,
+                       fixed(env, s, 0).target, atol=1e-6)
+    with pytest.raises(ValueError, match="scale 0"):
+        in_neighbourhood(fixed, fast, 0)
+
+
 def _small_bench(out, *flags) -> list[str]:
     """``bench expert``'s learnability measurements on 40-step Hopper with a 4 x 4 search."""
     return ["bench", "expert", "--config", "configs/hopper.yaml",
@@ -309,3 +337,14 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     capsys.readouterr()
     assert main(run + ["--distill-from", "denoised", "--student-width", "8"]) == 2
     assert "width of 8" in capsys.readouterr().err
+    # labels searched in the state's neighbourhood are other labels: not mixed with these
+    assert main(run + ["--denoised-episodes", "2", "--perturb", "1e-3"]) == 2
+    assert "other settings" in capsys.readouterr().err
+    near = tmp_path / "near"
+    assert main(_small_bench(near, "--expert-seeds", "2", "--denoised-episodes", "2",
+                             "--perturb", "1e-3")) == 0
+    again = np.load(near / "denoised" / "3000001_2.npz")
+    exact = np.load(labels[1])
+    assert again["obs"].shape[1] == exact["obs"].shape[1]
+    assert not np.allclose(again["targets"], exact["targets"], atol=1e-6)
+    assert "N(0, 0.001^2)" in (near / "learnability.md").read_text()

@@ -10,7 +10,8 @@ fixed states with several seeds:
   of E|d|^2 that the seed-average E[d | s] carries (unbiased for the number of seeds: a
   deterministic expert scores 1, one that adds fresh noise at each call 0);
 - ``denoised_episode``: the policy's mean action plus the seed-averaged target deviation, acting
-  for a whole episode: what a student that learned everything learnable would do.
+  for a whole episode: what a student that learned everything learnable would do; with
+  ``in_neighbourhood``, everything that also holds a hair away from the exact state.
 
 An expert here is anything that, given a state and a seed, returns an ``ExpertChoice``: the
 shipped search (``search_choice``) or a candidate measured beside it.
@@ -73,6 +74,25 @@ def seed_averaged(expert: Expert, seeds: int) -> Expert:
         return ExpertChoice(np.mean([np.clip(c.target, low, high) for c in calls], axis=0),
                             np.mean([c.target for c in calls], axis=0),
                             sum(c.env_steps for c in calls))
+
+    return choose
+
+
+def in_neighbourhood(expert: Expert, policy: NumpyPolicy, scale: float) -> Expert:
+    """``expert`` searching a copy of the state with N(0, scale^2) added to qpos and qvel
+    (seeded by the call's seed, as ``deviations`` draws its copies), its choice carried back
+    to the exact state as the same deviation from the policy's mean. Averaged over seeds
+    (``seed_averaged``), it is E[target | neighbourhood of s]: what survives a change of the
+    state no observation shows, which a network, a smooth function, could learn."""
+    if not scale > 0:
+        raise ValueError(f"neighbourhood scale {scale!r}: must be > 0")
+
+    def choose(env: SnapshotModel, state: Snapshot, seed: int) -> ExpertChoice:
+        mean = policy.mean(env.restore(state))
+        copy = env.perturbed(state, scale, np.random.default_rng([seed, 7]))
+        shift = mean - policy.mean(env.restore(copy))
+        c = expert(env, copy, seed)
+        return ExpertChoice(c.taken + shift, c.target + shift, c.env_steps)
 
     return choose
 

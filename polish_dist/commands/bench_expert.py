@@ -180,7 +180,9 @@ def _add_expert(bench_sub) -> None:
     lb.add_argument("--expert-seeds", type=int, default=4, help="seeds per state (>= 2)")
     lb.add_argument("--perturb", type=float, default=0.0, metavar="SCALE",
                     help="each seed searches its own copy of the state, N(0, SCALE^2) added to "
-                    "qpos and qvel: is what it finds systematic in the state's neighbourhood?")
+                    "qpos and qvel: is what it finds systematic in the state's neighbourhood? "
+                    "The denoised episodes and the distillation's labels too, carried back to "
+                    "the exact state")
     lb.add_argument("--denoised-episodes", type=int, default=0,
                     help="whole episodes of the mean action plus the seed-averaged target "
                     "deviation (--expert-seeds searches per step)")

@@ -19,6 +19,9 @@ the policy's mean action:
   labelled with the target averaged over the seeds (the last episode held out), its DAgger
   rounds labelled the same way, and it is evaluated from the resets after (b)'s: it never
   meets a reset it was trained on.
+- With ``perturb`` > 0, (b) and (c) label with the expert searching its own copy of each state
+  (N(0, perturb^2) on qpos and qvel, ``learnability.in_neighbourhood``), as (a) draws its
+  copies: does the expert's gain survive in what a smooth function of the state could carry?
 
 Each work item is seeded by what it is, so the figures don't depend on ``jobs``.
 """
@@ -46,13 +49,16 @@ DISTILL_LEARNING_RATES = (1e-3, 1e-4, 1e-5)
 _WORKER: dict = {}
 
 
-def _setup(config: Config, init: str) -> None:
-    from polish_dist.algorithm.learnability import search_choice
+def _setup(config: Config, init: str, perturb: float = 0.0) -> None:
+    from polish_dist.algorithm.learnability import in_neighbourhood, search_choice
 
     env, policy = load_env_and_policy(config, init)
     fast = policy.numpy()
-    _WORKER.update(config=config, env=env, policy=policy, numpy=fast,
-                   expert=search_choice(fast, config.search, config.train.target_spec()))
+    expert = search_choice(fast, config.search, config.train.target_spec())
+    # the labeller of the denoised episodes and the distillation: with perturb, each call
+    # searches its own copy of the state (the shares draw theirs in ``deviations``)
+    _WORKER.update(config=config, env=env, policy=policy, numpy=fast, expert=expert,
+                   labeller=in_neighbourhood(expert, fast, perturb) if perturb > 0 else expert)
 
 
 def _states(rollouts: int, n: int) -> list:
@@ -81,7 +87,7 @@ def _denoised(item) -> dict:
     seed, seeds = item
     w = _WORKER
     base = mean_action_episode(w["env"], w["numpy"], seed)
-    e = denoised_episode(w["env"], w["numpy"], w["expert"], seed,
+    e = denoised_episode(w["env"], w["numpy"], w["labeller"], seed,
                          lambda n: [derive_seed(seed, "denoised", n, j) for j in range(seeds)])
     return {"seed": seed, "mean_action_return": base.episode_return,
             "mean_action_length": base.length, "denoised_return": e.episode_return,
@@ -93,7 +99,7 @@ def _expert_episode(seed: int):
     from polish_dist.algorithm.distillation import expert_episode_data
 
     w = _WORKER
-    return expert_episode_data(w["env"], w["expert"], seed,
+    return expert_episode_data(w["env"], w["labeller"], seed,
                                lambda n: derive_seed(seed, "distill", n))
 
 
@@ -112,7 +118,7 @@ def _student_episode(item):
         student = copy_policy(w["policy"], weights)
     if not label:
         return student_episode(w["env"], student.numpy(), seed)
-    expert = w["expert"] if label == 1 else seed_averaged(w["expert"], label)
+    expert = w["labeller"] if label == 1 else seed_averaged(w["labeller"], label)
     return student_episode(w["env"], student.numpy(), seed, expert,
                            lambda n: derive_seed(seed, "dagger", n))
 
@@ -129,14 +135,20 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
     display = display or Display()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _setup(config, init)
+    _setup(config, init, perturb)
     if student_width:
         from polish_dist.algorithm.distillation import widen
 
         widen(_WORKER["policy"], student_width)  # (a width it can't take refused before any search)
     s: dict = {"env": config.env.id, "T": config.env.max_episode_steps, "init": str(init),
                "search": config.search.to_dict(), "target": asdict(config.train.target_spec())}
-    with ProcessPoolExecutor(max(1, jobs), initializer=_setup, initargs=(config, init)) as pool:
+    # what the kept episodes were made with; the neighbourhood only where there is one, so
+    # the stores made before it existed still match
+    made = {k: s[k] for k in ("env", "T", "init", "search", "target")}
+    if perturb > 0:
+        made["perturb"] = s["perturb"] = perturb
+    with ProcessPoolExecutor(max(1, jobs), initializer=_setup,
+                             initargs=(config, init, perturb)) as pool:
         if states:
             rows = list(pool.map(_deviations, [(i, st, seeds, perturb) for i, st in
                                                enumerate(_states(rollouts, states))]))
@@ -146,15 +158,14 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
         if denoised_episodes:
             eps = _resumable(pool, _denoised, out / "denoised",
                              [(EPISODE_SEEDS + e, seeds) for e in range(denoised_episodes)],
-                             {k: s[k] for k in ("env", "T", "init", "search", "target")},
-                             display, DENOISED)
+                             made, display, DENOISED)
             s["denoised"] = paired(eps, "denoised_return")
             s["denoised"]["episodes"] = eps
             display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
                          f"mean action {s['denoised']['a']:.1f} over {len(eps)} episodes")
         if distill_episodes or distill_from == "denoised":
             s["distillation"] = _distill(
-                pool, {k: s[k] for k in ("env", "T", "init", "search", "target")}, out,
+                pool, made, out,
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
                 learning_rates, display, seeds if distill_from == "denoised" else 1,
                 student_width)
@@ -447,6 +458,9 @@ def format_learnability(s: dict) -> str:
              f"{describe_search({**s['search'], 'guard': 'none'})} (one step at a time, no "
              f"guard); target {s['target']['weights']} / "
              f"{s['target']['form']}"]
+    if s.get("perturb"):
+        lines[0] += (f"; the denoised expert and the distillation's labels searched from copies "
+                     f"of each state, N(0, {s['perturb']:g}^2) on qpos and qvel")
     if "shares" in s:
         g = s["shares"]
         lines += ["", "| states x seeds | qpos / qvel noise per seed | systematic share: taken / target | deviation RMS "
@@ -509,7 +523,7 @@ def learnability_table(summaries: list[dict]) -> str:
                     f"{g['taken']:.2f} / {g['target']:.2f}", f"{g['target_rms']:.3f}",
                     f"{systematic:.3f}", f"{g['env_steps_per_call']:.0f}"]
         else:
-            row += [""] * 6
+            row += ["", f"{s['perturb']:g}" if s.get("perturb") else ""] + [""] * 4
         d = s.get("denoised")
         row.append(f"{d['b']:.0f} vs {d['a']:.0f} ({d['diff']:+.0f} ± {d['diff_ci']:.0f}, "
                    f"{d['n']} episodes)" if d else "")
