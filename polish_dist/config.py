@@ -70,6 +70,11 @@ class AlgoConfig:
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
 
 
+# reset seeds per run seed in the validation draws: 10 million (a run of 1000 iterations of
+# 20 episodes uses 20000)
+VALIDATION_BLOCK = 10_000_000
+
+
 @dataclass(frozen=True)
 class ValidationConfig:
     """Keep an iteration's training only if the new policy's mean action does at least as well
@@ -85,14 +90,26 @@ class ValidationConfig:
     mode: str = "paired"
     episodes: int = 20
     z: float = 1.0
-    seed: int = 2_000_000
+    # the draws' first reset seed; None: each run seed its own block (``first_seed``), so the
+    # seeds of a study don't share the episodes their gates decide on
+    seed: int | None = None
 
     def __post_init__(self):
         need(self.mode in VALIDATION_MODES, "validation.mode", self.mode,
              "must be 'paired' or 'ratchet'")
         need(self.z >= 0, "validation.z", self.z, "must be >= 0")
         need(self.episodes >= 0, "validation.episodes", self.episodes, "must be >= 0")
-        need(self.seed >= 0, "validation.seed", self.seed, "must be >= 0")
+        need(self.seed is None or self.seed >= 0, "validation.seed", self.seed,
+             "must be >= 0 (or null: one block per run seed)")
+
+    def first_seed(self, run_seed: int) -> int:
+        """The reset seed the draws of run seed ``run_seed`` start from: ``seed`` where given
+        (runs made before the per-seed default kept 2000000), else a block of 10 million of
+        the run seed's own, from 10 million on (clear of the evaluation's 1000000+ and the
+        benches' 3000000-6999999)."""
+        if self.seed is not None:
+            return self.seed
+        return VALIDATION_BLOCK * (run_seed + 1)
 
 
 @dataclass(frozen=True)

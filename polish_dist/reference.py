@@ -76,7 +76,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
     ev = episode_returns(env, policy.numpy(), c.eval.episodes, c.eval.seed) \
         if c.eval.episodes else []
     bar, steps = initial_bar(c.validation.mode, run_episodes, policy.numpy(),
-                             c.validation.episodes, c.validation.seed)
+                             c.validation.episodes, c.validation.first_seed(c.run.seed))
     ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
     run.history.append(initial_row(ev, bar, steps))
     if log:
@@ -90,7 +90,8 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         if c.validation.episodes:
             verdict = validate(c.validation.mode, run_episodes,
                                learner.get_weights().numpy_policy(), np_policy,
-                               c.validation.episodes, c.validation.seed, it, bar,
+                               c.validation.episodes, c.validation.first_seed(c.run.seed),
+                               it, bar,
                                c.validation.z)
             bar = verdict.bar
             if not verdict.kept:

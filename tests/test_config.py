@@ -130,3 +130,16 @@ def test_refined_search_with_a_shift_target_is_refused():
         Config().replace(**{"search.refinements": 2})
     fit = Config().replace(**{"search.refinements": 2, "train.target_form": "fit"})
     assert fit.search.refinements == 2
+
+
+def test_each_run_seed_draws_its_own_validation_episodes_unless_one_seed_is_given():
+    c = load_config(None)
+    assert c.validation.seed is None
+    firsts = [c.validation.first_seed(s) for s in range(3)]
+    assert len(set(firsts)) == 3 and min(firsts) >= 10_000_000  # clear of the benches' seeds
+    # a block holds every iteration's draws of a long run
+    assert firsts[1] - firsts[0] >= 1000 * c.validation.episodes
+    given = load_config(None, ["validation.seed=2000000"])
+    assert {given.validation.first_seed(s) for s in range(3)} == {2_000_000}
+    with pytest.raises(ConfigError, match="validation.seed"):
+        load_config(None, ["validation.seed=-1"])

@@ -205,10 +205,11 @@ def test_real_env_steps_are_the_rollouts_and_the_validation_episodes():
         assert r["env_steps/real_total"] == real
         assert r["env_steps/search"] == r["search/env_steps"] + r["search/guard_env_steps"]
     assert history[-1]["env_steps/total"] == real + history[-1]["env_steps/search_total"]
-    # iteration 1's check ran the initial policy on reset seeds validation.seed + 3 ...: its
-    # episodes' lengths are in the count, the candidate's the rest
+    # iteration 1's check ran the initial policy on the run seed's validation draws, from its
+    # first seed + 3: its episodes' lengths are in the count, the candidate's the rest
     initial = run_policy(cfg.policy, env, cfg.run.seed).numpy()
-    theirs = sum(n for _, n in episodes(env, initial, 3, cfg.validation.seed + 3))
+    first = cfg.validation.first_seed(cfg.run.seed) + 3
+    theirs = sum(n for _, n in episodes(env, initial, 3, first))
     assert 3 <= history[1]["env_steps/validation"] - theirs <= 3 * 60
 
 

@@ -227,7 +227,7 @@ class Driver:
         self.eval_total += time.perf_counter() - began
         self.accepted_validation, steps = initial_bar(
             c.validation.mode, self.episodes, self.weights_ref, c.validation.episodes,
-            c.validation.seed)
+            c.validation.first_seed(c.run.seed))
         row = {**initial_row(ev, self.accepted_validation, steps),
                mk.TIME_EVAL_S: time.perf_counter() - began, mk.TIME_WALL_CLOCK_S: 0.0,
                mk.TIME_RUN_CLOCK_S: self.elapsed()}
@@ -305,7 +305,8 @@ class Driver:
             self._phase("validation", it)
             verdict = validate(c.validation.mode, self.episodes, candidate,
                                self.weights_ref, c.validation.episodes,
-                               c.validation.seed, it, self.accepted_validation,
+                               c.validation.first_seed(c.run.seed), it,
+                               self.accepted_validation,
                                c.validation.z)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
