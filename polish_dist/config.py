@@ -75,6 +75,12 @@ class AlgoConfig:
 VALIDATION_BLOCK = 10_000_000
 
 
+def validation_first_seed(seed: int | None, run_seed: int) -> int:
+    """``seed``, or where it is None, run seed ``run_seed``'s own block of validation resets:
+    POLISH's gate and PPO's (``studies/ppo.GateSpec``) draw by this one rule."""
+    return seed if seed is not None else VALIDATION_BLOCK * (run_seed + 1)
+
+
 @dataclass(frozen=True)
 class ValidationConfig:
     """Keep an iteration's training only if the new policy's mean action does at least as well
@@ -107,9 +113,7 @@ class ValidationConfig:
         (runs made before the per-seed default kept 2000000), else a block of 10 million of
         the run seed's own, from 10 million on (clear of the evaluation's 1000000+ and the
         benches' 3000000-6999999)."""
-        if self.seed is not None:
-            return self.seed
-        return VALIDATION_BLOCK * (run_seed + 1)
+        return validation_first_seed(self.seed, run_seed)
 
 
 @dataclass(frozen=True)

@@ -75,7 +75,7 @@ class GateSpec:
     episodes (reset seeds ``seed + gate * episodes + e``), and the updates are kept only if
     the mean difference is at least ``z`` standard errors."""
     episodes: int = 20
-    seed: int = 2_000_000
+    seed: int | None = None  # None: the PPO seed's own block (``config.validation_first_seed``)
     z: float = 1.0
     every: int = 1
 
@@ -435,6 +435,11 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     eval_env = SnapshotEnv(env_id, max_episode_steps=max_episode_steps)
     validation = None
     if gate is not None:
+        from dataclasses import replace
+
+        from polish_dist.config import validation_first_seed
+
+        gate = replace(gate, seed=validation_first_seed(gate.seed, seed))
         validation = ValidationGate(gate, model, venv,
                                     SnapshotEnv(env_id, max_episode_steps=max_episode_steps),
                                     env_id)
