@@ -78,6 +78,12 @@ def seed_averaged(expert: Expert, seeds: int) -> Expert:
     return choose
 
 
+def nearby_copy(env: SnapshotModel, state: Snapshot, scale: float, seed: int) -> Snapshot:
+    """``state`` with N(0, scale^2) on qpos and qvel, drawn from ``seed``: the one copy both
+    ``in_neighbourhood`` and ``deviations`` search for a call with that seed."""
+    return env.perturbed(state, scale, np.random.default_rng([seed, 7]))
+
+
 def in_neighbourhood(expert: Expert, policy: NumpyPolicy, scale: float) -> Expert:
     """``expert`` searching a copy of the state with N(0, scale^2) added to qpos and qvel
     (seeded by the call's seed, as ``deviations`` draws its copies), its choice carried back
@@ -89,7 +95,7 @@ def in_neighbourhood(expert: Expert, policy: NumpyPolicy, scale: float) -> Exper
 
     def choose(env: SnapshotModel, state: Snapshot, seed: int) -> ExpertChoice:
         mean = policy.mean(env.restore(state))
-        copy = env.perturbed(state, scale, np.random.default_rng([seed, 7]))
+        copy = nearby_copy(env, state, scale, seed)
         shift = mean - policy.mean(env.restore(copy))
         c = expert(env, copy, seed)
         return ExpertChoice(c.taken + shift, c.target + shift, c.env_steps)
@@ -113,7 +119,7 @@ def deviations(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, states: 
         row_a, row_t = [], []
         for seed in state_seeds:
             if perturb > 0:
-                state_j = env.perturbed(state, perturb, np.random.default_rng([seed, 7]))
+                state_j = nearby_copy(env, state, perturb, seed)
             else:
                 state_j = state
             mean = np.clip(policy.mean(env.restore(state_j)), low, high)

@@ -15,7 +15,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -435,8 +435,6 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
     eval_env = SnapshotEnv(env_id, max_episode_steps=max_episode_steps)
     validation = None
     if gate is not None:
-        from dataclasses import replace
-
         from polish_dist.config import validation_first_seed
 
         gate = replace(gate, seed=validation_first_seed(gate.seed, seed))
