@@ -6,8 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from polish_dist.algorithm.distillation import (Labelled, fit_student, student_episode,
-                                                widen)
+from polish_dist.algorithm.distillation import (Labelled, _residual_net, fit_residual,
+                                                fit_student, student_episode, widen,
+                                                with_residuals)
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
@@ -136,6 +137,47 @@ def test_a_widened_student_starts_as_the_policy_and_learns(hopper):
     fit = fit_student(policy, train, train, epochs=30, learning_rate=1e-4, width=256)
     assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
     assert fit.held_out_error < 0.5 * fit.start_held_out_error
+
+
+def test_a_residual_student_is_the_policy_plus_its_members_average_in_one_sb3_actor(
+        hopper, tmp_path):
+    env, policy, states = hopper
+    obs = np.stack([s.obs for s in states])
+    fast = policy.numpy()
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(3)
+    members = [_residual_net(policy, 16) for _ in range(3)]
+    for m in members:  # (heads not zero, so each member's part shows)
+        torch.nn.init.normal_(m[-1].weight, std=0.5)
+        torch.nn.init.normal_(m[-1].bias, std=0.5)
+    student = with_residuals(policy, members)
+    assert student.torch.net_arch["pi"] == [64 + 3 * 16] * 2
+    x = torch.as_tensor(policy.obs_norm(obs) if policy.obs_norm else obs, dtype=torch.float32)
+    with torch.no_grad():
+        average = torch.stack([m(x) for m in members]).mean(0).numpy()
+    assert np.allclose(student.numpy().mean_rows(obs), fast.mean_rows(obs) + fast.std * average,
+                       atol=1e-5)
+    # saved and opened again it is the same actor (what `polish-dist eval` and `run --init` read)
+    again = Policy.load_sb3(student.save_sb3(tmp_path / "residual.zip"))
+    assert np.allclose(again.numpy().mean_rows(obs), student.numpy().mean_rows(obs), atol=1e-6)
+    # a fresh member (zero head) changes nothing
+    assert np.array_equal(with_residuals(policy, [_residual_net(policy, 8)]).numpy()
+                          .mean_rows(obs), fast.mean_rows(obs))
+    # fitted to a deterministic expert it moves toward it; to the policy itself, not at all
+    expert = _fixed_offset(policy)
+    train = Labelled.join([student_episode(env, fast, s, expert, lambda n: n) for s in (1, 2, 3)])
+    held = student_episode(env, fast, 4, expert, lambda n: n)
+    fit = fit_residual(policy, train, held, epochs=60, width=32, members=2)
+    assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
+    assert fit.held_out_error < 0.4 * fit.start_held_out_error and fit.epoch > 0
+    assert len(fit.curve) == 61 and min(h for _, h in fit.curve) == fit.held_out_error
+    kept = fit.student.numpy().mean_rows(held.obs)
+    assert np.sqrt(np.mean(((kept - held.targets) / fast.std) ** 2)) == pytest.approx(
+        fit.held_out_error, abs=1e-4)  # (the assembled actor is the fit that was measured)
+    same = Labelled(held.obs, fast.mean_rows(held.obs))
+    control = fit_residual(policy, same, same, epochs=3, members=2)
+    assert control.epoch == 0 and control.held_out_error < 1e-6
+    assert np.allclose(control.student.numpy().mean_rows(obs), fast.mean_rows(obs), atol=1e-9)
 
 
 def _state_after(env, fast, expert, seed, n):
@@ -348,3 +390,27 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert again["obs"].shape[1] == exact["obs"].shape[1]
     assert not np.allclose(again["targets"], exact["targets"], atol=1e-6)
     assert "N(0, 0.001^2)" in (near / "learnability.md").read_text()
+    # a residual student of every label kept here: the denoised episodes and the DAgger round's
+    capsys.readouterr()
+    kept = run + ["--distill-from", "kept", "--student-episodes", "2", "--epochs", "2",
+                  "--residuals", "2", "--student-width", "8", "--distill-lr", "1e-3"]
+    assert main(kept + ["--dagger-rounds", "1"]) == 2
+    assert "--dagger-rounds 1" in capsys.readouterr().err
+    assert main(kept) == 0
+    s = json.loads((out / "learnability.json").read_text())["distillation"]
+    dagger = sum(len(np.load(p)["obs"]) for p in (out / "distill_denoised_dagger_0").glob("*.npz"))
+    assert s["kept_rounds"] == [{"folder": "distill_denoised_dagger_0", "episodes": 1,
+                                 "states": dagger}]
+    assert s["rounds"][0]["states"] == len(np.load(labels[0])["obs"]) + dagger
+    assert s["residuals"] == 2 and s["student_width"] == 8 and len(s["rounds"]) == 1
+    assert Policy.load_sb3(out / "student_0.zip").torch.net_arch["pi"] == [64 + 2 * 8] * 2
+    assert "2 residual networks of 8 units" in (out / "learnability.md").read_text()
+    # a round whose labels came from another expert is refused, not mixed in
+    made = out / "distill_denoised_dagger_0" / "settings.json"
+    made.write_text(json.dumps({**json.loads(made.read_text()), "perturb": 1e-3}))
+    capsys.readouterr()
+    assert main(kept) == 2
+    assert "labels of another expert" in capsys.readouterr().err
+    assert main(_small_bench(near, "--expert-seeds", "2", "--perturb", "1e-3", "--distill-from",
+                             "kept")) == 2
+    assert "no DAgger round's labels" in capsys.readouterr().err

@@ -207,3 +207,123 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
             best_state = copy.deepcopy(student.torch.state_dict())
     student.torch.load_state_dict(best_state)
     return Fit(student, rms(x, y), best, start, best_epoch, curve, learning_rate)
+
+
+def _residual_net(policy: Policy, width: int) -> torch.nn.Sequential:
+    """One residual member: the policy's actor shape (its hidden layers, its activation) at
+    ``width`` units, its head zero, so that it starts by changing nothing."""
+    p = policy.torch
+    arch = p.net_arch if isinstance(p.net_arch, dict) else {"pi": p.net_arch}
+    layers, d = [], p.observation_space.shape[0]
+    for _ in arch["pi"]:
+        layers += [torch.nn.Linear(d, width), p.activation_fn()]
+        d = width
+    head = torch.nn.Linear(d, p.action_space.shape[0])
+    torch.nn.init.zeros_(head.weight)
+    torch.nn.init.zeros_(head.bias)
+    return torch.nn.Sequential(*layers, head)
+
+
+def with_residuals(policy: Policy, members: list[torch.nn.Sequential]) -> Policy:
+    """``policy`` with the average of ``members`` (each a ``_residual_net``, in the policy's
+    stds) added to its mean, as one SB3 actor: each member's units sit beside the policy's own
+    in every hidden layer and read only the observation (first layer) or their own member's
+    units, and the head adds their average scaled by the std. The policy's units are its own,
+    unchanged, so the result opens wherever the policy does (``polish-dist eval``, ``run
+    --init``)."""
+    base = [int(n) for n in (policy.torch.net_arch["pi"] if isinstance(policy.torch.net_arch, dict)
+                             else policy.torch.net_arch)]
+    if len(set(base)) != 1:
+        from polish_dist.errors import PolicyError
+
+        raise PolicyError(f"a residual student: the policy's actor has hidden layers {base}; "
+                          "residuals sit beside equal-width layers only")
+    width = members[0][0].out_features
+    out = widen(policy, base[0] + len(members) * width)
+    state = out.torch.state_dict()
+    std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
+    hidden = [k for k in state if k.startswith("mlp_extractor.policy_net.") and
+              k.endswith(".weight")]
+    for layer, key in enumerate(sorted(hidden, key=lambda k: int(k.split(".")[2]))):
+        w, b = state[key], state[key[:-len("weight")] + "bias"]
+        w[base[layer]:] = 0.0  # (the added rows read nothing but their own member)
+        for m, net in enumerate(members):
+            rows = slice(base[layer] + m * width, base[layer] + (m + 1) * width)
+            lin = net[2 * layer]
+            if layer == 0:
+                w[rows] = lin.weight.detach()
+            else:
+                cols = slice(base[layer - 1] + m * width, base[layer - 1] + (m + 1) * width)
+                w[rows, cols] = lin.weight.detach()
+            b[rows] = lin.bias.detach()
+    head_w, head_b = state["action_net.weight"], state["action_net.bias"]
+    for m, net in enumerate(members):
+        cols = slice(base[-1] + m * width, base[-1] + (m + 1) * width)
+        head_w[:, cols] = std[:, None] * net[-1].weight.detach() / len(members)
+        head_b += std * net[-1].bias.detach() / len(members)
+    out.torch.load_state_dict(state)
+    return out
+
+
+def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: int = 200,
+                 learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0,
+                 width: int = 64, members: int = 1) -> Fit:
+    """A residual on the policy's frozen mean: ``members`` networks of the actor's shape at
+    ``width`` units, each regressed (its own initial weights and batches) onto the targets'
+    offsets from the mean in the policy's stds, their average the correction. The epoch whose
+    average has the lowest held-out error is kept (0: the policy itself).
+
+    Why beside the policy rather than in it: regressing the policy's own weights moves a
+    converged function everywhere at once (at 1e-3 further than the target asks in one epoch;
+    at 1e-4 it has not converged in 100), while a residual starts at zero and can be trained at
+    the rate it needs without touching the mean it corrects. Why several: a member's error on
+    states it has not seen is partly its own initialisation and batches; their average keeps
+    what they agree on, and the student acts on it at every step of an episode."""
+    mean = policy.numpy()
+    std = mean.std
+
+    def tensors(data: Labelled):
+        obs = policy.obs_norm(data.obs) if policy.obs_norm is not None else data.obs
+        return (torch.as_tensor(obs, dtype=torch.float32),
+                torch.as_tensor((data.targets - mean.mean(data.obs)) / std, dtype=torch.float32))
+
+    x, y = tensors(train)
+    hx, hy = tensors(held_out)
+    with torch.random.fork_rng():  # (the members' initial weights, seeded here only)
+        torch.manual_seed(seed)
+        nets = [_residual_net(policy, width) for _ in range(members)]
+    optimizers = [torch.optim.Adam(n.parameters(), lr=learning_rate) for n in nets]
+    rngs = [np.random.default_rng([seed, m]) for m in range(members)]
+
+    def rms(xs, ys) -> float:
+        with torch.no_grad():
+            return float(torch.sqrt(((torch.stack([n(xs) for n in nets]).mean(0) - ys) ** 2)
+                                    .mean()))
+
+    start = best = rms(hx, hy)
+    best_states, best_epoch = [copy.deepcopy(n.state_dict()) for n in nets], 0
+    curve = [(rms(x, y), start)]
+    for epoch in range(1, epochs + 1):
+        for net, optimizer, rng in zip(nets, optimizers, rngs):
+            for idx in np.array_split(rng.permutation(len(x)), max(1, len(x) // batch_size)):
+                loss = ((net(x[idx]) - y[idx]) ** 2).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+        err = rms(hx, hy)
+        curve.append((rms(x, y), err))
+        if err < best:
+            best, best_epoch = err, epoch
+            best_states = [copy.deepcopy(n.state_dict()) for n in nets]
+    for net, state in zip(nets, best_states):
+        net.load_state_dict(state)
+    return Fit(with_residuals(policy, nets), rms(x, y), best, start, best_epoch, curve,
+               learning_rate)
+
+
+def residual_width(policy: Policy, width: int, members: int) -> int:
+    """The hidden width of ``with_residuals``' actor (what a widened copy must have to take its
+    weights)."""
+    p = policy.torch
+    arch = p.net_arch["pi"] if isinstance(p.net_arch, dict) else p.net_arch
+    return int(arch[0]) + members * width

@@ -82,12 +82,14 @@ def cmd_bench_expert(args) -> int:
                                          "learnability": 0, "expert_seeds": 2,
                                          "denoised_episodes": 0, "distill_episodes": 0,
                                          "dagger_rounds": 0, "dagger_episodes": 1,
-                                         "student_episodes": 1, "epochs": 1})
+                                         "student_episodes": 1, "epochs": 1, "residuals": 0})
+    if args.student_width is not None and args.student_width < 1:
+        raise PolishError(f"bench expert: --student-width = {args.student_width}: must be >= 1")
     bad = [lr for lr in args.distill_lr if not lr > 0]
     if bad:
         raise PolishError(f"bench expert: --distill-lr {bad[0]:g}: must be > 0")
     if (args.learnability or args.denoised_episodes or args.distill_episodes
-            or args.distill_from == "denoised"):
+            or args.distill_from != "expert"):
         from polish_dist.studies.bench_learnability import bench_learnability
 
         result = bench_learnability(
@@ -96,7 +98,8 @@ def cmd_bench_expert(args) -> int:
             distill_episodes=args.distill_episodes, dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
             epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
-            distill_from=args.distill_from, student_width=args.student_width, jobs=args.jobs)
+            distill_from=args.distill_from, student_width=args.student_width,
+            residuals=args.residuals, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -189,14 +192,22 @@ def _add_expert(bench_sub) -> None:
     lb.add_argument("--distill-episodes", type=int, default=0,
                     help="whole expert episodes a student is trained on (the last held out; "
                     "0: no distillation)")
-    lb.add_argument("--distill-from", choices=("expert", "denoised"), default="expert",
+    lb.add_argument("--distill-from", choices=("expert", "denoised", "kept"), default="expert",
                     help="the student's data: --distill-episodes episodes of the expert acting, "
                     "or the denoised episodes kept in this --out (each state labelled with the "
                     "target averaged over --expert-seeds seeds; the last held out; the student "
-                    "evaluated from the resets after theirs)")
+                    "evaluated from the resets after theirs); kept: those and every DAgger "
+                    "round's labelled episodes kept there, whatever student visited them (no "
+                    "new rounds)")
     lb.add_argument("--student-width", type=int, metavar="UNITS",
                     help="the student's actor widened to UNITS per hidden layer, computing the "
-                    "policy's mean until trained (default: the policy's own network)")
+                    "policy's mean until trained (default: the policy's own network); with "
+                    "--residuals, each residual's width")
+    lb.add_argument("--residuals", type=int, default=0, metavar="N",
+                    help="a residual student: N networks of the actor's shape beside the frozen "
+                    "policy, each regressed onto the targets' offsets from its mean, their "
+                    "average added to it (saved as one SB3 actor; 0: the policy's own weights "
+                    "regressed)")
     lb.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds after it: the student's episodes labelled by the expert")
     lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")

@@ -129,17 +129,27 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        eval_episodes: int = 10, epochs: int = 100,
                        learning_rates: tuple[float, ...] = DISTILL_LEARNING_RATES,
                        perturb: float = 0.0, distill_from: str = "expert",
-                       student_width: int | None = None,
+                       student_width: int | None = None, residuals: int = 0,
                        jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _setup(config, init, perturb)
-    if student_width:
+    if distill_from == "kept" and dagger_rounds:
+        from polish_dist.errors import PolishError
+
+        raise PolishError(f"--distill-from kept with --dagger-rounds {dagger_rounds}: the kept "
+                          "rounds are its data; give --dagger-rounds 0")
+    if residuals:  # (a shape it can't take refused before any search)
+        from polish_dist.algorithm.distillation import _residual_net, with_residuals
+
+        with_residuals(_WORKER["policy"], [_residual_net(_WORKER["policy"],
+                                                         student_width or 1)])
+    elif student_width:
         from polish_dist.algorithm.distillation import widen
 
-        widen(_WORKER["policy"], student_width)  # (a width it can't take refused before any search)
+        widen(_WORKER["policy"], student_width)
     s: dict = {"env": config.env.id, "T": config.env.max_episode_steps, "init": str(init),
                "search": config.search.to_dict(), "target": asdict(config.train.target_spec())}
     # what the kept episodes were made with; the neighbourhood only where there is one, so
@@ -163,12 +173,12 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
             s["denoised"]["episodes"] = eps
             display.line(f"[learnability] denoised expert {s['denoised']['b']:.1f} against the "
                          f"mean action {s['denoised']['a']:.1f} over {len(eps)} episodes")
-        if distill_episodes or distill_from == "denoised":
+        if distill_episodes or distill_from != "expert":
             s["distillation"] = _distill(
                 pool, made, out,
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
-                learning_rates, display, seeds if distill_from == "denoised" else 1,
-                student_width)
+                learning_rates, display, seeds if distill_from != "expert" else 1,
+                student_width, residuals, kept=distill_from == "kept")
     (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
@@ -328,17 +338,57 @@ def _denoised_labels(out: Path, settings: dict) -> tuple[list, list[dict]]:
     return [_load_labelled(_labels_path(p)) for _, p in found], [row for row, _ in found]
 
 
+# what a DAgger round's settings say of the student that visited its states, not of its labels
+_FITTING_KEYS = ("epochs", "learning_rates", "expert_episodes", "student_width", "residuals")
+
+
+def _kept_rounds(out: Path, settings: dict, label_seeds: int) -> list[tuple[str, list]]:
+    """Every DAgger round's labelled episodes kept under ``out``, in round order, whatever
+    student visited them: their labels are the expert's, so a new student may train on all of
+    them. A round whose expert (the settings a label depends on) differs is refused."""
+    from polish_dist.errors import PolishError
+
+    prefix = "distill_dagger_" if label_seeds == 1 else "distill_denoised_dagger_"
+    folders = sorted((p for p in out.glob(prefix + "*") if p.is_dir()
+                      and p.name[len(prefix):].isdigit()), key=lambda p: int(p.name[len(prefix):]))
+    wanted = json.loads(json.dumps(settings, default=float))
+    if label_seeds > 1:
+        wanted["denoised_labels"] = label_seeds
+    found = []
+    for folder in folders:
+        made = folder / "settings.json"
+        made = json.loads(made.read_text()) if made.is_file() else {}
+        made = {k: v for k, v in made.items() if k not in _FITTING_KEYS}
+        if not _same_settings(made, wanted):
+            raise PolishError(f"{folder} holds labels of another expert: use another --out")
+        eps = [_load_labelled(p) for p in sorted(folder.glob("*.npz"))]
+        if eps:
+            found.append((folder.name, eps))
+    if not found:
+        raise PolishError(f"--distill-from kept: no DAgger round's labels in {out} "
+                          f"({prefix}<r>/); run --dagger-rounds there first")
+    return found
+
+
 def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
              eval_episodes, epochs, learning_rates, display, label_seeds: int = 1,
-             width: int | None = None) -> dict:
+             width: int | None = None, residuals: int = 0, kept: bool = False) -> dict:
     """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
     are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
     rerun with the same settings fits again without searching again. ``label_seeds`` > 1: the
     denoised episodes' labels instead of the expert's, DAgger's labels averaged as theirs.
-    ``width``: the student's actor widened to that many units (``distillation.widen``)."""
-    from polish_dist.algorithm.distillation import Labelled
+    ``width``: the student's actor widened to that many units (``distillation.widen``); with
+    ``residuals``, the width of each of that many residual members beside the frozen policy
+    (``distillation.fit_residual``; default the policy's own). ``kept``: the denoised episodes
+    and every DAgger round's labelled episodes already in ``out`` (whatever students visited
+    them) are the training data, and no round is run."""
+    from polish_dist.algorithm.distillation import Labelled, residual_width
 
     policy = _WORKER["policy"]
+    if residuals:
+        width = width or residual_width(policy, 0, 1)  # (each member the actor's own width)
+    # the evaluated student's actor width (a residual student's members sit beside the policy)
+    shape = residual_width(policy, width, residuals) if residuals else width
     eval_from = EPISODE_SEEDS
     if label_seeds > 1:
         expert, rows = _denoised_labels(out, settings)
@@ -352,8 +402,12 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     expert_return = float(np.mean([e.episode_return for e in expert]))
     held_out = expert[-1]
     train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
+    kept_rounds = _kept_rounds(out, settings, label_seeds) if kept else []
+    if kept_rounds:
+        train = Labelled.join([train, *(e for _, eps in kept_rounds for e in eps)])
     display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
-                 f"{len(train)} training states, {len(held_out)} held out")
+                 f"{len(train)} training states ({len(kept_rounds)} kept DAgger rounds), "
+                 f"{len(held_out)} held out")
 
     def returns(weights, first_seed: int, episodes: int, student_width=None) -> np.ndarray:
         eps = pool.map(_student_episode, [(weights, first_seed + e, 0, student_width)
@@ -370,7 +424,10 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                 "expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
                 "start_returns": start_returns.tolist(),
-                "learning_rates": list(learning_rates), "student_width": width, "rounds": []}
+                "learning_rates": list(learning_rates), "student_width": width,
+                "residuals": residuals, "epochs": epochs,
+                "kept_rounds": [{"folder": f, "episodes": len(eps), "states": sum(map(len, eps))}
+                                for f, eps in kept_rounds], "rounds": []}
     # what a round's student (and so its labelled episodes) depends on; not on how many
     # episodes evaluate it
     fitting = {**settings, "epochs": epochs, "learning_rates": list(learning_rates),
@@ -379,12 +436,14 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         fitting["denoised_labels"] = label_seeds
     if width:
         fitting["student_width"] = width
+    if residuals:
+        fitting["residuals"] = residuals
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r,
-                               width=width)
+                               width=width, residuals=residuals)
         weights = fit.student.get_weights()
         _save_student(fit.student, out / f"student_{r}.zip")
-        student_returns = returns(weights, eval_from, eval_episodes, width)
+        student_returns = returns(weights, eval_from, eval_episodes, shape)
         ret = float(student_returns.mean())
         # paired by reset: the student against the mean action on the same episodes
         gain, gain_ci = interval(student_returns - start_returns)
@@ -404,7 +463,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         if r == rounds:
             break
         more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display,
-                             label_seeds, width)
+                             label_seeds, shape)
         train = Labelled.join([train, *more])
     # the last student's gain over the mean action (on the evaluation resets) as a share of the
     # expert's (on its own resets); undefined where the expert is no better
@@ -438,14 +497,20 @@ def _dagger_round(pool, out: Path, r: int, weights, episodes: int, fitting: dict
 
 
 def _best_fit(policy, train, held_out, epochs: int, learning_rates, seed: int,
-              width: int | None = None):
+              width: int | None = None, residuals: int = 0):
     """The student fitted at each learning rate; the one with the lowest held-out error is
     kept (a rate too large for a converged policy moves it further than the target asks in
-    one epoch, and the policy itself, epoch 0, then wins)."""
-    from polish_dist.algorithm.distillation import fit_student
+    one epoch, and the policy itself, epoch 0, then wins). ``residuals`` > 0: that many
+    residual members of ``width`` units beside the frozen policy instead."""
+    from polish_dist.algorithm.distillation import fit_residual, fit_student
 
-    fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr, seed=seed,
-                        width=width) for lr in learning_rates]
+    if residuals:
+        fits = [fit_residual(policy, train, held_out, epochs=epochs, learning_rate=lr,
+                             seed=seed, width=width, members=residuals)
+                for lr in learning_rates]
+    else:
+        fits = [fit_student(policy, train, held_out, epochs=epochs, learning_rate=lr,
+                            seed=seed, width=width) for lr in learning_rates]
     by_lr = [{"learning_rate": f.learning_rate, "held_out_error": f.held_out_error,
               "epoch": f.epoch, "lowest_train_error": f.lowest_train_error} for f in fits]
     return min(fits, key=lambda f: f.held_out_error), by_lr
@@ -480,8 +545,14 @@ def format_learnability(s: dict) -> str:
         gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
                "expert's gain" if np.isfinite(g["share_of_gap"]) else
                "the expert is no better than the mean action there")
-        if g.get("student_width"):
+        if g.get("residuals"):
+            gap += (f" (the student: {g['residuals']} residual networks of "
+                    f"{g['student_width']} units beside the frozen policy, averaged)")
+        elif g.get("student_width"):
             gap += f" (the student's actor widened to {g['student_width']} units)"
+        if g.get("kept_rounds"):
+            gap += (f"; trained on the kept labels of {len(g['kept_rounds'])} DAgger rounds as "
+                    f"well ({sum(k['states'] for k in g['kept_rounds'])} states)")
         source = ("denoised expert episodes (labels averaged over "
                   f"{g['label_seeds']} seeds)" if g.get("expert") == "denoised" else
                   "expert episodes")
