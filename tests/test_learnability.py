@@ -325,6 +325,11 @@ def test_the_distillation_keeps_its_episodes_and_fits_again_without_searching(tm
         row = s["rounds"][r]
         assert row["gain"] == pytest.approx(row["student_return"] - s["start_return"])
         assert len(row["student_returns"]) == len(s["start_returns"]) == 1
+        # how each episode ended: terminated before T or not, and its length
+        assert row["student_terminated"] in (0, 1) and 1 <= row["student_lengths"][0] <= 40
+        assert (row["student_return_per_step_up"] == pytest.approx(
+            row["student_return"] / row["student_lengths"][0]) if not row["student_terminated"]
+            else np.isnan(row["student_return_per_step_up"]))
     # a kept episode is read, not searched again (its return, changed here, is what is reported)
     with np.load(expert[0]) as z:
         kept = dict(z)

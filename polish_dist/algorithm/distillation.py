@@ -33,6 +33,8 @@ class Labelled:
     targets: np.ndarray
     episode_return: float = float("nan")  # of the episode that visited them, when one did
     env_steps: int = 0
+    length: int = 0  # that episode's steps, and whether the env terminated it (not T)
+    terminated: bool = False
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -89,7 +91,8 @@ def student_episode(env: SnapshotModel, student, seed: int, expert: Expert | Non
             break
     act_dim = env.act_dim
     return Labelled(np.asarray(rows).reshape(-1, env.obs_dim),
-                    np.asarray(targets).reshape(-1, act_dim), total, steps)
+                    np.asarray(targets).reshape(-1, act_dim), total, steps, n,
+                    bool(r.terminated))
 
 
 @dataclass

@@ -409,12 +409,16 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                  f"{len(train)} training states ({len(kept_rounds)} kept DAgger rounds), "
                  f"{len(held_out)} held out")
 
-    def returns(weights, first_seed: int, episodes: int, student_width=None) -> np.ndarray:
-        eps = pool.map(_student_episode, [(weights, first_seed + e, 0, student_width)
-                                          for e in range(episodes)])
-        return np.array([e.episode_return for e in eps])
+    def episodes(weights, first_seed: int, n: int, student_width=None) -> list:
+        return list(pool.map(_student_episode, [(weights, first_seed + e, 0, student_width)
+                                                for e in range(n)]))
 
-    start_returns = returns(policy.get_weights(), eval_from, eval_episodes)
+    def returns(weights, first_seed: int, n: int, student_width=None) -> np.ndarray:
+        return np.array([e.episode_return for e in episodes(weights, first_seed, n,
+                                                            student_width)])
+
+    start_eps = episodes(policy.get_weights(), eval_from, eval_episodes)
+    start_returns = np.array([e.episode_return for e in start_eps])
     start = float(start_returns.mean())
     if label_seeds == 1:
         # the mean action from the expert episodes' own resets: the gap the student may close
@@ -423,7 +427,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                 "label_seeds": label_seeds, "eval_seeds_from": eval_from,
                 "expert_episodes": n_episodes, "expert_return": expert_return,
                 "expert_mean_action_return": base, "start_return": start,
-                "start_returns": start_returns.tolist(),
+                "start_returns": start_returns.tolist(), **_endings(start_eps, "start"),
                 "learning_rates": list(learning_rates), "student_width": width,
                 "residuals": residuals, "epochs": epochs,
                 "kept_rounds": [{"folder": f, "episodes": len(eps), "states": sum(map(len, eps))}
@@ -443,7 +447,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                                width=width, residuals=residuals)
         weights = fit.student.get_weights()
         _save_student(fit.student, out / f"student_{r}.zip")
-        student_returns = returns(weights, eval_from, eval_episodes, shape)
+        student_eps = episodes(weights, eval_from, eval_episodes, shape)
+        student_returns = np.array([e.episode_return for e in student_eps])
         ret = float(student_returns.mean())
         # paired by reset: the student against the mean action on the same episodes
         gain, gain_ci = interval(student_returns - start_returns)
@@ -454,7 +459,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             "start_held_out_error": fit.start_held_out_error,
             "lowest_train_error": fit.lowest_train_error, "curve": fit.curve,
             "by_learning_rate": by_lr, "student_return": ret,
-            "student_returns": student_returns.tolist(), "gain": gain, "gain_ci": gain_ci})
+            "student_returns": student_returns.tolist(), **_endings(student_eps, "student"),
+            "gain": gain, "gain_ci": gain_ci})
         display.line(f"[distillation] round {r}: {len(train)} states, held-out error "
                      f"{fit.start_held_out_error:.3f} -> {fit.held_out_error:.3f} (epoch "
                      f"{fit.epoch}, learning rate {fit.learning_rate:g}; training error down to "
@@ -471,6 +477,17 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     gain = out_rows["rounds"][-1]["student_return"] - start
     out_rows["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
     return out_rows
+
+
+def _endings(eps: list, who: str) -> dict:
+    """How the evaluation episodes ended: how many the env terminated before T, and the return
+    per step of the others (a student may walk faster and fall as often: the two parts of a
+    return that a mean hides)."""
+    up = [e for e in eps if not e.terminated]
+    return {f"{who}_terminated": sum(e.terminated for e in eps),
+            f"{who}_lengths": [e.length for e in eps],
+            f"{who}_return_per_step_up": float(np.mean([e.episode_return / e.length for e in up]))
+            if up else float("nan")}
 
 
 def _save_student(student, path: Path) -> None:
@@ -562,16 +579,27 @@ def format_learnability(s: dict) -> str:
                   f"resets {g['start_return']:.1f}; {gap}.",
                   "", "| round | states | held-out error (policy stds): before / after | kept "
                   "epoch | learning rate | lowest training error | student return | against "
-                  "the mean action, same resets (95% CI) |",
-                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  "the mean action, same resets (95% CI) | terminated before T: student / "
+                  "mean action | return per step of the others: student / mean action |",
+                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for r in g["rounds"]:
             paired = (f"{r['gain']:+.1f} ± {r['gain_ci']:.1f}" if "gain" in r else "")
             lines.append(f"| {r['round']} | {r['states']} | {r['start_held_out_error']:.3f} / "
                          f"{r['held_out_error']:.3f} | {r['epoch']} | "
                          f"{r.get('learning_rate', 1e-3):g} | "
                          f"{r.get('lowest_train_error', float('nan')):.3f} | "
-                         f"{r['student_return']:.1f} | {paired} |")
+                         f"{r['student_return']:.1f} | {paired} | "
+                         f"{_pair(r, g, 'terminated', 'd')} | "
+                         f"{_pair(r, g, 'return_per_step_up', '.3f')} |")
     return "\n".join(lines) + "\n"
+
+
+def _pair(row: dict, g: dict, key: str, fmt: str) -> str:
+    """A student's figure beside the mean action's on the same resets (blank in reports made
+    before they were kept)."""
+    if f"student_{key}" not in row:
+        return ""
+    return f"{format(row[f'student_{key}'], fmt)} / {format(g[f'start_{key}'], fmt)}"
 
 
 def learnability_table(summaries: list[dict]) -> str:
