@@ -194,22 +194,36 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
         student.torch.action_net.parameters())
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     rng = np.random.default_rng(seed)
-    start = best = rms(hx, hy)
-    best_state, best_epoch = copy.deepcopy(student.torch.state_dict()), 0
-    curve = [(rms(x, y), start)]
-    for epoch in range(1, epochs + 1):
-        for idx in np.array_split(rng.permutation(len(x)), max(1, len(x) // batch_size)):
-            loss = (((_mean(student, x[idx]) - y[idx]) / std) ** 2).mean()
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        err = rms(hx, hy)
-        curve.append((rms(x, y), err))
-        if err < best:
-            best, best_epoch = err, epoch
-            best_state = copy.deepcopy(student.torch.state_dict())
-    student.torch.load_state_dict(best_state)
+    start, best, best_epoch, curve = _early_stopped(
+        epochs, lambda: _epoch(optimizer, lambda idx: (((_mean(student, x[idx]) - y[idx]) / std)
+                                                        ** 2).mean(), len(x), batch_size, rng),
+        lambda: (rms(x, y), rms(hx, hy)), lambda: copy.deepcopy(student.torch.state_dict()),
+        student.torch.load_state_dict)
     return Fit(student, rms(x, y), best, start, best_epoch, curve, learning_rate)
+
+
+def _epoch(optimizer, loss, n: int, batch_size: int, rng) -> None:
+    """One pass over ``n`` rows in shuffled minibatches (``loss(idx)``, a batch's loss)."""
+    for idx in np.array_split(rng.permutation(n), max(1, n // batch_size)):
+        optimizer.zero_grad()
+        loss(idx).backward()
+        optimizer.step()
+
+
+def _early_stopped(epochs: int, one_epoch, errors, snapshot, load):
+    """``one_epoch()`` ``epochs`` times, ``errors()`` (train, held-out) after each; the state
+    with the lowest held-out error (epoch 0: as it started) is put back with ``load``.
+    Returns the start's and the best held-out error, its epoch and the curve."""
+    train, start = errors()
+    best, best_epoch, best_state = start, 0, snapshot()
+    curve = [(train, start)]
+    for epoch in range(1, epochs + 1):
+        one_epoch()
+        curve.append(errors())
+        if curve[-1][1] < best:
+            best, best_epoch, best_state = curve[-1][1], epoch, snapshot()
+    load(best_state)
+    return start, best, best_epoch, curve
 
 
 def _residual_net(policy: Policy, width: int) -> torch.nn.Sequential:
@@ -303,23 +317,18 @@ def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: in
             return float(torch.sqrt(((torch.stack([n(xs) for n in nets]).mean(0) - ys) ** 2)
                                     .mean()))
 
-    start = best = rms(hx, hy)
-    best_states, best_epoch = [copy.deepcopy(n.state_dict()) for n in nets], 0
-    curve = [(rms(x, y), start)]
-    for epoch in range(1, epochs + 1):
+    def one_epoch():
         for net, optimizer, rng in zip(nets, optimizers, rngs):
-            for idx in np.array_split(rng.permutation(len(x)), max(1, len(x) // batch_size)):
-                loss = ((net(x[idx]) - y[idx]) ** 2).mean()
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-        err = rms(hx, hy)
-        curve.append((rms(x, y), err))
-        if err < best:
-            best, best_epoch = err, epoch
-            best_states = [copy.deepcopy(n.state_dict()) for n in nets]
-    for net, state in zip(nets, best_states):
-        net.load_state_dict(state)
+            _epoch(optimizer, lambda idx, net=net: ((net(x[idx]) - y[idx]) ** 2).mean(), len(x),
+                   batch_size, rng)
+
+    def load(states):
+        for net, state in zip(nets, states):
+            net.load_state_dict(state)
+
+    start, best, best_epoch, curve = _early_stopped(
+        epochs, one_epoch, lambda: (rms(x, y), rms(hx, hy)),
+        lambda: [copy.deepcopy(n.state_dict()) for n in nets], load)
     return Fit(with_residuals(policy, nets), rms(x, y), best, start, best_epoch, curve,
                learning_rate)
 
