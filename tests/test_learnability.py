@@ -12,8 +12,8 @@ from polish_dist.algorithm.distillation import (Labelled, _residual_net, fit_res
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
-                                                in_neighbourhood, search_choice, seed_averaged,
-                                                systematic_share)
+                                                in_neighbourhood, rescue, search_choice,
+                                                seed_averaged, systematic_share)
 from polish_dist.algorithm.policy import Policy
 from polish_dist.errors import PolicyError
 from polish_dist.algorithm.rollout import rollout
@@ -178,6 +178,36 @@ def test_a_residual_student_is_the_policy_plus_its_members_average_in_one_sb3_ac
     control = fit_residual(policy, same, same, epochs=3, members=2)
     assert control.epoch == 0 and control.held_out_error < 1e-6
     assert np.allclose(control.student.numpy().mean_rows(obs), fast.mean_rows(obs), atol=1e-9)
+
+
+class _Pushing:
+    """An actor that pushes every joint to its upper bound: Hopper falls within 40 steps."""
+
+    def __init__(self, env):
+        self.high = env.action_space.high
+
+    def mean(self, obs):
+        return self.high.copy()
+
+
+def test_the_rescue_replays_an_early_end_exactly_and_a_good_expert_can_avoid_it(hopper):
+    env, policy, _ = hopper
+    actor = _Pushing(env)
+    itself = lambda e, state, seed: ExpertChoice(actor.mean(None), actor.mean(None), 0)  # noqa: E731
+    r = rescue(env, actor, itself, 1, notice=5, hold=5, after=10)
+    assert r is not None and 5 <= r.end < 40
+    # the actor taking over from its own state ends where it ended (deterministic); pushing on
+    # from a copy a hair away ends too
+    assert not r.expert_kept_up and not r.control_kept_up
+    # an expert that acts like the trained policy keeps the episode up from 5 steps before
+    fast = policy.numpy()
+    good = lambda e, state, seed: ExpertChoice(fast.mean(e.restore(state)),  # noqa: E731
+                                               fast.mean(e.restore(state)), 0)
+    saved = rescue(env, actor, good, 1, notice=5, hold=10, after=0)
+    assert saved.end == r.end and saved.expert_kept_up
+    # an episode that reaches T, or ends before the notice, is no early end to try
+    assert rescue(env, fast, good, 1, notice=5) is None
+    assert rescue(env, actor, itself, 1, notice=r.end + 1) is None
 
 
 def _state_after(env, fast, expert, seed, n):
@@ -419,3 +449,19 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert main(_small_bench(near, "--expert-seeds", "2", "--perturb", "1e-3", "--distill-from",
                              "kept")) == 2
     assert "no DAgger round's labels" in capsys.readouterr().err
+
+
+def test_bench_expert_rescue_keeps_each_episode_and_reports_the_paired_counts(tmp_path, capsys):
+    out = tmp_path / "r"
+    run = _small_bench(out, "--expert-seeds", "2", "--rescue", "3", "--rescue-episodes", "2")
+    assert main(run) == 0
+    s = json.loads((out / "learnability.json").read_text())["rescue"]
+    assert s["episodes"] == 2 and 0 <= s["ends"] <= 2 and s["notice"] == 3
+    assert s["control_scale"] == 1e-3 and s["actor"] == "the policy"
+    assert s["expert_only"] + s["control_only"] <= s["ends"] and 0 <= s["p"] <= 1
+    assert sorted(p.stem for p in (out / "rescue_3").glob("62*.json")) == ["6200000", "6200001"]
+    assert "Rescue (the policy)" in (out / "learnability.md").read_text()
+    capsys.readouterr()
+    assert main(run + ["--rescue-actor", str(tmp_path / "none.zip")]) == 2
+    err = capsys.readouterr().err
+    assert "--rescue-actor" in err and "no such file" in err

@@ -192,3 +192,71 @@ def denoised_episode(env: SnapshotModel, policy: NumpyPolicy, expert: Expert, se
             fell = r.terminated
             break
     return DenoisedEpisode(seed, total, n, fell, steps, np.asarray(rows), np.asarray(labels))
+
+
+@dataclass
+class Rescue:
+    """One early end of an actor's episode, and whether the expert, taking over ``notice``
+    steps before it, keeps the episode up where a nearby copy of the state alone does not."""
+
+    seed: int  # the reset
+    end: int  # the step the env terminated the actor's episode at
+    expert_kept_up: bool  # the expert for notice + hold steps, then the actor for after
+    control_kept_up: bool  # the actor alone for as long, from a nearby copy of the state
+    env_steps: int  # the expert's calls and every step taken
+
+
+def rescue(env: SnapshotModel, actor: NumpyPolicy, expert: Expert, seed: int, notice: int,
+           hold: int = 20, after: int = 100, scale: float = 1e-3) -> Rescue | None:
+    """The actor's mean action from ``reset(seed)``; where the env terminates its episode (not
+    T) at step n >= ``notice``, two tries from the state ``notice`` steps before: the expert's
+    taken action for ``notice + hold`` steps and then the actor's for ``after``, and, as the
+    control, the actor alone for as long from a copy of that state with N(0, scale^2) on qpos
+    and qvel. Each "kept up" if the env does not terminate it within the window. None where
+    the episode reaches T or ends sooner than ``notice``.
+
+    Why the control: a chaotic episode may end somewhere else after any small change, so an
+    expert that keeps it up only counts beyond what a change no observation shows does."""
+    from polish_dist.seeds import derive_seed
+
+    obs = env.reset(seed=seed)
+    states, n = [], 0
+    while True:
+        states.append(env.snapshot())
+        r = env.step(actor.mean(obs))
+        obs, n = r.obs, n + 1
+        if r.truncated and not r.terminated:
+            return None
+        if r.terminated:
+            break
+    if n < notice:
+        return None
+    start = states[n - notice]
+    steps = n
+
+    def kept_up(first: Snapshot, acting: Callable[[int, np.ndarray], np.ndarray]) -> bool:
+        nonlocal steps
+        o = env.restore(first)
+        for j in range(notice + hold + after):
+            r = env.step(acting(j, o))
+            steps += 1
+            o = r.obs
+            if r.terminated:
+                return False
+            if r.truncated:
+                return True
+        return True
+
+    def expert_then_actor(j: int, o: np.ndarray) -> np.ndarray:
+        nonlocal steps
+        if j >= notice + hold:
+            return actor.mean(o)
+        here = env.snapshot()
+        c = expert(env, here, derive_seed(seed, "rescue", j))
+        steps += c.env_steps
+        env.restore(here)
+        return c.taken
+
+    saved = kept_up(start, expert_then_actor)
+    control = kept_up(nearby_copy(env, start, scale, seed), lambda j, o: actor.mean(o))
+    return Rescue(seed, n, saved, control, steps)

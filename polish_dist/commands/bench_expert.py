@@ -82,14 +82,17 @@ def cmd_bench_expert(args) -> int:
                                          "learnability": 0, "expert_seeds": 2,
                                          "denoised_episodes": 0, "distill_episodes": 0,
                                          "dagger_rounds": 0, "dagger_episodes": 1,
-                                         "student_episodes": 1, "epochs": 1, "residuals": 0})
+                                         "student_episodes": 1, "epochs": 1, "residuals": 0,
+                                         "rescue": 0, "rescue_episodes": 1})
+    if args.rescue_actor and not Path(args.rescue_actor).is_file():
+        raise PolishError(f"bench expert: --rescue-actor {args.rescue_actor}: no such file")
     if args.student_width is not None and args.student_width < 1:
         raise PolishError(f"bench expert: --student-width = {args.student_width}: must be >= 1")
     bad = [lr for lr in args.distill_lr if not lr > 0]
     if bad:
         raise PolishError(f"bench expert: --distill-lr {bad[0]:g}: must be > 0")
     if (args.learnability or args.denoised_episodes or args.distill_episodes
-            or args.distill_from != "expert"):
+            or args.distill_from != "expert" or args.rescue):
         from polish_dist.studies.bench_learnability import bench_learnability
 
         result = bench_learnability(
@@ -99,7 +102,8 @@ def cmd_bench_expert(args) -> int:
             dagger_episodes=args.dagger_episodes, eval_episodes=args.student_episodes,
             epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
             distill_from=args.distill_from, student_width=args.student_width,
-            residuals=args.residuals, jobs=args.jobs)
+            residuals=args.residuals, rescue_notice=args.rescue,
+            rescue_episodes=args.rescue_episodes, rescue_actor=args.rescue_actor, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -217,6 +221,17 @@ def _add_expert(bench_sub) -> None:
     lb.add_argument("--distill-lr", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5],
                     help="the student's learning rates (Adam): one fit each, the best on the "
                     "held-out episode kept")
+    lb.add_argument("--rescue", type=int, default=0, metavar="NOTICE",
+                    help="from NOTICE steps before each early end (the env's termination before "
+                    "T) of the actor's episodes (reset seeds 6200000+), the expert (averaged "
+                    "over --expert-seeds seeds) takes over for NOTICE + 20 steps, then the actor "
+                    "for 100: is the episode kept up, against the actor alone from a nearby copy "
+                    "of the state (--perturb, or 1e-3)? (0: not measured)")
+    lb.add_argument("--rescue-episodes", type=int, default=200,
+                    help="the actor's episodes the early ends are found in")
+    lb.add_argument("--rescue-actor", metavar="ZIP",
+                    help="the actor (an SB3 .zip, e.g. a distillation's student_<r>.zip; "
+                    "default: the policy)")
     be.add_argument("--table", nargs="+", metavar="DIR",
                     help="measure nothing: print one table of the settings measured in these "
                          "--out directories")

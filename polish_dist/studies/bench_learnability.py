@@ -43,6 +43,9 @@ from polish_dist.studies.bench_expert import (EPISODE_SEEDS, ROLLOUT_SEEDS, inte
 
 DISTILL_SEEDS = 6_000_000
 DAGGER_SEEDS = 6_100_000
+RESCUE_SEEDS = 6_200_000
+# the control's copy of the state in the rescue measurement, where --perturb gives none
+RESCUE_SCALE = 1e-3
 # the student's learning rates, the best on held-out states kept (``_best_fit``)
 DISTILL_LEARNING_RATES = (1e-3, 1e-4, 1e-5)
 
@@ -123,6 +126,41 @@ def _student_episode(item):
                            lambda n: derive_seed(seed, "dagger", n))
 
 
+def _rescue(item) -> dict:
+    """One reset's early end, if it has one, and the two tries at keeping it up."""
+    from polish_dist.algorithm.learnability import rescue, seed_averaged
+    from polish_dist.algorithm.policy import Policy
+
+    seed, notice, actor_path, seeds, scale = item
+    w = _WORKER
+    if actor_path is None:
+        actor = w["numpy"]
+    else:  # (loaded once per process)
+        if w.get("actor_path") != actor_path:
+            w.update(actor_path=actor_path, actor=Policy.load_sb3(actor_path).numpy())
+        actor = w["actor"]
+    r = rescue(w["env"], actor, seed_averaged(w["labeller"], seeds), seed, notice, scale=scale)
+    return {"seed": seed, "ended_early": False} if r is None else {"ended_early": True,
+                                                                   **asdict(r)}
+
+
+def rescue_summary(rows: list[dict]) -> dict:
+    """How many early ends the expert kept up against the control (a nearby copy, the actor
+    alone), paired by end: McNemar's exact test on the ends where the two differ."""
+    from scipy import stats
+
+    ends = [r for r in rows if r["ended_early"]]
+    both = [(r["expert_kept_up"], r["control_kept_up"]) for r in ends]
+    expert_only = sum(e and not c for e, c in both)
+    control_only = sum(c and not e for e, c in both)
+    differ = expert_only + control_only
+    p = float(stats.binomtest(expert_only, differ, 0.5).pvalue) if differ else 1.0
+    return {"episodes": len(rows), "ends": len(ends),
+            "expert_kept_up": sum(e for e, _ in both), "control_kept_up": sum(c for _, c in both),
+            "expert_only": expert_only, "control_only": control_only, "p": p,
+            "median_end": float(np.median([r["end"] for r in ends])) if ends else float("nan")}
+
+
 def bench_learnability(config: Config, init: str, out: Path, states: int = 150, seeds: int = 4,
                        rollouts: int = 8, denoised_episodes: int = 3, distill_episodes: int = 0,
                        dagger_rounds: int = 0, dagger_episodes: int = 3,
@@ -130,7 +168,8 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        learning_rates: tuple[float, ...] = DISTILL_LEARNING_RATES,
                        perturb: float = 0.0, distill_from: str = "expert",
                        student_width: int | None = None, residuals: int = 0,
-                       jobs: int = 1,
+                       rescue_notice: int = 0, rescue_episodes: int = 200,
+                       rescue_actor: str | None = None, jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
@@ -179,6 +218,22 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
                 learning_rates, display, seeds if distill_from != "expert" else 1,
                 student_width, residuals, kept=distill_from == "kept")
+        if rescue_notice:
+            scale = perturb if perturb > 0 else RESCUE_SCALE
+            actor = str(Path(rescue_actor).resolve()) if rescue_actor else None
+            rows = _resumable(pool, _rescue, out / f"rescue_{rescue_notice}",
+                              [(RESCUE_SEEDS + e, rescue_notice, actor, seeds, scale)
+                               for e in range(rescue_episodes)],
+                              {**made, "label_seeds": seeds, "notice": rescue_notice,
+                               "control_scale": scale, "actor": actor or "the policy"},
+                              display, name=lambda item: str(item[0]))
+            s["rescue"] = {**rescue_summary(rows), "notice": rescue_notice, "hold": 20,
+                           "after": 100, "control_scale": scale,
+                           "actor": rescue_actor or "the policy", "rows": rows}
+            g = s["rescue"]
+            display.line(f"[rescue] {g['ends']} early ends in {g['episodes']} episodes: the "
+                         f"expert kept {g['expert_kept_up']} up, the control "
+                         f"{g['control_kept_up']} (p = {g['p']:.3g})")
     (out / "learnability.json").write_text(json.dumps(s, indent=1, default=float))
     table = format_learnability(s)
     (out / "learnability.md").write_text(table)
@@ -557,6 +612,19 @@ def format_learnability(s: dict) -> str:
                   "gain | ahead / behind |", "| ---: | ---: | ---: | ---: | ---: | ---: |",
                   f"| {g['n']} | {g['a']:.1f} | {g['b']:.1f} | {g['diff']:+.1f} ± "
                   f"{g['diff_ci']:.1f} | {g['gain_pct']:+.1f}% | {g['ahead']} / {g['behind']} |"]
+    if "rescue" in s:
+        g = s["rescue"]
+        lines += ["", f"Rescue ({g['actor']}): from {g['notice']} steps before each early end "
+                  f"(the env's termination before T) of its episodes, the expert acts for "
+                  f"{g['notice'] + g['hold']} steps and then the actor for {g['after']}; the "
+                  f"control is the actor alone for as long from a copy of the state with "
+                  f"N(0, {g['control_scale']:g}^2) on qpos and qvel.", "",
+                  "| episodes | early ends (median step) | kept up by the expert | by the "
+                  "control | only the expert / only the control | McNemar p |",
+                  "| ---: | ---: | ---: | ---: | ---: | ---: |",
+                  f"| {g['episodes']} | {g['ends']} ({g['median_end']:.0f}) | "
+                  f"{g['expert_kept_up']} | {g['control_kept_up']} | {g['expert_only']} / "
+                  f"{g['control_only']} | {g['p']:.3g} |"]
     if "distillation" in s:
         g = s["distillation"]
         gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
