@@ -226,13 +226,19 @@ def _early_stopped(epochs: int, one_epoch, errors, snapshot, load):
     return start, best, best_epoch, curve
 
 
+def actor_widths(policy: Policy) -> list[int]:
+    """The units of each hidden layer of the policy's actor (SB3 keeps ``net_arch`` as a list
+    or as a dict with ``pi``)."""
+    arch = policy.torch.net_arch
+    return [int(n) for n in (arch["pi"] if isinstance(arch, dict) else arch)]
+
+
 def _residual_net(policy: Policy, width: int) -> torch.nn.Sequential:
     """One residual member: the policy's actor shape (its hidden layers, its activation) at
     ``width`` units, its head zero, so that it starts by changing nothing."""
     p = policy.torch
-    arch = p.net_arch if isinstance(p.net_arch, dict) else {"pi": p.net_arch}
     layers, d = [], p.observation_space.shape[0]
-    for _ in arch["pi"]:
+    for _ in actor_widths(policy):
         layers += [torch.nn.Linear(d, width), p.activation_fn()]
         d = width
     head = torch.nn.Linear(d, p.action_space.shape[0])
@@ -248,15 +254,9 @@ def with_residuals(policy: Policy, members: list[torch.nn.Sequential]) -> Policy
     units, and the head adds their average scaled by the std. The policy's units are its own,
     unchanged, so the result opens wherever the policy does (``polish-dist eval``, ``run
     --init``)."""
-    base = [int(n) for n in (policy.torch.net_arch["pi"] if isinstance(policy.torch.net_arch, dict)
-                             else policy.torch.net_arch)]
-    if len(set(base)) != 1:
-        from polish_dist.errors import PolicyError
-
-        raise PolicyError(f"a residual student: the policy's actor has hidden layers {base}; "
-                          "residuals sit beside equal-width layers only")
+    base = actor_widths(policy)
     width = members[0][0].out_features
-    out = widen(policy, base[0] + len(members) * width)
+    out = widen(policy, residual_width(policy, width, len(members)))
     state = out.torch.state_dict()
     std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
     hidden = [k for k in state if k.startswith("mlp_extractor.policy_net.") and
@@ -335,7 +335,12 @@ def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: in
 
 def residual_width(policy: Policy, width: int, members: int) -> int:
     """The hidden width of ``with_residuals``' actor (what a widened copy must have to take its
-    weights)."""
-    p = policy.torch
-    arch = p.net_arch["pi"] if isinstance(p.net_arch, dict) else p.net_arch
-    return int(arch[0]) + members * width
+    weights); refused for an actor whose hidden layers differ in width, beside which the
+    members' blocks would not line up."""
+    base = actor_widths(policy)
+    if len(set(base)) != 1:
+        from polish_dist.errors import PolicyError
+
+        raise PolicyError(f"a residual student: the policy's actor has hidden layers {base}; "
+                          "residuals sit beside equal-width layers only")
+    return base[0] + members * width

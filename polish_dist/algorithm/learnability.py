@@ -217,12 +217,15 @@ def rescue(env: SnapshotModel, actor: NumpyPolicy, expert: Expert, seed: int, no
 
     Why the control: a chaotic episode may end somewhere else after any small change, so an
     expert that keeps it up only counts beyond what a change no observation shows does."""
+    from collections import deque
+
     from polish_dist.seeds import derive_seed
 
     obs = env.reset(seed=seed)
-    states, n = [], 0
+    last = deque(maxlen=notice)  # (the states of the last ``notice`` steps: the first is the start)
+    n = 0
     while True:
-        states.append(env.snapshot())
+        last.append(env.snapshot())
         r = env.step(actor.mean(obs))
         obs, n = r.obs, n + 1
         if r.truncated and not r.terminated:
@@ -231,7 +234,7 @@ def rescue(env: SnapshotModel, actor: NumpyPolicy, expert: Expert, seed: int, no
             break
     if n < notice:
         return None
-    start = states[n - notice]
+    start = last[0]
     steps = n
 
     def kept_up(first: Snapshot, acting: Callable[[int, np.ndarray], np.ndarray]) -> bool:

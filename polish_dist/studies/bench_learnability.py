@@ -181,10 +181,9 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
         raise PolishError(f"--distill-from kept with --dagger-rounds {dagger_rounds}: the kept "
                           "rounds are its data; give --dagger-rounds 0")
     if residuals:  # (a shape it can't take refused before any search)
-        from polish_dist.algorithm.distillation import _residual_net, with_residuals
+        from polish_dist.algorithm.distillation import residual_width
 
-        with_residuals(_WORKER["policy"], [_residual_net(_WORKER["policy"],
-                                                         student_width or 1)])
+        residual_width(_WORKER["policy"], student_width or 1, residuals)
     elif student_width:
         from polish_dist.algorithm.distillation import widen
 
@@ -437,11 +436,11 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     (``distillation.fit_residual``; default the policy's own). ``kept``: the denoised episodes
     and every DAgger round's labelled episodes already in ``out`` (whatever students visited
     them) are the training data, and no round is run."""
-    from polish_dist.algorithm.distillation import Labelled, residual_width
+    from polish_dist.algorithm.distillation import Labelled, actor_widths, residual_width
 
     policy = _WORKER["policy"]
     if residuals:
-        width = width or residual_width(policy, 0, 1)  # (each member the actor's own width)
+        width = width or actor_widths(policy)[0]  # (each member the actor's own width)
     # the evaluated student's actor width (a residual student's members sit beside the policy)
     shape = residual_width(policy, width, residuals) if residuals else width
     eval_from = EPISODE_SEEDS
