@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from polish_dist.algorithm.distillation import (Labelled, _residual_net, fit_residual,
-                                                fit_student, student_episode, widen,
-                                                with_residuals)
+                                                fit_student, loss_weights, student_episode,
+                                                widen, with_residuals)
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
-from polish_dist.algorithm.learnability import (ExpertChoice, denoised_episode, deviations,
-                                                in_neighbourhood, rescue, search_choice,
-                                                seed_averaged, systematic_share)
+from polish_dist.algorithm.learnability import (ExpertChoice, action_spread, denoised_episode,
+                                                deviations, in_neighbourhood, rescue,
+                                                search_choice, seed_averaged, systematic_share)
 from polish_dist.algorithm.policy import Policy
-from polish_dist.errors import PolicyError
+from polish_dist.errors import EnvError, PolicyError
 from polish_dist.algorithm.rollout import rollout
 from polish_dist.algorithm.search.settings import SearchConfig
 from polish_dist.algorithm.learning.targets import TargetSpec
@@ -239,6 +239,71 @@ def test_a_student_learns_a_deterministic_expert_and_ignores_one_equal_to_itself
     assert control.epoch == 0 and control.held_out_error < 1e-4
 
 
+def test_a_state_rebuilt_from_its_observation_steps_as_the_state_does(hopper):
+    env, policy, states = hopper
+    rng = np.random.default_rng(0)
+    for state in states[1:3]:
+        a = rng.uniform(-0.5, 0.5, env.act_dim)
+        env.restore(state)
+        want = env.step(a)
+        env.reset(seed=99)  # (somewhere else entirely first)
+        rebuilt = env.state_from_obs(state.obs)
+        assert rebuilt.steps == 0 and np.array_equal(rebuilt.obs, state.obs)
+        got = env.step(a)
+        assert np.allclose(got.obs, want.obs, atol=1e-9) and got.reward == pytest.approx(
+            want.reward, abs=1e-9)
+    # Ant's observation drops x and y and ends with contact forces no restore recomputes
+    ant = SnapshotEnv("Ant-v5")
+    ant.reset(seed=1)
+    for _ in range(30):
+        ant.step(0.3 * rng.uniform(-1, 1, ant.act_dim))
+    state, a = ant.snapshot(), 0.3 * rng.uniform(-1, 1, ant.act_dim)
+    want = ant.step(a)
+    ant.reset(seed=2)
+    assert np.array_equal(ant.state_from_obs(state.obs).obs, state.obs)
+    got = ant.step(a)
+    assert np.allclose(got.obs, want.obs, atol=1e-9)
+    assert got.reward == pytest.approx(want.reward, abs=1e-2)  # (positions a step fresher)
+    with pytest.raises(EnvError, match="does not hold its state"):
+        env.state_from_obs(states[1].obs[:4])
+
+
+def test_the_action_spread_is_the_searchs_own_and_weights_are_capped(hopper):
+    env, policy, states = hopper
+    spread = action_spread(policy.numpy(), SearchConfig(num_actions=8, simulations=0,
+                                                        rollout_steps=4))
+    values = [spread(env, st, 3) for st in states[30:33]]
+    assert all(v > 0 and steps > 0 for v, steps in values)
+    assert spread(env, states[30], 3) == values[0]  # a function of the state and the seed
+    w = loss_weights(np.array([0.0, 1.0, 2.0, 30.0]), 2.0, 5.0)
+    assert w.tolist() == [0.0, 0.5, 1.0, 5.0]
+    with pytest.raises(ValueError, match="scale"):
+        loss_weights(np.ones(2), 0.0, 5.0)
+
+
+def test_a_weighted_student_follows_the_states_that_count(hopper):
+    env, policy, _ = hopper
+    fast = policy.numpy()
+    # the same states labelled twice: half a std up with weight 1, half a std down with
+    # weight 0; unweighted the two cancel, weighted the student follows the first
+    obs = np.array([st.obs for seed in (1, 2, 3, 4) for st in rollout(env, fast, 1, seed).starts])
+    up = fast.mean_rows(obs) + 0.5 * fast.std
+    down = fast.mean_rows(obs) - 0.5 * fast.std
+    data = Labelled(obs, up)
+    train = Labelled(np.concatenate([data.obs, data.obs]), np.concatenate([up, down]),
+                     weights=np.concatenate([np.ones(len(data)), np.zeros(len(data))]))
+    held = Labelled(data.obs, up, weights=np.ones(len(data)))
+    for fit in (fit_student(policy, train, held, epochs=20),
+                fit_residual(policy, train, held, epochs=20, members=2, width=16)):
+        assert fit.start_held_out_error == pytest.approx(0.5, abs=0.02)
+        assert fit.held_out_error < 0.25 and fit.plain_held_out_error == pytest.approx(
+            fit.held_out_error, abs=1e-6)
+    even = fit_student(policy, Labelled(train.obs, train.targets), held, epochs=20)
+    assert even.held_out_error > 0.4  # unweighted: pulled both ways, it stays near the mean
+    with pytest.raises(ValueError, match="weighted and unweighted"):
+        Labelled.join([train, data])
+
+
 def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     out = tmp_path / "l"
     rc = main(["bench", "expert", "--config", "configs/hopper.yaml",
@@ -440,6 +505,25 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert s["residuals"] == 2 and s["student_width"] == 8 and len(s["rounds"]) == 1
     assert Policy.load_sb3(out / "student_0.zip").torch.net_arch["pi"] == [64 + 2 * 8] * 2
     assert "2 residual networks of 8 units" in (out / "learnability.md").read_text()
+    # the same student with each label's error weighted by its action spread, the spreads
+    # kept beside each label file and read back by a rerun
+    assert main(kept + ["--weight-clip", "0"]) == 2
+    assert "--weight-clip = 0" in capsys.readouterr().err
+    assert main(kept + ["--weigh-by", "spread", "--spread-candidates", "4"]) == 0
+    kept_spreads = sorted(out.glob("*/*.spread_K4.npy"))
+    assert [p.parent.name for p in kept_spreads] == ["denoised", "denoised",
+                                                     "distill_denoised_dagger_0"]
+    assert all(np.load(p).shape == (len(np.load(p.with_name(p.name.split(".")[0] + ".npz"))
+                                        ["obs"]),) for p in kept_spreads)
+    w = json.loads((out / "learnability.json").read_text())["distillation"]
+    assert w["weighting"] == {"by": "spread", "candidates": 4, "clip": 5.0}
+    assert w["spread_scale"] > 0 and np.isfinite(w["rounds"][0]["plain_held_out_error"])
+    assert "weighted by its action spread" in (out / "learnability.md").read_text()
+    made = [p.stat().st_mtime_ns for p in kept_spreads]
+    capsys.readouterr()
+    assert main(kept + ["--weigh-by", "spread", "--spread-candidates", "4"]) == 0
+    assert "action spreads of" not in capsys.readouterr().out
+    assert [p.stat().st_mtime_ns for p in kept_spreads] == made
     # a round whose labels came from another expert is refused, not mixed in
     made = out / "distill_denoised_dagger_0" / "settings.json"
     made.write_text(json.dumps({**json.loads(made.read_text()), "perturb": 1e-3}))

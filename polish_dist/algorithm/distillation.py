@@ -7,6 +7,10 @@ Its data: whole episodes of the expert acting (``expert_episode_data``), then DA
 the student's own mean-action episodes, each state labelled by the expert
 (``label_states``), aggregated. What the student then does over whole episodes bounds what any
 amount of POLISH's imitation of this expert can give.
+
+Labels may carry a weight per state (``Labelled.weights``, from ``loss_weights``): each state's
+squared error then counts in proportion to what an error there costs, and the held-out error
+that picks the epoch is weighted the same way.
 """
 
 from __future__ import annotations
@@ -35,15 +39,33 @@ class Labelled:
     env_steps: int = 0
     length: int = 0  # that episode's steps, and whether the env terminated it (not T)
     terminated: bool = False
+    # (n,) each state's weight in the student's loss (``loss_weights``); None: all equal
+    weights: np.ndarray | None = None
+    source: str = ""  # the file it was read from, where it was (a cache's key)
 
     def __len__(self) -> int:
         return len(self.obs)
 
     @staticmethod
     def join(parts: list["Labelled"]) -> "Labelled":
+        weighted = [p.weights is not None for p in parts]
+        if any(weighted) and not all(weighted):
+            raise ValueError("joining weighted and unweighted labels")
         return Labelled(np.concatenate([p.obs for p in parts]),
                         np.concatenate([p.targets for p in parts]),
-                        env_steps=sum(p.env_steps for p in parts))
+                        env_steps=sum(p.env_steps for p in parts),
+                        weights=np.concatenate([p.weights for p in parts]) if all(weighted)
+                        else None)
+
+
+def loss_weights(spreads: np.ndarray, scale: float, clip: float) -> np.ndarray:
+    """Each state's weight in the student's loss from its action spread
+    (``learnability.action_spread``): the spread over ``scale`` (the training states' mean, so
+    the weights average about 1 there and held-out errors are on the same scale), capped at
+    ``clip`` so that a few states where one action is worth much don't make the whole fit."""
+    if not scale > 0:
+        raise ValueError(f"spread scale {scale!r}: must be > 0")
+    return np.minimum(np.asarray(spreads, dtype=np.float64) / scale, clip)
 
 
 def expert_episode_data(env: SnapshotModel, expert: Expert, seed: int,
@@ -106,6 +128,9 @@ class Fit:
     # the held-out one rises is the student fitting what is not a function of the state
     curve: list[tuple[float, float]] = field(default_factory=list)
     learning_rate: float = float("nan")
+    # the held-out error with every state counted alike (= held_out_error for unweighted
+    # labels): what compares with an unweighted student's
+    plain_held_out_error: float = float("nan")
 
     @property
     def lowest_train_error(self) -> float:
@@ -181,25 +206,34 @@ def fit_student(policy: Policy, train: Labelled, held_out: Labelled, epochs: int
     def tensors(data: Labelled):
         obs = student.obs_norm(data.obs) if student.obs_norm is not None else data.obs
         return (torch.as_tensor(obs, dtype=torch.float32),
-                torch.as_tensor(data.targets, dtype=torch.float32))
+                torch.as_tensor(data.targets, dtype=torch.float32), _weight_column(data))
 
-    x, y = tensors(train)
-    hx, hy = tensors(held_out)
+    x, y, w = tensors(train)
+    hx, hy, hw = tensors(held_out)
 
-    def rms(xs, ys) -> float:
+    def rms(xs, ys, ws) -> float:
         with torch.no_grad():
-            return float(torch.sqrt((((_mean(student, xs) - ys) / std) ** 2).mean()))
+            return float(torch.sqrt((ws * ((_mean(student, xs) - ys) / std) ** 2).mean()))
 
     params = list(student.torch.mlp_extractor.policy_net.parameters()) + list(
         student.torch.action_net.parameters())
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     rng = np.random.default_rng(seed)
     start, best, best_epoch, curve = _early_stopped(
-        epochs, lambda: _epoch(optimizer, lambda idx: (((_mean(student, x[idx]) - y[idx]) / std)
-                                                        ** 2).mean(), len(x), batch_size, rng),
-        lambda: (rms(x, y), rms(hx, hy)), lambda: copy.deepcopy(student.torch.state_dict()),
+        epochs, lambda: _epoch(optimizer, lambda idx: (w[idx] * ((_mean(student, x[idx]) - y[idx])
+                                                                  / std) ** 2).mean(), len(x),
+                               batch_size, rng),
+        lambda: (rms(x, y, w), rms(hx, hy, hw)), lambda: copy.deepcopy(student.torch.state_dict()),
         student.torch.load_state_dict)
-    return Fit(student, rms(x, y), best, start, best_epoch, curve, learning_rate)
+    return Fit(student, rms(x, y, w), best, start, best_epoch, curve, learning_rate,
+               rms(hx, hy, torch.ones_like(hw)))
+
+
+def _weight_column(data: Labelled) -> torch.Tensor:
+    """(n, 1) the states' loss weights, ones where the labels carry none."""
+    if data.weights is None:
+        return torch.ones(len(data), 1)
+    return torch.as_tensor(np.asarray(data.weights), dtype=torch.float32).reshape(-1, 1)
 
 
 def _epoch(optimizer, loss, n: int, batch_size: int, rng) -> None:
@@ -302,35 +336,36 @@ def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: in
     def tensors(data: Labelled):
         obs = policy.obs_norm(data.obs) if policy.obs_norm is not None else data.obs
         return (torch.as_tensor(obs, dtype=torch.float32),
-                torch.as_tensor((data.targets - mean.mean(data.obs)) / std, dtype=torch.float32))
+                torch.as_tensor((data.targets - mean.mean(data.obs)) / std, dtype=torch.float32),
+                _weight_column(data))
 
-    x, y = tensors(train)
-    hx, hy = tensors(held_out)
+    x, y, w = tensors(train)
+    hx, hy, hw = tensors(held_out)
     with torch.random.fork_rng():  # (the members' initial weights, seeded here only)
         torch.manual_seed(seed)
         nets = [_residual_net(policy, width) for _ in range(members)]
     optimizers = [torch.optim.Adam(n.parameters(), lr=learning_rate) for n in nets]
     rngs = [np.random.default_rng([seed, m]) for m in range(members)]
 
-    def rms(xs, ys) -> float:
+    def rms(xs, ys, ws) -> float:
         with torch.no_grad():
-            return float(torch.sqrt(((torch.stack([n(xs) for n in nets]).mean(0) - ys) ** 2)
+            return float(torch.sqrt((ws * (torch.stack([n(xs) for n in nets]).mean(0) - ys) ** 2)
                                     .mean()))
 
     def one_epoch():
         for net, optimizer, rng in zip(nets, optimizers, rngs):
-            _epoch(optimizer, lambda idx, net=net: ((net(x[idx]) - y[idx]) ** 2).mean(), len(x),
-                   batch_size, rng)
+            _epoch(optimizer, lambda idx, net=net: (w[idx] * (net(x[idx]) - y[idx]) ** 2).mean(),
+                   len(x), batch_size, rng)
 
     def load(states):
         for net, state in zip(nets, states):
             net.load_state_dict(state)
 
     start, best, best_epoch, curve = _early_stopped(
-        epochs, one_epoch, lambda: (rms(x, y), rms(hx, hy)),
+        epochs, one_epoch, lambda: (rms(x, y, w), rms(hx, hy, hw)),
         lambda: [copy.deepcopy(n.state_dict()) for n in nets], load)
-    return Fit(with_residuals(policy, nets), rms(x, y), best, start, best_epoch, curve,
-               learning_rate)
+    return Fit(with_residuals(policy, nets), rms(x, y, w), best, start, best_epoch, curve,
+               learning_rate, rms(hx, hy, torch.ones_like(hw)))
 
 
 def residual_width(policy: Policy, width: int, members: int) -> int:

@@ -61,6 +61,24 @@ def search_choice(policy: NumpyPolicy, settings, target_spec) -> Expert:
     return choose
 
 
+def action_spread(policy: NumpyPolicy, settings) -> Callable[[SnapshotModel, Snapshot, int],
+                                                            tuple[float, int]]:
+    """How much the choice of action matters at a state: the spread (std) of the root
+    candidates' Q in one step of the search (``settings``, the guard off), and the simulator
+    steps it took. The shift target's offsets are in Q normalised per node, so they are as
+    large where every action does as well as any other as where one choice is worth much: a
+    student's error costs return in proportion to this spread, not to the offset."""
+    from polish_dist.algorithm.segments import run_segment
+
+    one_step = replace(settings, guard="none")
+
+    def spread(env: SnapshotModel, state: Snapshot, seed: int) -> tuple[float, int]:
+        seg = run_segment(state, policy, 1, one_step, seed, env=env)
+        return float(np.std(seg.q[0])), seg.env_steps
+
+    return spread
+
+
 def seed_averaged(expert: Expert, seeds: int) -> Expert:
     """``expert`` called ``seeds`` times at the same state (seeds derived from the one given) and
     averaged: the label of the denoised expert, E[target | s] estimated, with the per-seed luck

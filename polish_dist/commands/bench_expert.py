@@ -83,7 +83,13 @@ def cmd_bench_expert(args) -> int:
                                          "denoised_episodes": 0, "distill_episodes": 0,
                                          "dagger_rounds": 0, "dagger_episodes": 1,
                                          "student_episodes": 1, "epochs": 1, "residuals": 0,
-                                         "rescue": 0, "rescue_episodes": 1})
+                                         "rescue": 0, "rescue_episodes": 1,
+                                         "spread_candidates": 2})
+    if not args.weight_clip > 0:
+        raise PolishError(f"bench expert: --weight-clip = {args.weight_clip:g}: must be > 0")
+    if args.weigh_by != "none" and not (args.distill_episodes or args.distill_from != "expert"):
+        raise PolishError(f"bench expert: --weigh-by {args.weigh_by} weighs a student's labels: "
+                          "give --distill-episodes or --distill-from")
     if args.rescue_actor and not Path(args.rescue_actor).is_file():
         raise PolishError(f"bench expert: --rescue-actor {args.rescue_actor}: no such file")
     if args.student_width is not None and args.student_width < 1:
@@ -103,7 +109,9 @@ def cmd_bench_expert(args) -> int:
             epochs=args.epochs, learning_rates=tuple(args.distill_lr), perturb=args.perturb,
             distill_from=args.distill_from, student_width=args.student_width,
             residuals=args.residuals, rescue_notice=args.rescue,
-            rescue_episodes=args.rescue_episodes, rescue_actor=args.rescue_actor, jobs=args.jobs)
+            rescue_episodes=args.rescue_episodes, rescue_actor=args.rescue_actor,
+            weigh_by=args.weigh_by, spread_candidates=args.spread_candidates,
+            weight_clip=args.weight_clip, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -212,6 +220,16 @@ def _add_expert(bench_sub) -> None:
                     "policy, each regressed onto the targets' offsets from its mean, their "
                     "average added to it (saved as one SB3 actor; 0: the policy's own weights "
                     "regressed)")
+    lb.add_argument("--weigh-by", choices=("none", "spread"), default="none",
+                    help="spread: each label's squared error weighted by how much the choice of "
+                    "action matters at its state (the std of the candidates' Q in one search "
+                    "from the state rebuilt from its observation, over the training states' "
+                    "mean; kept beside each label file), so the student's errors count by what "
+                    "they cost rather than by how often their states come")
+    lb.add_argument("--spread-candidates", type=int, default=32, metavar="K",
+                    help="the candidates of the search each spread is measured with")
+    lb.add_argument("--weight-clip", type=float, default=5.0,
+                    help="the largest weight a state gets (the training states' mean is 1)")
     lb.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds after it: the student's episodes labelled by the expert")
     lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")

@@ -29,7 +29,7 @@ Each work item is seeded by what it is, so the figures don't depend on ``jobs``.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -44,6 +44,7 @@ from polish_dist.studies.bench_expert import (EPISODE_SEEDS, ROLLOUT_SEEDS, inte
 DISTILL_SEEDS = 6_000_000
 DAGGER_SEEDS = 6_100_000
 RESCUE_SEEDS = 6_200_000
+SPREAD_SEEDS = 6_300_000
 # the control's copy of the state in the rescue measurement, where --perturb gives none
 RESCUE_SCALE = 1e-3
 # the student's learning rates, the best on held-out states kept (``_best_fit``)
@@ -144,6 +145,59 @@ def _rescue(item) -> dict:
                                                                    **asdict(r)}
 
 
+def _spreads(item) -> np.ndarray:
+    """The action spread (``learnability.action_spread``, ``candidates`` of them) at each of
+    a label file's states, each rebuilt from its observation."""
+    from polish_dist.algorithm.learnability import action_spread
+
+    obs, name, candidates = item
+    w = _WORKER
+    if w.get("spread_candidates") != candidates:
+        w.update(spread_candidates=candidates, spread=action_spread(
+            w["numpy"], replace(w["config"].search, num_actions=candidates)))
+    env = w["env"]
+    return np.array([w["spread"](env, env.state_from_obs(o), derive_seed(SPREAD_SEEDS, name, i))[0]
+                     for i, o in enumerate(obs)])
+
+
+def _spread_path(labels, candidates: int) -> Path | None:
+    """Where a label file's spreads are kept: beside it (``<name>.spread_K<candidates>.npy``);
+    labels not read from a file are not kept."""
+    if not labels.source:
+        return None
+    src = Path(labels.source)
+    return src.with_name(f"{src.stem}.spread_K{candidates}.npy")
+
+
+def _label_spreads(pool, parts: list, candidates: int, display: Display) -> list[np.ndarray]:
+    """Each labelled part's action spreads, searched where not already kept beside its file
+    (one search per state, the files in parallel; each written whole as it ends)."""
+    paths = [_spread_path(p, candidates) for p in parts]
+    todo = [i for i, path in enumerate(paths) if path is None or not path.is_file()]
+    if todo:
+        display.line(f"[distillation] action spreads of {sum(len(parts[i]) for i in todo)} "
+                     f"states ({candidates} candidates each), {len(parts) - len(todo)} of "
+                     f"{len(parts)} files already kept")
+    found = {}
+    names = [f"{Path(p.source).parent.name}/{Path(p.source).stem}" if p.source else f"part_{i}"
+             for i, p in enumerate(parts)]
+    for i, spreads in zip(todo, pool.map(_spreads, [(parts[i].obs, names[i], candidates)
+                                                     for i in todo])):
+        found[i] = spreads
+        if paths[i] is not None:
+            tmp = paths[i].with_name(paths[i].name + ".tmp")
+            with open(tmp, "wb") as f:  # (a file object: np.save would add .npy to the name)
+                np.save(f, spreads)
+            tmp.rename(paths[i])
+    return [found[i] if i in found else np.load(paths[i]) for i in range(len(parts))]
+
+
+def _weighted(parts: list, spreads: list[np.ndarray], scale: float, clip: float) -> list:
+    from polish_dist.algorithm.distillation import loss_weights
+
+    return [replace(p, weights=loss_weights(s, scale, clip)) for p, s in zip(parts, spreads)]
+
+
 def rescue_summary(rows: list[dict]) -> dict:
     """How many early ends the expert kept up against the control (a nearby copy, the actor
     alone), paired by end: McNemar's exact test on the ends where the two differ."""
@@ -169,7 +223,8 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        perturb: float = 0.0, distill_from: str = "expert",
                        student_width: int | None = None, residuals: int = 0,
                        rescue_notice: int = 0, rescue_episodes: int = 200,
-                       rescue_actor: str | None = None, jobs: int = 1,
+                       rescue_actor: str | None = None, weigh_by: str = "none",
+                       spread_candidates: int = 32, weight_clip: float = 5.0, jobs: int = 1,
                        display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
@@ -216,7 +271,9 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                 pool, made, out,
                 distill_episodes, dagger_rounds, dagger_episodes, eval_episodes, epochs,
                 learning_rates, display, seeds if distill_from != "expert" else 1,
-                student_width, residuals, kept=distill_from == "kept")
+                student_width, residuals, kept=distill_from == "kept",
+                weighting={"by": "spread", "candidates": spread_candidates, "clip": weight_clip}
+                if weigh_by == "spread" else None)
         if rescue_notice:
             scale = perturb if perturb > 0 else RESCUE_SCALE
             actor = str(Path(rescue_actor).resolve()) if rescue_actor else None
@@ -318,7 +375,8 @@ def _load_labelled(path: Path):
     from polish_dist.algorithm.distillation import Labelled
 
     with np.load(path) as z:
-        return Labelled(z["obs"], z["targets"], float(z["episode_return"]), int(z["env_steps"]))
+        return Labelled(z["obs"], z["targets"], float(z["episode_return"]), int(z["env_steps"]),
+                        source=str(path))
 
 
 def _labels_path(path: Path) -> Path:
@@ -393,7 +451,8 @@ def _denoised_labels(out: Path, settings: dict) -> tuple[list, list[dict]]:
 
 
 # what a DAgger round's settings say of the student that visited its states, not of its labels
-_FITTING_KEYS = ("epochs", "learning_rates", "expert_episodes", "student_width", "residuals")
+_FITTING_KEYS = ("epochs", "learning_rates", "expert_episodes", "student_width", "residuals",
+                 "weighting")
 
 
 def _kept_rounds(out: Path, settings: dict, label_seeds: int) -> list[tuple[str, list]]:
@@ -426,7 +485,8 @@ def _kept_rounds(out: Path, settings: dict, label_seeds: int) -> list[tuple[str,
 
 def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
              eval_episodes, epochs, learning_rates, display, label_seeds: int = 1,
-             width: int | None = None, residuals: int = 0, kept: bool = False) -> dict:
+             width: int | None = None, residuals: int = 0, kept: bool = False,
+             weighting: dict | None = None) -> dict:
     """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
     are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
     rerun with the same settings fits again without searching again. ``label_seeds`` > 1: the
@@ -435,7 +495,10 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     ``residuals``, the width of each of that many residual members beside the frozen policy
     (``distillation.fit_residual``; default the policy's own). ``kept``: the denoised episodes
     and every DAgger round's labelled episodes already in ``out`` (whatever students visited
-    them) are the training data, and no round is run."""
+    them) are the training data, and no round is run. ``weighting`` ({"candidates": K, "clip":
+    c}): each state's squared error weighted by its action spread over the training states'
+    mean, capped at c (``distillation.loss_weights``), the spreads searched once with K
+    candidates and kept beside each label file."""
     from polish_dist.algorithm.distillation import Labelled, actor_widths, residual_width
 
     policy = _WORKER["policy"]
@@ -454,9 +517,19 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                             [DISTILL_SEEDS + e for e in range(n_episodes)], settings, display,
                             LABELLED)
     expert_return = float(np.mean([e.episode_return for e in expert]))
+    kept_rounds = _kept_rounds(out, settings, label_seeds) if kept else []
+    spread_scale = float("nan")
+    if weighting:
+        parts = [*expert, *(e for _, eps in kept_rounds for e in eps)]
+        spreads = _label_spreads(pool, parts, weighting["candidates"], display)
+        training = spreads[:len(expert) - 1] + spreads[len(expert):] if n_episodes > 1 \
+            else spreads
+        spread_scale = float(np.mean(np.concatenate(training)))
+        parts = _weighted(parts, spreads, spread_scale, weighting["clip"])
+        expert, rest = parts[:len(expert)], parts[len(expert):]
+        kept_rounds = [(f, [rest.pop(0) for _ in eps]) for f, eps in kept_rounds]
     held_out = expert[-1]
     train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
-    kept_rounds = _kept_rounds(out, settings, label_seeds) if kept else []
     if kept_rounds:
         train = Labelled.join([train, *(e for _, eps in kept_rounds for e in eps)])
     display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
@@ -483,7 +556,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                 "expert_mean_action_return": base, "start_return": start,
                 "start_returns": start_returns.tolist(), **_endings(start_eps, "start"),
                 "learning_rates": list(learning_rates), "student_width": width,
-                "residuals": residuals, "epochs": epochs,
+                "residuals": residuals, "epochs": epochs, "weighting": weighting,
+                "spread_scale": spread_scale,
                 "kept_rounds": [{"folder": f, "episodes": len(eps), "states": sum(map(len, eps))}
                                 for f, eps in kept_rounds], "rounds": []}
     # what a round's student (and so its labelled episodes) depends on; not on how many
@@ -496,6 +570,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         fitting["student_width"] = width
     if residuals:
         fitting["residuals"] = residuals
+    if weighting:
+        fitting["weighting"] = weighting
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r,
                                width=width, residuals=residuals)
@@ -510,6 +586,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             "round": r, "states": len(train), "epoch": fit.epoch,
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
             "held_out_error": fit.held_out_error,
+            "plain_held_out_error": fit.plain_held_out_error,
             "start_held_out_error": fit.start_held_out_error,
             "lowest_train_error": fit.lowest_train_error, "curve": fit.curve,
             "by_learning_rate": by_lr, "student_return": ret,
@@ -524,6 +601,9 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             break
         more = _dagger_round(pool, out, r, weights, dagger_episodes, fitting, display,
                              label_seeds, shape)
+        if weighting:
+            more = _weighted(more, _label_spreads(pool, more, weighting["candidates"], display),
+                             spread_scale, weighting["clip"])
         train = Labelled.join([train, *more])
     # the last student's gain over the mean action (on the evaluation resets) as a share of the
     # expert's (on its own resets); undefined where the expert is no better
@@ -637,6 +717,13 @@ def format_learnability(s: dict) -> str:
         if g.get("kept_rounds"):
             gap += (f"; trained on the kept labels of {len(g['kept_rounds'])} DAgger rounds as "
                     f"well ({sum(k['states'] for k in g['kept_rounds'])} states)")
+        if g.get("weighting"):
+            w = g["weighting"]
+            gap += (f"; each state's error weighted by its action spread (the std of "
+                    f"{w['candidates']} candidates' Q) over the training states' mean "
+                    f"({g['spread_scale']:.4g}), capped at {w['clip']:g}: the held-out errors "
+                    "are weighted (unweighted after: "
+                    + ", ".join(f"{r['plain_held_out_error']:.3f}" for r in g["rounds"]) + ")")
         source = ("denoised expert episodes (labels averaged over "
                   f"{g['label_seeds']} seeds)" if g.get("expert") == "denoised" else
                   "expert episodes")

@@ -187,6 +187,34 @@ class SnapshotEnv:
         self._obs = np.asarray(u._get_obs(), dtype=np.float64)
         return self.snapshot()
 
+    def state_from_obs(self, obs: np.ndarray) -> Snapshot:
+        """The state an observation shows, for envs whose observation is qpos without its
+        first k (horizontal) coordinates, then qvel, then anything else (Ant's contact forces):
+        k = 0, 1 or 2, the one whose rebuilt state shows the same qpos and qvel. The dropped
+        coordinates are set to 0 (these envs' dynamics and rewards don't depend on them), the
+        step count to 0, and the solver starts cold; the snapshot keeps ``obs`` itself as its
+        observation (Ant's contact forces are a step's, which no restore recomputes). The body
+        positions are the state's own, where a stepped env's lag one step, so Ant's first
+        forward reward from it differs in the fourth decimal. So a labelled state that kept
+        only its observation can be searched again. The env is left in the new state."""
+        obs = np.asarray(obs, dtype=np.float64)
+        u = self.unwrapped
+        nq, nv = u.model.nq, u.model.nv
+        for k in (0, 1, 2):
+            n = nq - k + nv
+            if n > obs.size:
+                continue
+            mujoco.mj_resetData(self.model, self.data)
+            u.set_state(np.concatenate([np.zeros(k), obs[:nq - k]]), obs[nq - k:n])
+            shown = np.asarray(u._get_obs(), dtype=np.float64)
+            if shown.shape == obs.shape and np.allclose(shown[:n], obs[:n], rtol=1e-9,
+                                                        atol=1e-9):
+                self.steps = 0
+                self._obs = obs.copy()
+                return self.snapshot()
+        raise EnvError(f"{self.env_id}'s observation does not hold its state (qpos without up "
+                       "to 2 leading coordinates, then qvel): a state can't be rebuilt from it")
+
     def _derived(self) -> np.ndarray:
         return np.concatenate([self.data.xpos.ravel(), self.data.xipos.ravel()])
 
