@@ -509,6 +509,8 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     # kept beside each label file and read back by a rerun
     assert main(kept + ["--weight-clip", "0"]) == 2
     assert "--weight-clip = 0" in capsys.readouterr().err
+    assert main(_small_bench(out, "--learnability", "2", "--weigh-by", "spread")) == 2
+    assert "weighs a student's labels" in capsys.readouterr().err
     assert main(kept + ["--weigh-by", "spread", "--spread-candidates", "4"]) == 0
     kept_spreads = sorted(out.glob("*/*.spread_K4.npy"))
     assert [p.parent.name for p in kept_spreads] == ["denoised", "denoised",
