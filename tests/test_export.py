@@ -101,6 +101,27 @@ def test_video_refuses_an_unknown_format(weak_hopper_policy, tmp_path, capsys):
     assert "x.avi" in capsys.readouterr().err
 
 
+def test_eval_writes_each_episodes_return_by_reset_and_keeps_an_existing_file(
+        weak_hopper_policy, tmp_path, capsys):
+    import json
+
+    from polish_dist.api import evaluate
+    from polish_dist.cli import main
+
+    out = tmp_path / "returns.json"
+    run = ["eval", str(weak_hopper_policy), "--env", "Hopper-v5", "--episodes", "3",
+           "--seed", "70", "--max-episode-steps", "20", "--returns", str(out)]
+    assert main(run) == 0
+    row = json.loads(out.read_text())
+    assert row["seeds_from"] == 70 and row["episodes"] == 3 and row["T"] == 20
+    # the same episodes as the Python API's, reset by reset
+    assert row["returns"] == pytest.approx(list(evaluate(
+        weak_hopper_policy, episodes=3, env_id="Hopper-v5", seed=70, max_episode_steps=20)[2]))
+    capsys.readouterr()
+    assert main(run) == 2  # a second evaluation never replaces the first's file
+    assert "exists" in capsys.readouterr().err and json.loads(out.read_text()) == row
+
+
 AGENT_IN_FRAME = r"""
 import os, sys, json
 os.environ.setdefault("MUJOCO_GL", "osmesa")

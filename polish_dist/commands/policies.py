@@ -16,6 +16,8 @@ def cmd_eval(args) -> int:
             raise PolishError(f"--video {args.video}: the file must end in "
                               f"{' or '.join(FORMATS)}")
         choose_backend()  # before anything imports mujoco
+    if args.returns and Path(args.returns).exists():  # (refused before any episode is run)
+        raise PolishError(f"--returns {args.returns}: the file exists; give a new path")
     from polish_dist.api import evaluate
 
     from polish_dist.api import describe_policy_source, evaluation_horizon
@@ -26,12 +28,18 @@ def cmd_eval(args) -> int:
     with warnings.catch_warnings():  # ... which the source line says once
         warnings.simplefilter("ignore", UserWarning)
         horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
-        mean, std, _ = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
-                                seed=args.seed, deterministic=not args.stochastic,
-                                max_episode_steps=horizon)
+        mean, std, returns = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
+                                      seed=args.seed, deterministic=not args.stochastic,
+                                      max_episode_steps=horizon)
     how = "sampled actions" if args.stochastic else "mean action"
     print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
           f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
+    if args.returns:
+        _write_returns(Path(args.returns), {
+            "policy": str(args.checkpoint), "env": args.env, "T": horizon,
+            "actions": how, "seeds_from": args.seed, "episodes": args.episodes,
+            "returns": [float(r) for r in returns]})
+        print(f"wrote each episode's return to {args.returns}")
     if args.video:
         from polish_dist.api import load_policy
         from polish_dist.video import record_episode
@@ -46,6 +54,17 @@ def cmd_eval(args) -> int:
               f"{args.seed}: return {v['return']:.2f} in {v['steps']} steps; rendered in "
               f"{v['seconds']:.0f}s)")
     return 0
+
+
+def _write_returns(path: Path, row: dict) -> None:
+    """Each episode's return by reset seed, so that two policies evaluated from the same
+    --seed pair by reset; written beside and renamed (whole or absent)."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(row, indent=1))
+    tmp.rename(path)
 
 
 def cmd_export(args) -> int:
@@ -87,6 +106,9 @@ def register(sub) -> None:
     ev.add_argument("--max-episode-steps", type=int,
                     help="episode horizon T (default: the run's own T for a run or checkpoint, "
                     "else the env's)")
+    ev.add_argument("--returns", metavar="FILE.json",
+                    help="also write each episode's return (episode e from reset(seed + e)), "
+                    "to pair two policies by reset; an existing file is refused")
     ev.set_defaults(func=cmd_eval)
 
     exp_ = sub.add_parser("export", help="write a policy in rl-baselines3-zoo's layout",
