@@ -58,13 +58,13 @@ def cmd_eval(args) -> int:
 
 def _write_returns(path: Path, row: dict) -> None:
     """Each episode's return by reset seed, so that two policies evaluated from the same
-    --seed pair by reset; written beside and renamed (whole or absent)."""
+    --seed pair by reset; written whole or not at all."""
     import json
 
+    from polish_dist.checkpoint import atomic_write
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(row, indent=1))
-    tmp.rename(path)
+    atomic_write(path, json.dumps(row, indent=1).encode())
 
 
 def cmd_export(args) -> int:

@@ -185,10 +185,13 @@ def _label_spreads(pool, parts: list, candidates: int, display: Display) -> list
                                                      for i in todo])):
         found[i] = spreads
         if paths[i] is not None:
-            tmp = paths[i].with_name(paths[i].name + ".tmp")
-            with open(tmp, "wb") as f:  # (a file object: np.save would add .npy to the name)
-                np.save(f, spreads)
-            tmp.rename(paths[i])
+            import io
+
+            from polish_dist.checkpoint import atomic_write
+
+            buffer = io.BytesIO()
+            np.save(buffer, spreads)
+            atomic_write(paths[i], buffer.getvalue())
     return [found[i] if i in found else np.load(paths[i]) for i in range(len(parts))]
 
 
@@ -518,20 +521,17 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                             LABELLED)
     expert_return = float(np.mean([e.episode_return for e in expert]))
     kept_rounds = _kept_rounds(out, settings, label_seeds) if kept else []
-    spread_scale = float("nan")
-    if weighting:
-        parts = [*expert, *(e for _, eps in kept_rounds for e in eps)]
-        spreads = _label_spreads(pool, parts, weighting["candidates"], display)
-        training = spreads[:len(expert) - 1] + spreads[len(expert):] if n_episodes > 1 \
-            else spreads
-        spread_scale = float(np.mean(np.concatenate(training)))
-        parts = _weighted(parts, spreads, spread_scale, weighting["clip"])
-        expert, rest = parts[:len(expert)], parts[len(expert):]
-        kept_rounds = [(f, [rest.pop(0) for _ in eps]) for f, eps in kept_rounds]
     held_out = expert[-1]
-    train = Labelled.join(expert[:-1]) if n_episodes > 1 else held_out
-    if kept_rounds:
-        train = Labelled.join([train, *(e for _, eps in kept_rounds for e in eps)])
+    train_parts = [*(expert[:-1] if n_episodes > 1 else expert),
+                   *(e for _, eps in kept_rounds for e in eps)]
+    spread_scale = float("nan")
+    if weighting:  # (one pass over every file; the held-out one last unless it trains too)
+        parts = train_parts + ([held_out] if n_episodes > 1 else [])
+        spreads = _label_spreads(pool, parts, weighting["candidates"], display)
+        spread_scale = float(np.mean(np.concatenate(spreads[:len(train_parts)])))
+        parts = _weighted(parts, spreads, spread_scale, weighting["clip"])
+        train_parts, held_out = parts[:len(train_parts)], parts[-1 if n_episodes > 1 else 0]
+    train = Labelled.join(train_parts)
     display.line(f"[distillation] {n_episodes} expert episodes: return {expert_return:.1f}, "
                  f"{len(train)} training states ({len(kept_rounds)} kept DAgger rounds), "
                  f"{len(held_out)} held out")
