@@ -8,7 +8,7 @@ import pytest
 
 from polish_dist.algorithm.distillation import (Labelled, _residual_net, fit_residual,
                                                 fit_student, loss_weights, student_episode,
-                                                widen, with_residuals)
+                                                scale_residuals, widen, with_residuals)
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.expert import mean_action_episode
 from polish_dist.algorithm.learnability import (ExpertChoice, action_spread, denoised_episode,
@@ -160,6 +160,15 @@ def test_a_residual_student_is_the_policy_plus_its_members_average_in_one_sb3_ac
     # saved and opened again it is the same actor (what `polish-dist eval` and `run --init` read)
     again = Policy.load_sb3(student.save_sb3(tmp_path / "residual.zip"))
     assert np.allclose(again.numpy().mean_rows(obs), student.numpy().mean_rows(obs), atol=1e-6)
+    # its correction scaled: doubled, kept, or refused at 0; the policy's own units untouched
+    offset = student.numpy().mean_rows(obs) - fast.mean_rows(obs)
+    doubled = scale_residuals(student, policy, 2.0)
+    assert np.allclose(doubled.numpy().mean_rows(obs) - fast.mean_rows(obs), 2 * offset, atol=1e-5)
+    assert np.allclose(scale_residuals(student, policy, 1.0).numpy().mean_rows(obs),
+                       student.numpy().mean_rows(obs), atol=1e-6)
+    assert np.allclose(student.numpy().mean_rows(obs) - fast.mean_rows(obs), offset)  # (a copy)
+    with pytest.raises(ValueError, match="must be > 0, not 0"):
+        scale_residuals(student, policy, 0.0)
     # a fresh member (zero head) changes nothing
     assert np.array_equal(with_residuals(policy, [_residual_net(policy, 8)]).numpy()
                           .mean_rows(obs), fast.mean_rows(obs))
@@ -505,6 +514,21 @@ def test_a_student_distilled_from_the_denoised_episodes_never_meets_their_resets
     assert s["residuals"] == 2 and s["student_width"] == 8 and len(s["rounds"]) == 1
     assert Policy.load_sb3(out / "student_0.zip").torch.net_arch["pi"] == [64 + 2 * 8] * 2
     assert "2 residual networks of 8 units" in (out / "learnability.md").read_text()
+    unscaled = s["rounds"][0]["student_returns"]
+    # the same student with its correction scaled, each scale tried on resets of their own
+    assert main(kept + ["--residual-scales", "0"]) == 2
+    assert "--residual-scales 0: must be > 0" in capsys.readouterr().err
+    assert main(_small_bench(out, "--distill-from", "kept", "--residual-scales", "2")) == 2
+    assert "give --residuals N" in capsys.readouterr().err
+    assert main(kept + ["--residual-scales", "1", "3", "--scale-episodes", "2"]) == 0
+    r = json.loads((out / "learnability.json").read_text())["distillation"]["rounds"][0]
+    assert [t["scale"] for t in r["selection"]] == [1.0, 3.0]
+    assert all(len(t["returns"]) == 2 for t in r["selection"])
+    assert r["scale"] == max(r["selection"], key=lambda t: t["return"])["scale"]
+    assert r["unscaled_returns"] == unscaled  # (the same fit; only the step differs)
+    if r["scale"] == 1.0:
+        assert r["student_returns"] == unscaled
+    assert "correction scaled" in (out / "learnability.md").read_text()
     # the same student with each label's error weighted by its action spread, the spreads
     # kept beside each label file and read back by a rerun
     assert main(kept + ["--weight-clip", "0"]) == 2

@@ -316,6 +316,26 @@ def with_residuals(policy: Policy, members: list[torch.nn.Sequential]) -> Policy
     return out
 
 
+def scale_residuals(student: Policy, policy: Policy, scale: float) -> Policy:
+    """``student``, a ``with_residuals`` actor of ``policy``, with its correction to the mean
+    multiplied by ``scale`` (0: the policy; 1: the student). Why: a student regressed onto
+    noisy offsets is shrunk toward zero where it is unsure, the squared error's optimum, while
+    return near the mean is close to linear in the offset (docs/results.md: on the walking Ant
+    policy one search's Q gains about linearly out to four times the student's offset), so the
+    direction it learned is worth more than the length it dares. Only the head's columns that
+    read the members and its bias's change are scaled; the policy's units stay its own."""
+    if not scale > 0:
+        raise ValueError(f"a residual scale must be > 0, not {scale:g}")
+    base = actor_widths(policy)[-1]
+    out = copy_policy(student)
+    state = out.torch.state_dict()
+    own = policy.torch.state_dict()["action_net.bias"]
+    state["action_net.weight"][:, base:] *= scale
+    state["action_net.bias"].copy_(own + scale * (state["action_net.bias"] - own))
+    out.torch.load_state_dict(state)
+    return out
+
+
 def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: int = 200,
                  learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0,
                  width: int = 64, members: int = 1) -> Fit:

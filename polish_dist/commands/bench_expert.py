@@ -84,7 +84,10 @@ def cmd_bench_expert(args) -> int:
                                          "dagger_rounds": 0, "dagger_episodes": 1,
                                          "student_episodes": 1, "epochs": 1, "residuals": 0,
                                          "rescue": 0, "rescue_episodes": 1,
-                                         "spread_candidates": 2})
+                                         "spread_candidates": 2, "scale_episodes": 0})
+    bad = [a for a in args.residual_scales if not a > 0]
+    if bad:
+        raise PolishError(f"bench expert: --residual-scales {bad[0]:g}: must be > 0")
     if not args.weight_clip > 0:
         raise PolishError(f"bench expert: --weight-clip = {args.weight_clip:g}: must be > 0")
     if args.weigh_by != "none" and not (args.distill_episodes or args.distill_from != "expert"):
@@ -111,7 +114,8 @@ def cmd_bench_expert(args) -> int:
             residuals=args.residuals, rescue_notice=args.rescue,
             rescue_episodes=args.rescue_episodes, rescue_actor=args.rescue_actor,
             weigh_by=args.weigh_by, spread_candidates=args.spread_candidates,
-            weight_clip=args.weight_clip, jobs=args.jobs)
+            weight_clip=args.weight_clip, residual_scales=tuple(args.residual_scales),
+            scale_episodes=args.scale_episodes, jobs=args.jobs)
         print(result["table"])
         print(f"wrote {result['out']}/learnability.json and learnability.md")
         if not (args.episodes or args.starts):
@@ -230,6 +234,14 @@ def _add_expert(bench_sub) -> None:
                     help="the candidates of the search each spread is measured with")
     lb.add_argument("--weight-clip", type=float, default=5.0,
                     help="the largest weight a state gets (the training states' mean is 1)")
+    lb.add_argument("--residual-scales", type=float, nargs="+", default=[], metavar="A",
+                    help="the residual student's correction multiplied by each A (a student "
+                    "regressed onto noisy offsets is shrunk toward zero; its direction may be "
+                    "worth a longer step), each over --scale-episodes episodes from resets of "
+                    "their own (6600000+); the best is the round's student, evaluated beside "
+                    "its unscaled self")
+    lb.add_argument("--scale-episodes", type=int, default=0, metavar="N",
+                    help="whole episodes each scale is tried on (default: --student-episodes)")
     lb.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds after it: the student's episodes labelled by the expert")
     lb.add_argument("--dagger-episodes", type=int, default=3, help="student episodes per round")

@@ -45,6 +45,8 @@ DISTILL_SEEDS = 6_000_000
 DAGGER_SEEDS = 6_100_000
 RESCUE_SEEDS = 6_200_000
 SPREAD_SEEDS = 6_300_000
+# the resets a residual scale is chosen on: none a label, an evaluation or a DAgger round uses
+SCALE_SEEDS = 6_600_000
 # the control's copy of the state in the rescue measurement, where --perturb gives none
 RESCUE_SCALE = 1e-3
 # the student's learning rates, the best on held-out states kept (``_best_fit``)
@@ -227,8 +229,9 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                        student_width: int | None = None, residuals: int = 0,
                        rescue_notice: int = 0, rescue_episodes: int = 200,
                        rescue_actor: str | None = None, weigh_by: str = "none",
-                       spread_candidates: int = 32, weight_clip: float = 5.0, jobs: int = 1,
-                       display: Display | None = None) -> dict:
+                       spread_candidates: int = 32, weight_clip: float = 5.0,
+                       residual_scales: tuple[float, ...] = (), scale_episodes: int = 0,
+                       jobs: int = 1, display: Display | None = None) -> dict:
     display = display or Display()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -238,6 +241,11 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
 
         raise PolishError(f"--distill-from kept with --dagger-rounds {dagger_rounds}: the kept "
                           "rounds are its data; give --dagger-rounds 0")
+    if residual_scales and not residuals:
+        from polish_dist.errors import PolishError
+
+        raise PolishError("--residual-scales scales a residual student's correction: give "
+                          "--residuals N as well")
     if residuals:  # (a shape it can't take refused before any search)
         from polish_dist.algorithm.distillation import residual_width
 
@@ -276,7 +284,10 @@ def bench_learnability(config: Config, init: str, out: Path, states: int = 150, 
                 learning_rates, display, seeds if distill_from != "expert" else 1,
                 student_width, residuals, kept=distill_from == "kept",
                 weighting={"by": "spread", "candidates": spread_candidates, "clip": weight_clip}
-                if weigh_by == "spread" else None)
+                if weigh_by == "spread" else None,
+                scaling={"scales": list(residual_scales),
+                         "episodes": scale_episodes or eval_episodes}
+                if residual_scales else None)
         if rescue_notice:
             scale = perturb if perturb > 0 else RESCUE_SCALE
             actor = str(Path(rescue_actor).resolve()) if rescue_actor else None
@@ -489,7 +500,7 @@ def _kept_rounds(out: Path, settings: dict, label_seeds: int) -> list[tuple[str,
 def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episodes,
              eval_episodes, epochs, learning_rates, display, label_seeds: int = 1,
              width: int | None = None, residuals: int = 0, kept: bool = False,
-             weighting: dict | None = None) -> dict:
+             weighting: dict | None = None, scaling: dict | None = None) -> dict:
     """The distillation ceiling; the expert's episodes and each DAgger round's labelled episodes
     are kept under ``out`` as they end (``distill_expert/``, ``distill_dagger_<r>/``), so a
     rerun with the same settings fits again without searching again. ``label_seeds`` > 1: the
@@ -501,8 +512,13 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
     them) are the training data, and no round is run. ``weighting`` ({"candidates": K, "clip":
     c}): each state's squared error weighted by its action spread over the training states'
     mean, capped at c (``distillation.loss_weights``), the spreads searched once with K
-    candidates and kept beside each label file."""
-    from polish_dist.algorithm.distillation import Labelled, actor_widths, residual_width
+    candidates and kept beside each label file. ``scaling`` ({"scales": [...], "episodes": n}):
+    each round's residual student with its correction times each scale
+    (``distillation.scale_residuals``) over n selection episodes from resets of their own
+    (``SCALE_SEEDS``); the best is the round's student, evaluated (and the unscaled one beside
+    it, on the same resets) where the others are."""
+    from polish_dist.algorithm.distillation import (Labelled, actor_widths, residual_width,
+                                                    scale_residuals)
 
     policy = _WORKER["policy"]
     if residuals:
@@ -557,7 +573,7 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                 "start_returns": start_returns.tolist(), **_endings(start_eps, "start"),
                 "learning_rates": list(learning_rates), "student_width": width,
                 "residuals": residuals, "epochs": epochs, "weighting": weighting,
-                "spread_scale": spread_scale,
+                "spread_scale": spread_scale, "scaling": scaling,
                 "kept_rounds": [{"folder": f, "episodes": len(eps), "states": sum(map(len, eps))}
                                 for f, eps in kept_rounds], "rounds": []}
     # what a round's student (and so its labelled episodes) depends on; not on how many
@@ -572,17 +588,37 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         fitting["residuals"] = residuals
     if weighting:
         fitting["weighting"] = weighting
+    if scaling:  # (a DAgger round's states are the chosen student's)
+        fitting["scaling"] = scaling
     for r in range(rounds + 1):
         fit, by_lr = _best_fit(policy, train, held_out, epochs, learning_rates, seed=r,
                                width=width, residuals=residuals)
-        weights = fit.student.get_weights()
-        _save_student(fit.student, out / f"student_{r}.zip")
+        student, scaled = fit.student, {}
+        if scaling:
+            trials = [(a, returns(scale_residuals(fit.student, policy, a).get_weights(),
+                                  SCALE_SEEDS, scaling["episodes"], shape))
+                      for a in scaling["scales"]]
+            chosen = max(trials, key=lambda t: (t[1].mean(), -t[0]))[0]  # (ties: the smaller)
+            student = scale_residuals(fit.student, policy, chosen)
+            unscaled = returns(fit.student.get_weights(), eval_from, eval_episodes, shape)
+            scaled = {"scale": chosen, "unscaled_return": float(unscaled.mean()),
+                      "unscaled_returns": unscaled.tolist(),
+                      "selection": [{"scale": a, "return": float(t.mean()),
+                                     "returns": t.tolist()} for a, t in trials]}
+            display.line(f"[distillation] round {r}: the correction scaled by "
+                         + ", ".join(f"{a:g}: {t.mean():.1f}" for a, t in trials)
+                         + f" over {scaling['episodes']} selection episodes; {chosen:g} kept")
+        weights = student.get_weights()
+        _save_student(student, out / f"student_{r}.zip")
         student_eps = episodes(weights, eval_from, eval_episodes, shape)
         student_returns = np.array([e.episode_return for e in student_eps])
         ret = float(student_returns.mean())
         # paired by reset: the student against the mean action on the same episodes
         gain, gain_ci = interval(student_returns - start_returns)
-        out_rows["rounds"].append({
+        if scaling:  # and against its own unscaled correction
+            scaled["gain_over_unscaled"], scaled["gain_over_unscaled_ci"] = interval(
+                student_returns - np.array(scaled["unscaled_returns"]))
+        out_rows["rounds"].append({**scaled,
             "round": r, "states": len(train), "epoch": fit.epoch,
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
             "held_out_error": fit.held_out_error,
@@ -745,6 +781,21 @@ def format_learnability(s: dict) -> str:
                          f"{r['student_return']:.1f} | {paired} | "
                          f"{_pair(r, g, 'terminated', 'd')} | "
                          f"{_pair(r, g, 'return_per_step_up', '.3f')} |")
+        scaled = [r for r in g["rounds"] if "scale" in r]
+        if scaled:
+            lines += ["", f"Each round's residual correction scaled, over "
+                      f"{g['scaling']['episodes']} selection episodes (resets "
+                      f"{SCALE_SEEDS}+); the best is the student above, beside its unscaled "
+                      "self on the evaluation resets:", "",
+                      "| round | " + " | ".join(f"x{a:g}" for a in g["scaling"]["scales"])
+                      + " | kept | unscaled student | kept against unscaled (95% CI) |",
+                      "| ---: |" + " ---: |" * (len(g["scaling"]["scales"]) + 3)]
+            for r in scaled:
+                lines.append(f"| {r['round']} | " + " | ".join(f"{t['return']:.1f}"
+                                                             for t in r["selection"])
+                             + f" | x{r['scale']:g} | {r['unscaled_return']:.1f} | "
+                             f"{r['gain_over_unscaled']:+.1f} ± "
+                             f"{r['gain_over_unscaled_ci']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
