@@ -27,6 +27,8 @@ search:
   guard: return_to_go
   refinements: 0
   refine_temperature: 1.0
+  smooth_samples: 0
+  smooth_scale: 0.001
 algo:
   iterations: 15
   segment_length: 32
