@@ -600,11 +600,8 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
                       for a in scaling["scales"]]
             chosen = max(trials, key=lambda t: (t[1].mean(), -t[0]))[0]  # (ties: the smaller)
             student = scale_residuals(fit.student, policy, chosen)
-            unscaled = returns(fit.student.get_weights(), eval_from, eval_episodes, shape)
-            scaled = {"scale": chosen, "unscaled_return": float(unscaled.mean()),
-                      "unscaled_returns": unscaled.tolist(),
-                      "selection": [{"scale": a, "return": float(t.mean()),
-                                     "returns": t.tolist()} for a, t in trials]}
+            scaled = {"scale": chosen, "selection": [{"scale": a, "return": float(t.mean()),
+                                                      "returns": t.tolist()} for a, t in trials]}
             display.line(f"[distillation] round {r}: the correction scaled by "
                          + ", ".join(f"{a:g}: {t.mean():.1f}" for a, t in trials)
                          + f" over {scaling['episodes']} selection episodes; {chosen:g} kept")
@@ -615,9 +612,13 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
         ret = float(student_returns.mean())
         # paired by reset: the student against the mean action on the same episodes
         gain, gain_ci = interval(student_returns - start_returns)
-        if scaling:  # and against its own unscaled correction
+        if scaling:  # and against its own unscaled correction, on the same resets
+            unscaled = (student_returns if scaled["scale"] == 1 else
+                        returns(fit.student.get_weights(), eval_from, eval_episodes, shape))
+            scaled.update(unscaled_return=float(unscaled.mean()),
+                          unscaled_returns=unscaled.tolist())
             scaled["gain_over_unscaled"], scaled["gain_over_unscaled_ci"] = interval(
-                student_returns - np.array(scaled["unscaled_returns"]))
+                student_returns - unscaled)
         out_rows["rounds"].append({**scaled,
             "round": r, "states": len(train), "epoch": fit.epoch,
             "learning_rate": fit.learning_rate, "train_error": fit.train_error,
