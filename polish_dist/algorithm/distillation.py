@@ -318,7 +318,7 @@ def with_residuals(policy: Policy, members: list[torch.nn.Sequential]) -> Policy
 
 def scale_residuals(student: Policy, policy: Policy, scale: float) -> Policy:
     """``student``, a ``with_residuals`` actor of ``policy``, with its correction to the mean
-    multiplied by ``scale`` (0: the policy; 1: the student). Why: a student regressed onto
+    multiplied by ``scale`` (> 0; 1: the student itself). Why: a student regressed onto
     noisy offsets is shrunk toward zero where it is unsure, the squared error's optimum, while
     return near the mean is close to linear in the offset (docs/results.md: on the walking Ant
     policy one search's Q gains about linearly out to four times the student's offset), so the
