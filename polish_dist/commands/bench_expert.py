@@ -139,8 +139,20 @@ def cmd_bench_step(args) -> int:
     bad = [e for e in (args.epochs or []) if e < 1]
     if bad:
         raise PolishError(f"bench step: --epochs {bad[0]}: must be >= 1")
+    if args.learner == "residual":
+        _check_counts("bench step", args, {"residuals": 1})
+        if not args.distill_lr > 0:
+            raise PolishError(f"bench step: --distill-lr {args.distill_lr:g}: must be > 0")
+        if not args.weight_clip > 0:
+            raise PolishError(f"bench step: --weight-clip {args.weight_clip:g}: must be > 0")
+    elif args.weigh_by != "none":
+        raise PolishError(f"bench step: --weigh-by {args.weigh_by} weighs the residual "
+                          "learner's rows: it needs --learner residual")
     result = step_study(config, init, Path(args.out), scales=args.scales, epochs=args.epochs,
-                        draws=args.draws, noise_draws=args.noise_draws, episodes=args.episodes)
+                        draws=args.draws, noise_draws=args.noise_draws, episodes=args.episodes,
+                        learner=args.learner, members=args.residuals,
+                        learning_rate=args.distill_lr, weigh_by=args.weigh_by,
+                        weight_clip=args.weight_clip)
     print(result["table"], end="")
     print(f"wrote {args.out}/step.json, step.md and step.csv ({result['seconds']:.0f}s)")
     return 0
@@ -286,7 +298,21 @@ def _add_step(bench_sub) -> None:
     bst.add_argument("--draws", type=int, default=3, help="iterations of search data")
     bst.add_argument("--noise-draws", type=int, default=2, help="noise targets per scale")
     bst.add_argument("--episodes", type=int, default=30, help="evaluation episodes per policy")
-    bst.add_argument("--out", required=True, help="directory for step.json, step.md, step.csv")
+    bst.add_argument("--learner", choices=["policy", "residual"], default="policy",
+                     help="policy: the run's update of the policy's weights (train.*); residual: "
+                          "the policy frozen and a correction fitted beside it (the bench expert "
+                          "student), its best epoch on every 5th segment held out")
+    bst.add_argument("--residuals", type=int, default=5,
+                     help="the residual learner's members (their average is the correction)")
+    bst.add_argument("--distill-lr", type=float, default=1e-3,
+                     help="the residual learner's Adam learning rate")
+    bst.add_argument("--weigh-by", choices=["none", "spread"], default="none",
+                     help="the residual learner's row weights: spread, the std of the root "
+                          "candidates' Q over the training rows' mean (how much the action "
+                          "matters there)")
+    bst.add_argument("--weight-clip", type=float, default=5.0, help="the weights' cap")
+    bst.add_argument("--out", required=True, help="directory for step.json, step.md, step.csv; "
+                                                  "each draw's rows are kept in its draws/")
     bst.set_defaults(func=cmd_bench_step)
 
 

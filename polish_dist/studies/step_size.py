@@ -21,6 +21,19 @@ validation that would hide it:
 3. Each trained policy's mean action over the same ``episodes`` evaluation episodes (reset
    seeds 5000000 + i, which nothing else uses), paired against the untrained policy's.
 
+Two learners take the same targets (``learner``):
+
+- ``policy``: the run's own update (``PolicyUpdate``: the policy's weights, ``train.*``,
+  ``epochs`` epochs), which moves the converged function everywhere at once;
+- ``residual``: the policy frozen and a correction beside it (``distillation.fit_residual``:
+  ``members`` networks regressed onto the targets' offsets, up to ``epochs`` epochs, the epoch
+  with the lowest error on held-out segments kept), optionally each row's error weighted by
+  how much the action matters there (``weigh_by="spread"``: the std of the root candidates' Q).
+  This is the student that took the expert's gain over whole episodes in ``bench expert``.
+
+Each draw's rows are kept in ``out/draws/`` with the settings that made them, so a study of
+the other learner, or one cut off, reads them back instead of searching again.
+
 Plain Python, one process, no Ray.
 """
 
@@ -42,6 +55,10 @@ from polish_dist.studies.tables import write_csv
 
 EVAL_SEEDS = 5_000_000
 KINDS = ("search", "flip", "noise")
+LEARNERS = ("policy", "residual")
+# the residual learner's held-out rows: every HOLD_OUT-th segment (whole segments, so that the
+# held-out states are not the neighbours of training states along one search trajectory)
+HOLD_OUT = 5
 
 
 def iteration_data(config: Config, env, np_policy, draw: int):
@@ -52,6 +69,75 @@ def iteration_data(config: Config, env, np_policy, draw: int):
     _, segments = iteration_segments(config, env, np_policy, draw)
     return (search_dataset(config.train, config.search.discount, segments, env.action_space),
             segments)
+
+
+def draw_key(config: Config, init: str) -> dict:
+    """What a draw's rows depend on: a cached draw made under other settings is refused."""
+    c = config
+    return {"env": dataclasses.asdict(c.env), "init": str(init),
+            "search": dataclasses.asdict(c.search), "segment_length": c.algo.segment_length,
+            "rollouts": c.algo.rollouts, "seed": c.run.seed,
+            "target": dataclasses.asdict(c.train.target_spec()),
+            "segment_filter": c.train.segment_filter, "gae_lambda": c.train.gae_lambda}
+
+
+def draw_rows(config: Config, env, np_policy, draw: int, init: str, cache: Path):
+    """Draw ``draw``'s rows, each row's action spread (the std of its root candidates' Q) and
+    its segment's index: read from ``cache`` when a study with the same settings wrote them,
+    else searched and written there. Returns (dataset, spread, segment, seconds searched)."""
+    from polish_dist.algorithm.learning.dataset import FIELDS, Dataset
+    from polish_dist.checkpoint import atomic_write
+    from polish_dist.errors import PolishError
+
+    key = json.dumps(draw_key(config, init), sort_keys=True, default=str)
+    path = cache / f"draw_{draw}.npz"
+    if path.is_file():
+        z = np.load(path)
+        if str(z["key"]) != key:
+            raise PolishError(f"bench step: {path} was searched under other settings (env, init, "
+                              "search, segments or target); use another --out")
+        return (Dataset.from_dict({f: z[f] for f in FIELDS}), z["spread"], z["segment"],
+                float(z["seconds"]))
+    t0 = time.perf_counter()
+    data, segments = iteration_data(config, env, np_policy, draw)
+    spread = np.concatenate([np.std(g.q, axis=1) for g in segments])
+    segment = np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)])
+    seconds = time.perf_counter() - t0
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, key=np.asarray(key), spread=spread, segment=segment,
+             seconds=np.asarray(seconds), **data.to_dict())
+    cache.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, buffer.getvalue())
+    return data, spread, segment, seconds
+
+
+def fit_residual_update(policy, data, spread: np.ndarray, segment: np.ndarray, epochs: int,
+                        members: int, learning_rate: float, weigh_by: str, weight_clip: float,
+                        seed: int):
+    """The residual learner on one draw's targets: the policy frozen, ``members`` networks
+    regressed onto the targets' offsets (weighted by spread when asked), the best epoch on the
+    held-out segments kept. Returns the ``distillation.Fit``."""
+    from polish_dist.algorithm.distillation import Labelled, fit_residual, loss_weights
+
+    held = segment % HOLD_OUT == HOLD_OUT - 1
+    if held.all() or not held.any():  # (too few segments to hold any out: train on all)
+        held = np.zeros(len(segment), dtype=bool)
+    weights = None
+    if weigh_by == "spread":
+        scale = float(spread[~held].mean())
+        weights = loss_weights(spread, scale if scale > 0 else 1.0, weight_clip)
+    # the target as an offset from the policy's mean (what the run's update applies)
+    targets = policy.numpy().mean(data.obs) + (data.target_mean - data.search_mean)
+
+    def part(mask):
+        return Labelled(data.obs[mask], targets[mask],
+                        weights=None if weights is None else weights[mask])
+
+    train = part(~held)
+    return fit_residual(policy, train, part(held) if held.any() else train, epochs=epochs,
+                        learning_rate=learning_rate, seed=seed, members=members)
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -90,8 +176,13 @@ def table(summary: list[dict], base: float) -> str:
 
 
 def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epochs=None,
-               draws: int = 3, noise_draws: int = 2, episodes: int = 30, log=print) -> dict:
-    """Run the study; writes step.json, step.md and step.csv into ``out``."""
+               draws: int = 3, noise_draws: int = 2, episodes: int = 30, learner: str = "policy",
+               members: int = 5, learning_rate: float = 1e-3, weigh_by: str = "none",
+               weight_clip: float = 5.0, log=print) -> dict:
+    """Run the study; writes step.json, step.md and step.csv into ``out`` (and each trained
+    policy's row to ``out/rows.jsonl`` as it finishes, which a rerun with the same settings
+    reads back). ``epochs``: the policy learner's epochs, or the residual's most (default
+    ``train.epochs``, and 200 for the residual)."""
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.learning.learner import noise_targets, target_shift
     from polish_dist.algorithm.learning.update import PolicyUpdate
@@ -99,9 +190,11 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
     from polish_dist.algorithm.rollout import episode_returns
     from polish_dist.runtime import one_torch_thread
 
+    if learner not in LEARNERS:
+        raise ValueError(f"learner {learner!r}: must be one of {LEARNERS}")
     one_torch_thread()
     c = config
-    epochs = list(epochs or [c.train.epochs])
+    epochs = list(epochs or [c.train.epochs if learner == "policy" else 200])
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(c.env)
     policy = Policy.load_sb3(init, c.policy.vecnormalize, env_id=env.env_id)
@@ -111,35 +204,61 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
     began = time.perf_counter()
     base = np.asarray(episode_returns(env, base_policy, episodes, EVAL_SEEDS, True))
     log(f"untrained: {base.mean():.1f} ± {base.std():.1f} over {episodes} episodes")
+    settings = {"learner": learner, "episodes": episodes, "train": c.train.to_dict()}
+    if learner == "residual":
+        settings.update(members=members, learning_rate=learning_rate, weigh_by=weigh_by,
+                        weight_clip=weight_clip)
+    fingerprint = json.dumps(settings, sort_keys=True)
+    done = _finished_rows(out / "rows.jsonl", fingerprint)
 
-    def train_and_eval(data, n_epochs: int) -> tuple[np.ndarray, float]:
+    def train_and_eval(data, n_epochs: int, spread, segment) -> tuple[np.ndarray, float, dict]:
         policy.set_weights(start)
-        update = PolicyUpdate(policy, dataclasses.replace(c.train, epochs=n_epochs),
-                              seed=derive_seed(c.run.seed, "train"))
-        stats = update.train(data)
-        returns = np.asarray(episode_returns(env, policy.numpy(), episodes, EVAL_SEEDS, True))
-        return returns, float(stats["mean_shift_std"])
+        if learner == "policy":
+            update = PolicyUpdate(policy, dataclasses.replace(c.train, epochs=n_epochs),
+                                  seed=derive_seed(c.run.seed, "train"))
+            stats = update.train(data)
+            trained, moved, extra = policy.numpy(), float(stats["mean_shift_std"]), {}
+        else:
+            fit = fit_residual_update(policy, data, spread, segment, n_epochs, members,
+                                      learning_rate, weigh_by, weight_clip,
+                                      derive_seed(c.run.seed, "residual"))
+            trained = fit.student.numpy()
+            moved = float(np.mean(np.abs(trained.mean(data.obs) - base_policy.mean(data.obs))
+                                  / base_policy.std))
+            extra = {"best_epoch": fit.epoch, "held_out_start": fit.start_held_out_error,
+                     "held_out_best": fit.held_out_error}
+        returns = np.asarray(episode_returns(env, trained, episodes, EVAL_SEEDS, True))
+        return returns, moved, extra
 
     rows = []
     for draw in range(1, draws + 1):
-        t0 = time.perf_counter()
-        data, segments = iteration_data(c, env, base_policy, draw)
+        data, spread, segment, seconds = draw_rows(c, env, base_policy, draw, init,
+                                                   out / "draws")
         shift = target_shift(data)
-        log(f"draw {draw}: {len(data)} rows from {len(segments)} segments, search shift "
-            f"{shift:.3f} stds ({time.perf_counter() - t0:.0f}s)")
+        log(f"draw {draw}: {len(data)} rows from {int(segment.max()) + 1} segments, search shift "
+            f"{shift:.3f} stds (searched in {seconds:.0f}s)")
         for n_epochs, scale in itertools.product(epochs, scales):
-            jobs = [("search", 0, scaled_targets(data, scale)),
-                    ("flip", 0, scaled_targets(data, -scale))]
+            jobs = [("search", 0, lambda: scaled_targets(data, scale)),
+                    ("flip", 0, lambda: scaled_targets(data, -scale))]
             for d in range(noise_draws):
-                rng = np.random.default_rng(derive_seed(c.run.seed, "step-noise", draw, d,
-                                                        int(round(scale * 1000))))
-                jobs.append(("noise", d, noise_targets(data, scale * shift, rng)))
-            for kind, d, targets in jobs:
-                returns, moved = train_and_eval(targets, n_epochs)
-                rows.append({"draw": draw, "kind": kind, "noise_draw": d, "epochs": n_epochs,
-                             "scale": scale, "shift": target_shift(targets), "moved": moved,
-                             "return_mean": float(returns.mean()), "diffs": returns - base})
-                log(f"  {n_epochs} epochs, {kind} x{scale:g}: shift {rows[-1]['shift']:.3f}, "
+                def noisy(d=d):
+                    rng = np.random.default_rng(derive_seed(c.run.seed, "step-noise", draw, d,
+                                                            int(round(scale * 1000))))
+                    return noise_targets(data, scale * shift, rng)
+                jobs.append(("noise", d, noisy))
+            for kind, d, make in jobs:
+                key = (draw, kind, d, n_epochs, scale)
+                if key in done:
+                    rows.append(done[key])
+                    continue
+                targets = make()
+                returns, moved, extra = train_and_eval(targets, n_epochs, spread, segment)
+                row = {"draw": draw, "kind": kind, "noise_draw": d, "epochs": n_epochs,
+                       "scale": scale, "shift": target_shift(targets), "moved": moved,
+                       "return_mean": float(returns.mean()), "diffs": returns - base, **extra}
+                rows.append(row)
+                _append_row(out / "rows.jsonl", fingerprint, row)
+                log(f"  {n_epochs} epochs, {kind} x{scale:g}: shift {row['shift']:.3f}, "
                     f"moved {moved:.3f}, return {returns.mean():.1f} "
                     f"({(returns - base).mean():+.1f})")
     policy.set_weights(start)
@@ -147,12 +266,35 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
     text = table(summary, float(base.mean()))
     result = {"env": c.env.id, "init": str(init), "episodes": episodes, "draws": draws,
               "noise_draws": noise_draws, "scales": list(scales), "epochs": epochs,
-              "base_mean": float(base.mean()), "base_returns": base.tolist(),
-              "seconds": time.perf_counter() - began, "summary": summary,
+              "learner": settings, "base_mean": float(base.mean()),
+              "base_returns": base.tolist(), "seconds": time.perf_counter() - began,
+              "summary": summary,
               "rows": [{**r, "diffs": np.asarray(r["diffs"]).tolist()} for r in rows],
               "config": c.to_dict()}
     (out / "step.json").write_text(json.dumps(result, indent=1))
-    (out / "step.md").write_text(f"# Step size: {c.env.id} from {init}\n\n{text}")
+    (out / "step.md").write_text(f"# Step size: {c.env.id} from {init}, learner {learner}\n\n"
+                                 f"{text}")
     write_csv(out / "step.csv", [{k: v for k, v in r.items() if k != "diffs"} for r in rows])
     result["table"] = text
     return result
+
+
+def _finished_rows(path: Path, fingerprint: str) -> dict:
+    """Rows a study with the same learner settings finished, by (draw, kind, noise draw,
+    epochs, scale)."""
+    done = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if not line.strip():
+                continue
+            r = json.loads(line)
+            if r.pop("settings") == fingerprint:
+                r["diffs"] = np.asarray(r["diffs"])
+                done[(r["draw"], r["kind"], r["noise_draw"], r["epochs"], r["scale"])] = r
+    return done
+
+
+def _append_row(path: Path, fingerprint: str, row: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps({**row, "diffs": np.asarray(row["diffs"]).tolist(),
+                            "settings": fingerprint}) + "\n")
