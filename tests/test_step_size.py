@@ -92,7 +92,16 @@ def test_residual_learner_on_the_same_draws_read_back(tmp_path, capsys):
     assert {(r["kind"], r["scale"]) for r in p["summary"]} == {("search", 4.0), ("flip", 4.0)}
     # the same search shift: the same rows
     assert p["summary"][0]["shift"] == pytest.approx(by["search", 4.0]["shift"], rel=1e-9)
-    capsys.readouterr()
+    # pooled: one training set of both draws (the first read back, the second searched)
+    pooled = tmp_path / "pooled"
+    pooled.mkdir()
+    (pooled / "draws").symlink_to(out / "draws")
+    assert main([*args[:10], "2", *args[11:], "--pool", "--out", str(pooled)]) == 0
+    assert draw.stat().st_mtime_ns == searched
+    q = json.loads((pooled / "step.json").read_text())
+    assert q["pooled"] and {r["draw"] for r in q["rows"]} == {0}
+    rows2 = len(np.load(out / "draws" / "draw_2.npz")["obs"])
+    assert "pooled: %d rows from 2 draws" % (len(z["obs"]) + rows2) in capsys.readouterr().out
 
 
 def test_a_draw_searched_under_other_settings_is_refused(tmp_path, capsys):

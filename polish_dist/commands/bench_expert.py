@@ -152,7 +152,7 @@ def cmd_bench_step(args) -> int:
                         draws=args.draws, noise_draws=args.noise_draws, episodes=args.episodes,
                         learner=args.learner, members=args.residuals,
                         learning_rate=args.distill_lr, weigh_by=args.weigh_by,
-                        weight_clip=args.weight_clip)
+                        weight_clip=args.weight_clip, pool=args.pool)
     print(result["table"], end="")
     print(f"wrote {args.out}/step.json, step.md and step.csv ({result['seconds']:.0f}s)")
     return 0
@@ -311,6 +311,9 @@ def _add_step(bench_sub) -> None:
                           "candidates' Q over the training rows' mean (how much the action "
                           "matters there)")
     bst.add_argument("--weight-clip", type=float, default=5.0, help="the weights' cap")
+    bst.add_argument("--pool", action="store_true",
+                     help="train once on every draw's rows together (what a run aggregating "
+                          "--draws iterations of this policy holds) rather than on each apart")
     bst.add_argument("--out", required=True, help="directory for step.json, step.md, step.csv; "
                                                   "each draw's rows are kept in its draws/")
     bst.set_defaults(func=cmd_bench_step)

@@ -178,11 +178,13 @@ def table(summary: list[dict], base: float) -> str:
 def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epochs=None,
                draws: int = 3, noise_draws: int = 2, episodes: int = 30, learner: str = "policy",
                members: int = 5, learning_rate: float = 1e-3, weigh_by: str = "none",
-               weight_clip: float = 5.0, log=print) -> dict:
+               weight_clip: float = 5.0, pool: bool = False, log=print) -> dict:
     """Run the study; writes step.json, step.md and step.csv into ``out`` (and each trained
     policy's row to ``out/rows.jsonl`` as it finishes, which a rerun with the same settings
     reads back). ``epochs``: the policy learner's epochs, or the residual's most (default
-    ``train.epochs``, and 200 for the residual)."""
+    ``train.epochs``, and 200 for the residual). ``pool``: train once on every draw's rows
+    together (the data a run aggregating ``draws`` iterations of this policy would hold)
+    rather than on each draw apart."""
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.learning.learner import noise_targets, target_shift
     from polish_dist.algorithm.learning.update import PolicyUpdate
@@ -204,7 +206,8 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
     began = time.perf_counter()
     base = np.asarray(episode_returns(env, base_policy, episodes, EVAL_SEEDS, True))
     log(f"untrained: {base.mean():.1f} ± {base.std():.1f} over {episodes} episodes")
-    settings = {"learner": learner, "episodes": episodes, "train": c.train.to_dict()}
+    settings = {"learner": learner, "episodes": episodes, "train": c.train.to_dict(),
+                "pooled_draws": draws if pool else None}
     if learner == "residual":
         settings.update(members=members, learning_rate=learning_rate, weigh_by=weigh_by,
                         weight_clip=weight_clip)
@@ -230,13 +233,28 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
         returns = np.asarray(episode_returns(env, trained, episodes, EVAL_SEEDS, True))
         return returns, moved, extra
 
+    def each_draw():
+        for draw in range(1, draws + 1):
+            data, spread, segment, seconds = draw_rows(c, env, base_policy, draw, init,
+                                                       out / "draws")
+            log(f"draw {draw}: {len(data)} rows from {int(segment.max()) + 1} segments, "
+                f"search shift {target_shift(data):.3f} stds (searched in {seconds:.0f}s)")
+            yield draw, data, spread, segment
+
+    if pool:  # one training set of every draw's rows (0 in the rows' "draw")
+        parts = list(each_draw())
+        data = parts[0][1]
+        for p in parts[1:]:
+            data = data.concat(p[1])
+        offsets = np.cumsum([0] + [int(p[3].max()) + 1 for p in parts[:-1]])
+        batches = [(0, data, np.concatenate([p[2] for p in parts]),
+                    np.concatenate([p[3] + o for p, o in zip(parts, offsets)]))]
+        log(f"pooled: {len(data)} rows from {len(parts)} draws")
+    else:
+        batches = each_draw()
     rows = []
-    for draw in range(1, draws + 1):
-        data, spread, segment, seconds = draw_rows(c, env, base_policy, draw, init,
-                                                   out / "draws")
+    for draw, data, spread, segment in batches:
         shift = target_shift(data)
-        log(f"draw {draw}: {len(data)} rows from {int(segment.max()) + 1} segments, search shift "
-            f"{shift:.3f} stds (searched in {seconds:.0f}s)")
         for n_epochs, scale in itertools.product(epochs, scales):
             jobs = [("search", 0, lambda: scaled_targets(data, scale)),
                     ("flip", 0, lambda: scaled_targets(data, -scale))]
@@ -266,7 +284,7 @@ def step_study(config: Config, init: str, out: Path, scales=(0.5, 1, 2, 4), epoc
     text = table(summary, float(base.mean()))
     result = {"env": c.env.id, "init": str(init), "episodes": episodes, "draws": draws,
               "noise_draws": noise_draws, "scales": list(scales), "epochs": epochs,
-              "learner": settings, "base_mean": float(base.mean()),
+              "learner": settings, "pooled": pool, "base_mean": float(base.mean()),
               "base_returns": base.tolist(), "seconds": time.perf_counter() - began,
               "summary": summary,
               "rows": [{**r, "diffs": np.asarray(r["diffs"]).tolist()} for r in rows],
