@@ -31,8 +31,13 @@ from polish_dist.config import Config
 from polish_dist.metrics import initial_row, iteration_metrics
 
 
-def learner_for(config: Config, policy) -> Learner:
-    """The learner of a run with this config, holding ``policy``."""
+def learner_for(config: Config, policy):
+    """The learner of a run with this config, holding ``policy`` (the residual learner: around
+    it, frozen)."""
+    if config.train.learner == "residual":
+        from polish_dist.algorithm.learning.residual_learner import ResidualLearner
+
+        return ResidualLearner(policy, config.train, config.search.discount, config.run.seed)
     return Learner(policy, config.train, config.search.discount, config.algo.aggregate,
                    config.run.seed)
 

@@ -55,8 +55,10 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     # the config grows only by what a study measures (69: search.refinements and
     # refine_temperature, the iterated-sampling expert of the learnable-expert work; 70:
     # train.target_scale, the sign-flip control; 72: search.smooth_samples and smooth_scale,
-    # the neighbourhood-scored expert)
-    assert len(_knobs()) <= 72
+    # the neighbourhood-scored expert; 77: train.learner, residual_members, residual_epochs,
+    # weigh_by and residual_scale, the residual learner that bench step and bench expert's
+    # students measured)
+    assert len(_knobs()) <= 77
 
 
 def test_a_moved_knob_reads_under_its_old_name():

@@ -156,19 +156,14 @@ class LearnerActor:
         run's initial policy. Read from disk here rather than passed in: Ray keeps a large
         constructor argument in the object store, where a restart may no longer find it."""
         one_torch_thread()
-        from polish_dist.algorithm.learning.learner import Learner, run_policy
+        from polish_dist.algorithm.learning.learner import make_learner
         from polish_dist.checkpoint import latest_checkpoint
         from polish_dist.run_dir import checkpoint_state
 
         self.config = config
         ckpt = latest_checkpoint(checkpoints) if checkpoints is not None else None
         files = checkpoint_state(ckpt)[0] if ckpt is not None else None
-        env = make_env(config.env)
-        policy = run_policy(config.policy, env, config.run.seed, files)
-        self.learner = Learner(policy, config.train, config.search.discount,
-                               config.algo.aggregate, config.run.seed)
-        if files is not None:
-            self.learner.restore(files)
+        self.learner = make_learner(config, make_env(config.env), files)
         self._prefetched: dict[str, list] = {}  # data object id -> its segments, until training
         # A learner Ray restarted between two calls answers the next one from the state it
         # was constructed with, not the run's: calls that depend on the state carry the

@@ -45,6 +45,29 @@ def run_policy(policy_config, env: SnapshotEnv, seed: int,
     return policy
 
 
+def make_learner(config, env: SnapshotEnv, files: dict[str, bytes] | None = None):
+    """The learner ``config.train.learner`` names, holding the run's policy: a checkpoint's
+    state (``files``) put back when resuming. The residual learner is built around the frozen
+    initial policy (a checkpoint keeps its own copy, so a resumed run needs no policy.init)."""
+    c = config
+    if c.train.learner == "residual":
+        from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ResidualLearner
+
+        if files is not None and BASE_FILE in files:
+            base = Policy.from_bytes(files[BASE_FILE],
+                                     files.get(vecnormalize_path(Path(BASE_FILE)).name))
+            base.check_fits(env.obs_dim, env.act_dim, env.env_id)
+        else:
+            base = run_policy(c.policy, env, c.run.seed)
+        learner = ResidualLearner(base, c.train, c.search.discount, c.run.seed)
+    else:
+        learner = Learner(run_policy(c.policy, env, c.run.seed, files), c.train,
+                          c.search.discount, c.algo.aggregate, c.run.seed)
+    if files is not None:
+        learner.restore(files)
+    return learner
+
+
 def search_dataset(train: TrainConfig, discount: float, segments, action_space) -> Dataset:
     """The rows and targets the settings make of an iteration's segments (in key order)."""
     return Dataset.from_segments(segments, discount, train.gae_lambda, train.target_spec(),
@@ -75,6 +98,23 @@ def scaled_targets(data: Dataset, scale: float) -> Dataset:
         data, target_mean=data.search_mean + scale * (data.target_mean - data.search_mean))
 
 
+def iteration_targets(train: TrainConfig, discount: float, segments, action_space, seed: int,
+                      iteration: int) -> tuple[Dataset, float, float]:
+    """An iteration's rows with the targets the settings train on (the search's, scaled by
+    ``train.target_scale``, or the noise control's), the search's own shift and the one
+    trained on."""
+    new = search_dataset(train, discount, segments, action_space)
+    shift = trained_shift = target_shift(new)
+    if train.target_scale != 1.0:
+        new = scaled_targets(new, train.target_scale)
+        trained_shift = target_shift(new)
+    if train.target_noise > 0:
+        new = noise_targets(new, train.target_noise,
+                            np.random.default_rng(derive_seed(seed, "noise", iteration)))
+        trained_shift = target_shift(new)
+    return new, shift, trained_shift
+
+
 class Learner:
     def __init__(self, policy: Policy, train: TrainConfig, discount: float,
                  aggregate: bool = False, seed: int = 0):
@@ -96,15 +136,9 @@ class Learner:
         """Train on the iteration's segments (already ordered by key) and, where the settings use
         them, its rollouts (ordered by trajectory index)."""
         s = self.train_config
-        new = search_dataset(s, self.discount, segments, self.policy.action_space)
-        shift = trained_shift = target_shift(new)
-        if s.target_scale != 1.0:
-            new = scaled_targets(new, s.target_scale)
-            trained_shift = target_shift(new)
-        if s.target_noise > 0:
-            new = noise_targets(new, s.target_noise,
-                                np.random.default_rng(derive_seed(self.seed, "noise", iteration)))
-            trained_shift = target_shift(new)
+        new, shift, trained_shift = iteration_targets(s, self.discount, segments,
+                                                      self.policy.action_space, self.seed,
+                                                      iteration)
         if self.aggregate:
             self.datasets.append((iteration, new))
             data = self.datasets[0][1]

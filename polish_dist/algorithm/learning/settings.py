@@ -61,6 +61,20 @@ class TrainConfig:
     target_scale: float = 1.0
     # What to do with a non-finite loss or gradient: "stop" the run, or "skip" the minibatch.
     on_nonfinite: str = "stop"
+    # Who learns the targets. "policy": the policy's own weights, by the loss above. "residual"
+    # (learning/residual_learner.py): the run's initial policy frozen and a correction beside
+    # it, refitted each iteration on every kept iteration's rows (the distillation student that
+    # took the expert's gain over whole episodes where the policy's own regression took none):
+    # residual_members networks of the actor's shape regressed onto the targets' offsets (Adam
+    # at 1e-3), up to residual_epochs epochs, the epoch best on every 5th segment held out
+    # kept; each row's error weighted by its action spread (weigh_by: "spread", the std of its
+    # root candidates' Q over the rows' mean, capped at 5); the correction multiplied by
+    # residual_scale. The value network is the initial policy's, not trained.
+    learner: str = "policy"
+    residual_members: int = 5
+    residual_epochs: int = 200
+    weigh_by: str = "none"
+    residual_scale: float = 1.0
 
     def __post_init__(self):
         def need(ok, key, why):
@@ -87,6 +101,18 @@ class TrainConfig:
              "must be 'search', 'rollouts' or 'both'")
         need(self.ppo_coef >= 0, "ppo_coef", "must be >= 0")
         need(self.target_noise >= 0, "target_noise", "must be >= 0")
+        need(self.learner in ("policy", "residual"), "learner", "must be 'policy' or 'residual'")
+        need(self.residual_members >= 1, "residual_members", "must be >= 1")
+        need(self.residual_epochs >= 1, "residual_epochs", "must be >= 1")
+        need(self.weigh_by in ("none", "spread"), "weigh_by", "must be 'none' or 'spread'")
+        need(self.residual_scale > 0, "residual_scale", "must be > 0")
+        if self.learner == "residual":  # the terms of the policy's own update don't apply
+            for key in ("ppo_coef", "kl_coef", "anchor_coef"):
+                need(getattr(self, key) == 0, key, "must be 0 with train.learner = residual "
+                     "(the policy's own update's term; the residual learner has none)")
+        else:
+            need(self.weigh_by == "none", "weigh_by",
+                 "weighs the residual learner's rows: needs train.learner = residual")
 
     @property
     def uses_rollouts(self) -> bool:

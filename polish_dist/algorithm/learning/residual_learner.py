@@ -1,0 +1,192 @@
+"""The residual learner (``train.learner: residual``): the run's initial policy frozen and a
+correction beside it, refitted each iteration on every kept iteration's rows.
+
+Why not the policy's own weights: regressing a converged policy moves its function everywhere
+at once, and on Walker2d and Ant an update of a few hundredths of a std loses return over
+whole episodes whichever way it points (docs/results.md, ``bench step``). The student that did
+take the expert's gain there (``bench expert --residuals``) keeps the policy's units as they
+are and adds the average of a few small networks regressed onto the targets' offsets, each
+row's error weighted by how much the action matters at it. This learner is that student inside
+POLISH's loop: the same interface as ``Learner`` (train, revert, weights, checkpoint files), so
+the driver, the reference loop and the validation gate treat it alike.
+
+- The policy it publishes is one SB3 actor of the initial policy's units plus
+  ``residual_members`` x its width (``distillation.with_residuals``), the same shape from the
+  first iteration (the members start at zero: the initial policy's function), so workers,
+  checkpoints and ``polish-dist eval`` see one fixed network.
+- Each iteration's rows are kept as absolute targets (the searching policy's mean moved by the
+  search's offset), all kept iterations' together are the training set (DAgger's aggregation),
+  and the correction is refitted from zero on them; an update the validation undoes takes its
+  iteration's rows out again.
+- The value network is the initial policy's and is not trained (the search's leaves read it).
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from polish_dist.algorithm.learning.dataset import Dataset
+from polish_dist.algorithm.learning.learner import POLICY_FILE, iteration_targets
+from polish_dist.algorithm.learning.settings import TrainConfig
+from polish_dist.algorithm.learning.train_stats import TrainStats
+from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
+from polish_dist.errors import CheckpointError
+from polish_dist.seeds import derive_seed
+
+BASE_FILE = "base_policy.zip"  # the frozen initial policy, beside the checkpoint's policy.zip
+ROWS_FILE = "residual_rows.npz"
+# every HOLD_OUT-th segment's rows pick the epoch (whole segments: the held-out states are not
+# the neighbours of training states along one search trajectory)
+HOLD_OUT = 5
+# the bench expert student's settings: its Adam rate, and the cap on a row's spread weight (a
+# few rows where one action is worth much don't make the whole fit)
+LEARNING_RATE = 1e-3
+WEIGHT_CLIP = 5.0
+
+
+def zero_residual(base: Policy, members: int) -> Policy:
+    """``base`` as a residual actor whose members are all zero: the same function, the shape
+    every later iteration's fit has."""
+    from polish_dist.algorithm.distillation import _residual_net, actor_widths, with_residuals
+
+    width = actor_widths(base)[0]
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        return with_residuals(base, [_residual_net(base, width) for _ in range(members)])
+
+
+class ResidualLearner:
+    def __init__(self, base: Policy, train: TrainConfig, discount: float, seed: int = 0):
+        """``base``: the run's initial policy (a resumed run's is in its checkpoint's
+        ``BASE_FILE``; ``restore`` puts it back)."""
+        self.train_config, self.discount, self.seed = train, discount, seed
+        self._set_base(base)
+        # (iteration, its rows, each row's action spread, its segment's index in the iteration)
+        self.parts: list[tuple[int, Dataset, np.ndarray, np.ndarray]] = []
+        self.version = 0
+
+    def _set_base(self, base: Policy) -> None:
+        from polish_dist.algorithm.distillation import residual_width
+
+        residual_width(base, 1, 1)  # refuses an actor whose layers differ in width, in one line
+        self.base = base
+        self.policy = zero_residual(base, self.train_config.residual_members)
+
+    def get_weights(self) -> PolicyWeights:
+        return self.policy.to_weights(self.version)
+
+    def train(self, segments, iteration: int, trajectories=None) -> TrainStats:
+        from polish_dist.algorithm.distillation import (Labelled, fit_residual, loss_weights,
+                                                        scale_residuals)
+
+        s = self.train_config
+        new, shift, trained_shift = iteration_targets(s, self.discount, segments,
+                                                      self.policy.action_space, self.seed,
+                                                      iteration)
+        spread = np.concatenate([np.std(g.q, axis=1) for g in segments])
+        segment = np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)])
+        self._before = (self.policy.get_weights(), self.version, list(self.parts))
+        self.parts.append((iteration, new, spread, segment))
+        obs = np.concatenate([p[1].obs for p in self.parts])
+        # absolute targets: the searching policy's mean (search_mean) moved by the offset
+        targets = np.concatenate([p[1].target_mean for p in self.parts])
+        held = np.concatenate([p[3] % HOLD_OUT == HOLD_OUT - 1 for p in self.parts])
+        if held.all() or not held.any():  # too few segments to hold any out: train on all
+            held = np.zeros(len(obs), dtype=bool)
+        weights = None
+        spreads = np.concatenate([p[2] for p in self.parts])
+        if s.weigh_by == "spread":
+            scale = float(spreads[~held].mean())
+            weights = loss_weights(spreads, scale if scale > 0 else 1.0, WEIGHT_CLIP)
+
+        def part(mask):
+            return Labelled(obs[mask], targets[mask],
+                            weights=None if weights is None else weights[mask])
+
+        train = part(~held)
+        fit = fit_residual(self.base, train, part(held) if held.any() else train,
+                           epochs=s.residual_epochs, learning_rate=LEARNING_RATE,
+                           seed=derive_seed(self.seed, "residual", iteration),
+                           width=self._width(), members=s.residual_members)
+        student = fit.student
+        if s.residual_scale != 1.0:
+            student = scale_residuals(student, self.base, s.residual_scale)
+        before = self.policy.numpy()
+        self.policy.set_weights(student.get_weights())
+        self.version = iteration
+        return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
+
+    def _width(self) -> int:
+        from polish_dist.algorithm.distillation import actor_widths
+
+        return actor_widths(self.base)[0]
+
+    def _stats(self, new: Dataset, before, fit, size: int, shift: float, trained_shift: float,
+               segments) -> TrainStats:
+        """The policy update's report, in its names: the fit's held-out error as the loss, how
+        far the policy moved on this iteration's rows."""
+        after = self.policy.numpy()
+        old_mean, mean = before.mean(new.obs), after.mean(new.obs)
+        std = before.std
+        moved = np.abs(mean - old_mean) / std
+        kl_old = float(np.mean(np.sum(0.5 * ((mean - old_mean) / std) ** 2, axis=-1)))
+        nan = float("nan")
+        return TrainStats(
+            loss=fit.held_out_error, policy_loss=fit.held_out_error, kl=nan, entropy=nan,
+            value_loss=nan, grad_norm=nan, updates=fit.epoch, skipped_batches=0,
+            kl_old=kl_old, mean_shift_std=float(moved.mean()),
+            target_shift_std=float(np.mean(np.abs(new.target_mean - old_mean) / std)),
+            policy_std=float(np.mean(after.std)), dataset_size=size, new_rows=len(new),
+            rollout_rows=0,
+            segments_better=float(np.mean([g.segment_advantage > 0 for g in segments])),
+            target_shift=shift, trained_shift=trained_shift,
+            learning_rate=LEARNING_RATE)
+
+    def revert(self) -> None:
+        """Undo the last ``train``: its correction, and its iteration's rows."""
+        weights, self.version, self.parts = self._before
+        self.policy.set_weights(weights)
+
+    # ------------------------------------------------------------------ checkpoint state
+    def state_files(self) -> dict[str, bytes]:
+        files = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, policy in ((POLICY_FILE, self.policy), (BASE_FILE, self.base)):
+                path = policy.save_sb3(Path(tmp) / name)
+                files[name] = path.read_bytes()
+                vn = vecnormalize_path(path)
+                if vn.is_file():
+                    files[vn.name] = vn.read_bytes()
+        arrays = {"version": np.asarray(self.version)}
+        for i, (it, d, spread, segment) in enumerate(self.parts):
+            arrays.update({f"{i}/{k}": v for k, v in d.to_dict().items()})
+            arrays.update({f"{i}/iteration": np.asarray(it), f"{i}/spread": spread,
+                           f"{i}/segment": segment})
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        files[ROWS_FILE] = buf.getvalue()
+        return files
+
+    def restore(self, files: dict[str, bytes]) -> None:
+        try:
+            base = Policy.from_bytes(files[BASE_FILE],
+                                     files.get(vecnormalize_path(Path(BASE_FILE)).name))
+            policy = Policy.from_bytes(files[POLICY_FILE],
+                                       files.get(vecnormalize_path(Path(POLICY_FILE)).name))
+            z = np.load(io.BytesIO(files[ROWS_FILE]))
+        except Exception as exc:
+            raise CheckpointError(f"residual learner state is unreadable: {exc}") from None
+        self._set_base(base)
+        self.policy.set_weights(policy.get_weights())
+        self.version = int(z["version"])
+        self.parts = []
+        count = len({k.split("/")[0] for k in z.files if "/" in k})
+        for i in range(count):
+            fields = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{i}/")}
+            self.parts.append((int(fields.pop("iteration")), Dataset.from_dict(fields),
+                               fields.pop("spread"), fields.pop("segment")))

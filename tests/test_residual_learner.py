@@ -1,0 +1,153 @@
+"""The residual learner (train.learner = residual): the initial policy frozen and a correction
+beside it, refitted each iteration on every kept iteration's rows."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
+from polish_dist.algorithm.learning.learner import make_learner
+from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ROWS_FILE
+from polish_dist.algorithm.policy import Policy
+from polish_dist.algorithm.rollout import rollout
+from polish_dist.algorithm.search.settings import SearchConfig
+from polish_dist.algorithm.segments import run_segment
+from polish_dist.cli import main
+from polish_dist.config import from_dict
+from polish_dist.errors import ConfigError
+
+
+def _config(init, **train):
+    return from_dict({"env": {"id": "Hopper-v5", "max_episode_steps": 60},
+                      "policy": {"init": str(init)},
+                      "algo": {"segment_length": 8, "rollouts": 2},
+                      "train": {"learner": "residual", "residual_members": 2,
+                                "residual_epochs": 40, **train},
+                      "eval": {"episodes": 2}})
+
+
+@pytest.fixture(scope="module")
+def searched(weak_hopper_policy):
+    """Two iterations' search data from a briefly trained policy (the second from other
+    starts)."""
+    env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
+    fast = Policy.load_sb3(weak_hopper_policy).numpy()
+    settings = SearchConfig(num_actions=16, simulations=0, rollout_steps=8)
+
+    def iteration(seeds):
+        starts = [s for seed in seeds for s in rollout(env, fast, 8, seed).starts]
+        return [run_segment(s, fast, 8, settings, seed=i, env=env) for i, s in enumerate(starts)]
+
+    return env, iteration((1, 2)), iteration((3, 4))
+
+
+def _means(policy, obs):
+    return policy.numpy().mean(obs)
+
+
+def test_starts_as_the_policy_fits_the_search_and_keeps_the_policy_units(searched,
+                                                                         weak_hopper_policy):
+    env, first, _ = searched
+    learner = make_learner(_config(weak_hopper_policy), env)
+    base = Policy.load_sb3(weak_hopper_policy)
+    obs = np.concatenate([g.obs for g in first])
+    # before any training: one fixed shape, the initial policy's function
+    np.testing.assert_allclose(_means(learner.policy, obs), _means(base, obs), atol=1e-5)
+    shapes = {k: v.shape for k, v in learner.policy.get_weights().items()}
+    stats = learner.train(first, 1)
+    assert {k: v.shape for k, v in learner.policy.get_weights().items()} == shapes
+    assert stats.updates >= 1 and stats.mean_shift_std > 0.01  # it moved ...
+    # ... toward the targets: nearer them than the policy was, in the policy's stds
+    targets = learner.parts[0][1].target_mean  # the rows as trained on (train.target's)
+    std = base.numpy().std
+    before = np.sqrt(np.mean(((_means(base, obs) - targets) / std) ** 2))
+    after = np.sqrt(np.mean(((_means(learner.policy, obs) - targets) / std) ** 2))
+    assert after < before - 0.02
+    # the value network and the policy's own units are the initial policy's
+    w, b = learner.policy.get_weights(), base.get_weights()
+    for key in b:
+        if "value" in key:
+            np.testing.assert_array_equal(w[key], b[key])
+    first_layer = w["mlp_extractor.policy_net.0.weight"]
+    np.testing.assert_array_equal(first_layer[:64], b["mlp_extractor.policy_net.0.weight"])
+
+
+def test_a_target_equal_to_the_policy_changes_nothing(searched, weak_hopper_policy):
+    env, first, _ = searched
+    learner = make_learner(_config(weak_hopper_policy, target_scale=0.0), env)
+    obs = np.concatenate([g.obs for g in first])
+    before = _means(learner.policy, obs)
+    stats = learner.train(first, 1)
+    assert stats.trained_shift == 0.0
+    np.testing.assert_allclose(_means(learner.policy, obs), before, atol=1e-5)
+
+
+def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searched,
+                                                                         weak_hopper_policy):
+    env, first, second = searched
+    config = _config(weak_hopper_policy, weigh_by="spread", residual_scale=2.0)
+    learner = make_learner(config, env)
+    one = learner.train(first, 1)
+    kept = learner.policy.get_weights()
+    two = learner.train(second, 2)
+    assert two.dataset_size == one.dataset_size + two.new_rows  # both iterations' rows
+    learner.revert()  # the second undone: its correction and its rows
+    assert learner.version == 1 and len(learner.parts) == 1
+    now = learner.policy.get_weights()
+    assert all(np.array_equal(now[k], kept[k]) for k in kept)
+    files = learner.state_files()
+    assert {BASE_FILE, ROWS_FILE, "policy.zip"} <= set(files)
+    again = make_learner(config, env, files)
+    w = again.policy.get_weights()
+    assert all(np.array_equal(w[k], kept[k]) for k in kept)
+    assert again.version == 1 and len(again.parts) == 1
+    np.testing.assert_array_equal(again.parts[0][1].target_mean, learner.parts[0][1].target_mean)
+    np.testing.assert_array_equal(again.parts[0][2], learner.parts[0][2])
+    # the same next step from the restored state as from the one it was saved from
+    a, b = learner.train(second, 2), again.train(second, 2)
+    assert a.loss == b.loss
+    wa, wb = learner.policy.get_weights(), again.policy.get_weights()
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+
+
+@pytest.mark.parametrize("key,value,named", [
+    ("ppo_coef", 0.5, "train.ppo_coef"), ("kl_coef", 1.0, "train.kl_coef"),
+    ("residual_members", 0, "train.residual_members"), ("residual_scale", 0, "train.residual_scale"),
+])
+def test_settings_that_do_not_apply_are_refused(key, value, named, tmp_path):
+    with pytest.raises(ConfigError, match=named):
+        _config(tmp_path / "p.zip", **{key: value})
+
+
+def test_weighing_the_policy_learner_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="train.weigh_by"):
+        _config(tmp_path / "p.zip", learner="policy", weigh_by="spread")
+
+
+@pytest.mark.slow
+def test_a_run_resumed_mid_way_ends_where_an_uninterrupted_one_does(tmp_path, ray_local):
+    """Through the driver and the learner actor: 3 iterations straight against 2 and a resume,
+    the final policies equal to the last bit; the policy a run gives back opens with eval."""
+    common = ["--config", "configs/smoke.yaml", "--set", "train.learner=residual",
+              "--set", "train.residual_members=2", "--set", "train.residual_epochs=20",
+              "--set", "run.workers=2"]
+    assert main(["run", *common, "--iterations", "3", "--logdir", str(tmp_path / "a")]) == 0
+    assert main(["run", *common, "--iterations", "2", "--logdir", str(tmp_path / "b")]) == 0
+    assert main(["run", *common, "--iterations", "3", "--logdir", str(tmp_path / "b"),
+                 "--resume"]) == 0
+    a = Policy.load_sb3(tmp_path / "a" / "checkpoints" / "iter_00003" / "policy.zip")
+    b = Policy.load_sb3(tmp_path / "b" / "checkpoints" / "iter_00003" / "policy.zip")
+    wa, wb = a.get_weights(), b.get_weights()
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+    rows = [json.loads(line) for line in (tmp_path / "a" / "metrics.jsonl").open()][1:]
+    # each iteration trains on its own rows and every kept earlier iteration's
+    for i, row in enumerate(rows):
+        kept_before = sum(r["train/new_rows"] for r in rows[:i] if r["train/accepted"] == 1.0)
+        assert row["train/dataset_size"] == row["train/new_rows"] + kept_before
+    out = tmp_path / "eval.json"
+    assert main(["eval", str(tmp_path / "a" / "checkpoints" / "iter_00003" / "policy.zip"),
+                 "--episodes", "2", "--returns", str(out)]) == 0
+    assert len(json.loads(out.read_text())["returns"]) == 2
