@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-from polish_dist.algorithm.learning.learner import make_learner
+from polish_dist.algorithm.learning.make import make_learner
 from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ROWS_FILE
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.rollout import rollout

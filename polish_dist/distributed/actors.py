@@ -156,7 +156,7 @@ class LearnerActor:
         run's initial policy. Read from disk here rather than passed in: Ray keeps a large
         constructor argument in the object store, where a restart may no longer find it."""
         one_torch_thread()
-        from polish_dist.algorithm.learning.learner import make_learner
+        from polish_dist.algorithm.learning.make import make_learner
         from polish_dist.checkpoint import latest_checkpoint
         from polish_dist.run_dir import checkpoint_state
 

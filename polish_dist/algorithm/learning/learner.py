@@ -45,29 +45,6 @@ def run_policy(policy_config, env: SnapshotEnv, seed: int,
     return policy
 
 
-def make_learner(config, env: SnapshotEnv, files: dict[str, bytes] | None = None):
-    """The learner ``config.train.learner`` names, holding the run's policy: a checkpoint's
-    state (``files``) put back when resuming. The residual learner is built around the frozen
-    initial policy (a checkpoint keeps its own copy, so a resumed run needs no policy.init)."""
-    c = config
-    if c.train.learner == "residual":
-        from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ResidualLearner
-
-        if files is not None and BASE_FILE in files:
-            base = Policy.from_bytes(files[BASE_FILE],
-                                     files.get(vecnormalize_path(Path(BASE_FILE)).name))
-            base.check_fits(env.obs_dim, env.act_dim, env.env_id)
-        else:
-            base = run_policy(c.policy, env, c.run.seed)
-        learner = ResidualLearner(base, c.train, c.search.discount, c.run.seed)
-    else:
-        learner = Learner(run_policy(c.policy, env, c.run.seed, files), c.train,
-                          c.search.discount, c.algo.aggregate, c.run.seed)
-    if files is not None:
-        learner.restore(files)
-    return learner
-
-
 def search_dataset(train: TrainConfig, discount: float, segments, action_space) -> Dataset:
     """The rows and targets the settings make of an iteration's segments (in key order)."""
     return Dataset.from_segments(segments, discount, train.gae_lambda, train.target_spec(),
