@@ -151,3 +151,17 @@ def test_a_run_resumed_mid_way_ends_where_an_uninterrupted_one_does(tmp_path, ra
     assert main(["eval", str(tmp_path / "a" / "checkpoints" / "iter_00003" / "policy.zip"),
                  "--episodes", "2", "--returns", str(out)]) == 0
     assert len(json.loads(out.read_text())["returns"]) == 2
+
+
+def test_rows_without_a_spread_count_alike(searched, weak_hopper_policy):
+    """The noise control searches one candidate (no spread anywhere): weighing by spread
+    then weighs every row alike rather than none."""
+    import dataclasses
+
+    env, first, _ = searched
+    flat = [dataclasses.replace(g, q=np.zeros_like(g.q)) for g in first]
+    config = _config(weak_hopper_policy, weigh_by="spread", target_noise=0.5)
+    plain = make_learner(_config(weak_hopper_policy, target_noise=0.5), env)
+    weighted = make_learner(config, env)
+    a, b = plain.train(flat, 1), weighted.train(flat, 1)
+    assert a.loss == b.loss and b.updates == a.updates

@@ -125,9 +125,9 @@ def fit_residual_update(policy, data, spread: np.ndarray, segment: np.ndarray, e
     if held.all() or not held.any():  # (too few segments to hold any out: train on all)
         held = np.zeros(len(segment), dtype=bool)
     weights = None
-    if weigh_by == "spread":
-        scale = float(spread[~held].mean())
-        weights = loss_weights(spread, scale if scale > 0 else 1.0, weight_clip)
+    scale = float(spread[~held].mean())
+    if weigh_by == "spread" and scale > 0:  # (no spread at all, one candidate: equal weights)
+        weights = loss_weights(spread, scale, weight_clip)
     # the target as an offset from the policy's mean (what the run's update applies)
     targets = policy.numpy().mean(data.obs) + (data.target_mean - data.search_mean)
 

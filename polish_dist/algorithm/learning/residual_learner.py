@@ -100,9 +100,9 @@ class ResidualLearner:
             held = np.zeros(len(obs), dtype=bool)
         weights = None
         spreads = np.concatenate([p[2] for p in self.parts])
-        if s.weigh_by == "spread":
-            scale = float(spreads[~held].mean())
-            weights = loss_weights(spreads, scale if scale > 0 else 1.0, WEIGHT_CLIP)
+        scale = float(spreads[~held].mean())
+        if s.weigh_by == "spread" and scale > 0:  # (no spread at all, as with one candidate
+            weights = loss_weights(spreads, scale, WEIGHT_CLIP)  # in the noise control: equal)
 
         def part(mask):
             return Labelled(obs[mask], targets[mask],
