@@ -94,8 +94,8 @@ def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searche
     kept = learner.policy.get_weights()
     two = learner.train(second, 2)
     assert two.dataset_size == one.dataset_size + two.new_rows  # both iterations' rows
-    learner.revert()  # the second undone: its correction and its rows
-    assert learner.version == 1 and len(learner.parts) == 1
+    learner.revert()  # the second undone: its correction; its rows stay (the policy's states)
+    assert learner.version == 1 and len(learner.parts) == 2
     now = learner.policy.get_weights()
     assert all(np.array_equal(now[k], kept[k]) for k in kept)
     files = learner.state_files()
@@ -103,11 +103,14 @@ def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searche
     again = make_learner(config, env, files)
     w = again.policy.get_weights()
     assert all(np.array_equal(w[k], kept[k]) for k in kept)
-    assert again.version == 1 and len(again.parts) == 1
-    np.testing.assert_array_equal(again.parts[0][1].target_mean, learner.parts[0][1].target_mean)
-    np.testing.assert_array_equal(again.parts[0][2], learner.parts[0][2])
+    assert again.version == 1 and len(again.parts) == 2
+    for i in range(2):
+        np.testing.assert_array_equal(again.parts[i][1].target_mean,
+                                      learner.parts[i][1].target_mean)
+        np.testing.assert_array_equal(again.parts[i][2], learner.parts[i][2])
     # the same next step from the restored state as from the one it was saved from
-    a, b = learner.train(second, 2), again.train(second, 2)
+    a, b = learner.train(first, 3), again.train(first, 3)
+    assert a.dataset_size == one.dataset_size * 2 + two.new_rows
     assert a.loss == b.loss
     wa, wb = learner.policy.get_weights(), again.policy.get_weights()
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
@@ -143,10 +146,10 @@ def test_a_run_resumed_mid_way_ends_where_an_uninterrupted_one_does(tmp_path, ra
     wa, wb = a.get_weights(), b.get_weights()
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
     rows = [json.loads(line) for line in (tmp_path / "a" / "metrics.jsonl").open()][1:]
-    # each iteration trains on its own rows and every kept earlier iteration's
+    # each iteration trains on its own rows and every earlier iteration's (kept or not)
     for i, row in enumerate(rows):
-        kept_before = sum(r["train/new_rows"] for r in rows[:i] if r["train/accepted"] == 1.0)
-        assert row["train/dataset_size"] == row["train/new_rows"] + kept_before
+        before = sum(r["train/new_rows"] for r in rows[:i])
+        assert row["train/dataset_size"] == row["train/new_rows"] + before
     out = tmp_path / "eval.json"
     assert main(["eval", str(tmp_path / "a" / "checkpoints" / "iter_00003" / "policy.zip"),
                  "--episodes", "2", "--returns", str(out)]) == 0

@@ -15,9 +15,12 @@ the driver, the reference loop and the validation gate treat it alike.
   first iteration (the members start at zero: the initial policy's function), so workers,
   checkpoints and ``polish-dist eval`` see one fixed network.
 - Each iteration's rows are kept as absolute targets (the searching policy's mean moved by the
-  search's offset), all kept iterations' together are the training set (DAgger's aggregation),
-  and the correction is refitted from zero on them; an update the validation undoes takes its
-  iteration's rows out again.
+  search's offset), every iteration's together are the training set (DAgger's aggregation),
+  and the correction is refitted from zero on them. An update the validation undoes keeps its
+  iteration's rows: they label states of the policy still in use, and a correction needs many
+  iterations' rows before it generalises (``bench step``: one iteration's 1,300 Walker2d rows
+  give none, eight iterations' 13,700 one worth +346), which dropping a rejected iteration's
+  rows would never let it reach.
 - The value network is the initial policy's and is not trained (the search's leaves read it).
 """
 
@@ -90,7 +93,7 @@ class ResidualLearner:
                                                       iteration)
         spread = np.concatenate([np.std(g.q, axis=1) for g in segments])
         segment = np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)])
-        self._before = (self.policy.get_weights(), self.version, list(self.parts))
+        self._before = (self.policy.get_weights(), self.version)
         self.parts.append((iteration, new, spread, segment))
         obs = np.concatenate([p[1].obs for p in self.parts])
         # absolute targets: the searching policy's mean (search_mean) moved by the offset
@@ -148,8 +151,8 @@ class ResidualLearner:
             learning_rate=LEARNING_RATE)
 
     def revert(self) -> None:
-        """Undo the last ``train``: its correction, and its iteration's rows."""
-        weights, self.version, self.parts = self._before
+        """Undo the last ``train``'s correction (its iteration's rows stay: see the module)."""
+        weights, self.version = self._before
         self.policy.set_weights(weights)
 
     # ------------------------------------------------------------------ checkpoint state

@@ -63,7 +63,7 @@ class TrainConfig:
     on_nonfinite: str = "stop"
     # Who learns the targets. "policy": the policy's own weights, by the loss above. "residual"
     # (learning/residual_learner.py): the run's initial policy frozen and a correction beside
-    # it, refitted each iteration on every kept iteration's rows (the distillation student that
+    # it, refitted each iteration on every iteration's rows (the distillation student that
     # took the expert's gain over whole episodes where the policy's own regression took none):
     # residual_members networks of the actor's shape regressed onto the targets' offsets (Adam
     # at 1e-3), up to residual_epochs epochs, the epoch best on every 5th segment held out
