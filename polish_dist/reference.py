@@ -23,6 +23,8 @@ from polish_dist import metric_keys as mk
 from polish_dist.algorithm.envs import make_env
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.learner import Learner, run_policy
+from polish_dist.algorithm.learning.make import learner_for
+from polish_dist.algorithm.learning.residual_learner import ResidualLearner
 from polish_dist.algorithm.schedule import evaluates, rollout_seed, segment_seed
 from polish_dist.algorithm.rollout import episode_returns, episodes, rollout
 from polish_dist.algorithm.segments import run_segment
@@ -31,21 +33,10 @@ from polish_dist.config import Config
 from polish_dist.metrics import initial_row, iteration_metrics
 
 
-def learner_for(config: Config, policy):
-    """The learner of a run with this config, holding ``policy`` (the residual learner: around
-    it, frozen)."""
-    if config.train.learner == "residual":
-        from polish_dist.algorithm.learning.residual_learner import ResidualLearner
-
-        return ResidualLearner(policy, config.train, config.search.discount, config.run.seed)
-    return Learner(policy, config.train, config.search.discount, config.algo.aggregate,
-                   config.run.seed)
-
-
 @dataclass
 class ReferenceRun:
     config: Config
-    learner: Learner
+    learner: Learner | ResidualLearner
     history: list[dict] = field(default_factory=list)
 
 

@@ -40,6 +40,7 @@ Plain Python, one process, no Ray.
 from __future__ import annotations
 
 import dataclasses
+import io
 import itertools
 import json
 import time
@@ -56,9 +57,6 @@ from polish_dist.studies.tables import write_csv
 EVAL_SEEDS = 5_000_000
 KINDS = ("search", "flip", "noise")
 LEARNERS = ("policy", "residual")
-# the residual learner's held-out rows: every HOLD_OUT-th segment (whole segments, so that the
-# held-out states are not the neighbours of training states along one search trajectory)
-HOLD_OUT = 5
 
 
 def iteration_data(config: Config, env, np_policy, draw: int):
@@ -98,13 +96,12 @@ def draw_rows(config: Config, env, np_policy, draw: int, init: str, cache: Path)
                               "search, segments or target); use another --out")
         return (Dataset.from_dict({f: z[f] for f in FIELDS}), z["spread"], z["segment"],
                 float(z["seconds"]))
+    from polish_dist.algorithm.learning.residual_learner import segment_rows
+
     t0 = time.perf_counter()
     data, segments = iteration_data(config, env, np_policy, draw)
-    spread = np.concatenate([np.std(g.q, axis=1) for g in segments])
-    segment = np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)])
+    spread, segment = segment_rows(segments)
     seconds = time.perf_counter() - t0
-    import io
-
     buffer = io.BytesIO()
     np.savez(buffer, key=np.asarray(key), spread=spread, segment=segment,
              seconds=np.asarray(seconds), **data.to_dict())
@@ -116,28 +113,15 @@ def draw_rows(config: Config, env, np_policy, draw: int, init: str, cache: Path)
 def fit_residual_update(policy, data, spread: np.ndarray, segment: np.ndarray, epochs: int,
                         members: int, learning_rate: float, weigh_by: str, weight_clip: float,
                         seed: int):
-    """The residual learner on one draw's targets: the policy frozen, ``members`` networks
-    regressed onto the targets' offsets (weighted by spread when asked), the best epoch on the
-    held-out segments kept. Returns the ``distillation.Fit``."""
-    from polish_dist.algorithm.distillation import Labelled, fit_residual, loss_weights
+    """The residual learner on one draw's targets (``residual_learner.fit_correction``, the
+    run's own fit): the policy frozen, ``members`` networks regressed onto the targets'
+    offsets, the best epoch on the held-out segments kept. Returns the ``distillation.Fit``."""
+    from polish_dist.algorithm.learning.residual_learner import fit_correction
 
-    held = segment % HOLD_OUT == HOLD_OUT - 1
-    if held.all() or not held.any():  # (too few segments to hold any out: train on all)
-        held = np.zeros(len(segment), dtype=bool)
-    weights = None
-    scale = float(spread[~held].mean())
-    if weigh_by == "spread" and scale > 0:  # (no spread at all, one candidate: equal weights)
-        weights = loss_weights(spread, scale, weight_clip)
     # the target as an offset from the policy's mean (what the run's update applies)
     targets = policy.numpy().mean(data.obs) + (data.target_mean - data.search_mean)
-
-    def part(mask):
-        return Labelled(data.obs[mask], targets[mask],
-                        weights=None if weights is None else weights[mask])
-
-    train = part(~held)
-    return fit_residual(policy, train, part(held) if held.any() else train, epochs=epochs,
-                        learning_rate=learning_rate, seed=seed, members=members)
+    return fit_correction(policy, data.obs, targets, spread, segment, epochs, members,
+                          weigh_by, seed, learning_rate, weight_clip)
 
 
 def summarise(rows: list[dict]) -> list[dict]:

@@ -52,6 +52,42 @@ LEARNING_RATE = 1e-3
 WEIGHT_CLIP = 5.0
 
 
+def segment_rows(segments) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's action spread (the std of its root candidates' Q) and its segment's index
+    among ``segments``, in the rows' order."""
+    return (np.concatenate([np.std(g.q, axis=1) for g in segments]),
+            np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)]))
+
+
+def fit_correction(base: Policy, obs: np.ndarray, targets: np.ndarray, spread: np.ndarray,
+                   segment: np.ndarray, epochs: int, members: int, weigh_by: str, seed: int,
+                   learning_rate: float = LEARNING_RATE, weight_clip: float = WEIGHT_CLIP):
+    """The correction beside ``base`` regressed onto absolute ``targets``: every HOLD_OUT-th
+    segment held out to pick the epoch (all rows trained on when there are too few segments
+    to hold any out), each row's error weighted by its spread when ``weigh_by`` is "spread"
+    (alike where no row has any, as with one candidate in the noise control). Returns the
+    ``distillation.Fit``."""
+    from polish_dist.algorithm.distillation import (Labelled, actor_widths, fit_residual,
+                                                    loss_weights)
+
+    held = segment % HOLD_OUT == HOLD_OUT - 1
+    if held.all() or not held.any():
+        held = np.zeros(len(obs), dtype=bool)
+    weights = None
+    scale = float(spread[~held].mean())
+    if weigh_by == "spread" and scale > 0:
+        weights = loss_weights(spread, scale, weight_clip)
+
+    def part(mask):
+        return Labelled(obs[mask], targets[mask],
+                        weights=None if weights is None else weights[mask])
+
+    train = part(~held)
+    return fit_residual(base, train, part(held) if held.any() else train, epochs=epochs,
+                        learning_rate=learning_rate, seed=seed, width=actor_widths(base)[0],
+                        members=members)
+
+
 def zero_residual(base: Policy, members: int) -> Policy:
     """``base`` as a residual actor whose members are all zero: the same function, the shape
     every later iteration's fit has."""
@@ -84,38 +120,23 @@ class ResidualLearner:
         return self.policy.to_weights(self.version)
 
     def train(self, segments, iteration: int, trajectories=None) -> TrainStats:
-        from polish_dist.algorithm.distillation import (Labelled, fit_residual, loss_weights,
-                                                        scale_residuals)
+        from polish_dist.algorithm.distillation import scale_residuals
 
         s = self.train_config
         new, shift, trained_shift = iteration_targets(s, self.discount, segments,
                                                       self.policy.action_space, self.seed,
                                                       iteration)
-        spread = np.concatenate([np.std(g.q, axis=1) for g in segments])
-        segment = np.concatenate([np.full(len(g.obs), i) for i, g in enumerate(segments)])
         self._before = (self.policy.get_weights(), self.version)
-        self.parts.append((iteration, new, spread, segment))
-        obs = np.concatenate([p[1].obs for p in self.parts])
-        # absolute targets: the searching policy's mean (search_mean) moved by the offset
-        targets = np.concatenate([p[1].target_mean for p in self.parts])
-        held = np.concatenate([p[3] % HOLD_OUT == HOLD_OUT - 1 for p in self.parts])
-        if held.all() or not held.any():  # too few segments to hold any out: train on all
-            held = np.zeros(len(obs), dtype=bool)
-        weights = None
-        spreads = np.concatenate([p[2] for p in self.parts])
-        scale = float(spreads[~held].mean())
-        if s.weigh_by == "spread" and scale > 0:  # (no spread at all, as with one candidate
-            weights = loss_weights(spreads, scale, WEIGHT_CLIP)  # in the noise control: equal)
-
-        def part(mask):
-            return Labelled(obs[mask], targets[mask],
-                            weights=None if weights is None else weights[mask])
-
-        train = part(~held)
-        fit = fit_residual(self.base, train, part(held) if held.any() else train,
-                           epochs=s.residual_epochs, learning_rate=LEARNING_RATE,
-                           seed=derive_seed(self.seed, "residual", iteration),
-                           width=self._width(), members=s.residual_members)
+        self.parts.append((iteration, new, *segment_rows(segments)))
+        obs, targets, spread, segment = (
+            np.concatenate([p[1].obs for p in self.parts]),
+            # absolute targets: the searching policy's mean (search_mean) moved by the offset
+            np.concatenate([p[1].target_mean for p in self.parts]),
+            np.concatenate([p[2] for p in self.parts]),
+            np.concatenate([p[3] for p in self.parts]))
+        fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
+                             s.residual_members, s.weigh_by,
+                             derive_seed(self.seed, "residual", iteration))
         student = fit.student
         if s.residual_scale != 1.0:
             student = scale_residuals(student, self.base, s.residual_scale)
@@ -123,11 +144,6 @@ class ResidualLearner:
         self.policy.set_weights(student.get_weights())
         self.version = iteration
         return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
-
-    def _width(self) -> int:
-        from polish_dist.algorithm.distillation import actor_widths
-
-        return actor_widths(self.base)[0]
 
     def _stats(self, new: Dataset, before, fit, size: int, shift: float, trained_shift: float,
                segments) -> TrainStats:
