@@ -320,7 +320,10 @@ def _split_key(dotted: str) -> list[str]:
 REMOVED_KEYS = {"algo.aggregate_window": None, "train.lr_schedule": "constant",
                 "train.ppo_clip": 0.2, "policy.log_std_init": 0.0, "eval.deterministic": True,
                 "run.max_in_flight": None, "search.min_target_std": 1e-3,
-                "train.min_target_std": 1e-3}
+                "train.min_target_std": 1e-3, "train.residual_scale": 1.0}
+# what to use instead, where a removed key's job is done by another
+REMOVED_FOR = {"train.residual_scale": "train.target_scale (it scales each row's offset from "
+                                       "its own searching policy before the fit)"}
 
 
 # Keys that moved to another section: the old name still reads (saved runs' configs hold it,
@@ -364,8 +367,9 @@ def _drop_removed(data: dict) -> None:
         if not isinstance(values, dict) or key not in values:
             continue
         if values[key] != value:
+            instead = f"; use {REMOVED_FOR[dotted]}" if dotted in REMOVED_FOR else ""
             raise ConfigError(f"config key {dotted} = {values[key]!r} was removed; only its "
-                              f"old default {value!r} is accepted (and ignored)")
+                              f"old default {value!r} is accepted (and ignored){instead}")
         del values[key]
 
 

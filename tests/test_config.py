@@ -57,8 +57,19 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     # train.target_scale, the sign-flip control; 72: search.smooth_samples and smooth_scale,
     # the neighbourhood-scored expert; 77: train.learner, residual_members, residual_epochs,
     # weigh_by and residual_scale, the residual learner that bench step and bench expert's
-    # students measured)
-    assert len(_knobs()) <= 77
+    # students measured; 76: residual_scale removed, target_scale does its job)
+    assert len(_knobs()) <= 76
+
+
+def test_a_removed_knob_names_what_replaced_it():
+    # a saved run's config at the old default still reads; another value is refused in one
+    # line that names the key, its value and what to use instead
+    assert from_dict({"train": {"residual_scale": 1.0}}).train.target_scale == 1.0
+    with pytest.raises(ConfigError) as err:
+        from_dict({"train": {"learner": "residual", "residual_scale": 4.0}})
+    message = str(err.value)
+    assert "train.residual_scale = 4.0 was removed" in message
+    assert "use train.target_scale" in message and "\n" not in message
 
 
 def test_a_moved_knob_reads_under_its_old_name():

@@ -9,6 +9,7 @@ import yaml
 
 from polish_dist.cli import main
 from polish_dist.config import load_config
+from polish_dist.studies.figure2 import Figure2Spec, method_config
 from polish_dist.algorithm.policy import Policy
 
 
@@ -136,6 +137,17 @@ def test_figure2_refuses_a_request_that_runs_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--baseline-seeds 0 runs nothing" in err[0], err
     assert not (tmp_path / "fig2").exists()
+
+
+def test_the_flip_control_reverses_the_configured_step(tmp_path):
+    # a longer step (target_scale 4) is POLISH's; its sign-flip control takes the same -4
+    spec = Figure2Spec(envs=["Hopper-v5"], inits={"Hopper-v5": "policies/Hopper-v5/ppo.zip"},
+                       out=tmp_path, seeds=[0], configs={"Hopper-v5": None},
+                       overrides=["train.target_scale=4"])
+    assert method_config(spec, "Hopper-v5", "polish", 0).train.target_scale == 4.0
+    flip = method_config(spec, "Hopper-v5", "flip", 1)
+    assert flip.train.target_scale == -4.0 and flip.run.seed == 1
+    assert flip.run.logdir == str(tmp_path / "Hopper-v5" / "flip" / "seed_1")
 
 
 @pytest.mark.slow

@@ -88,7 +88,7 @@ def test_a_target_equal_to_the_policy_changes_nothing(searched, weak_hopper_poli
 def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searched,
                                                                          weak_hopper_policy):
     env, first, second = searched
-    config = _config(weak_hopper_policy, weigh_by="spread", residual_scale=2.0)
+    config = _config(weak_hopper_policy, weigh_by="spread", target_scale=2.0)
     learner = make_learner(config, env)
     one = learner.train(first, 1)
     kept = learner.policy.get_weights()
@@ -116,9 +116,44 @@ def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searche
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
 
 
+def test_a_longer_step_is_taken_once_not_again_on_every_kept_iteration(searched,
+                                                                       weak_hopper_policy):
+    """target_scale 3 scales each row's offset before the fit: iteration 1's correction is
+    about 3x the plain one's. Then an iteration searched by the kept policy, whose targets
+    equal that policy (target_scale 0), leaves it where it is: the kept correction is in the
+    new rows' targets, and nothing multiplies it again."""
+    env, first, _ = searched
+    obs = np.concatenate([g.obs for g in first])
+    plain = make_learner(_config(weak_hopper_policy), env)
+    plain.train(first, 1)
+    config = _config(weak_hopper_policy, target_scale=3.0)
+    learner = make_learner(config, env)
+    base = _means(learner.policy, obs)
+    learner.train(first, 1)
+    kept = _means(learner.policy, obs)
+    std = learner.policy.numpy().std
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(((a - b) / std) ** 2)))
+
+    step, plain_step = rms(kept, base), rms(_means(plain.policy, obs), base)
+    assert 2.0 * plain_step < step < 4.0 * plain_step
+    # the kept policy searches, and its own means are the targets
+    policy = learner.policy.numpy()
+    settings = SearchConfig(num_actions=16, simulations=0, rollout_steps=8)
+    starts = [s for seed in (5, 6) for s in rollout(env, policy, 8, seed).starts]
+    searched_by_kept = [run_segment(s, policy, 8, settings, seed=i, env=env)
+                        for i, s in enumerate(starts)]
+    still = make_learner(_config(weak_hopper_policy, target_scale=0.0), env,
+                         learner.state_files())
+    still.train(searched_by_kept, 2)
+    assert still.parts[-1][0] == 2 and len(still.parts) == 2
+    assert rms(_means(still.policy, obs), kept) < 0.2 * step  # a multiplier: 2x step
+
+
 @pytest.mark.parametrize("key,value,named", [
     ("ppo_coef", 0.5, "train.ppo_coef"), ("kl_coef", 1.0, "train.kl_coef"),
-    ("residual_members", 0, "train.residual_members"), ("residual_scale", 0, "train.residual_scale"),
+    ("residual_members", 0, "train.residual_members"), ("residual_epochs", 0, "train.residual_epochs"),
 ])
 def test_settings_that_do_not_apply_are_refused(key, value, named, tmp_path):
     with pytest.raises(ConfigError, match=named):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from polish_dist import metric_keys as mk
-from polish_dist.config import load_config
+from polish_dist.config import Config, load_config
 from polish_dist.errors import PolishError
 from polish_dist.studies.cluster_model import model_table
 from polish_dist.studies.tables import write_csv
@@ -42,8 +42,9 @@ SEARCH_METHODS = {
     "noise": lambda T: _polish(T, **{"search.num_actions": 1, "search.simulations": 0,
                                      "search.rollout_steps": 0, "search.guard": "none"}),
     # and the search's own per-state offsets negated: a step of the same size and structure
-    # in the opposite direction, under the same validation
-    "flip": lambda T: _polish(T, **{"train.target_scale": -1.0}),
+    # in the opposite direction, under the same validation (the config's own target_scale
+    # negated: ``run_search_method``)
+    "flip": _polish,
 }
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           "polish_unvalidated": "POLISH t=32, no validation",
@@ -103,10 +104,9 @@ def _finished(logdir: Path, iterations: int) -> bool:
     return bool(rows) and rows[-1]["iteration"] >= iterations
 
 
-def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
-                      display: Display) -> Path:
-    from polish_dist.api import train
-
+def method_config(spec: Figure2Spec, env_id: str, method: str, seed: int) -> Config:
+    """The config ``method``'s run of ``seed`` trains with: the base config and the spec's
+    overrides, then what the method changes."""
     base = load_config(spec.configs[env_id], spec.overrides)
     T = base.env.max_episode_steps
     logdir = spec.out / env_id / method / f"seed_{seed}"
@@ -114,7 +114,17 @@ def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
                "policy.init": spec.inits[env_id]}
     if method == "noise":  # as large as the same seed's POLISH shift, in no direction
         changes["train.target_noise"] = polish_shift(spec.out / env_id / "polish" / f"seed_{seed}")
-    cfg = base.replace(**changes)
+    if method == "flip":  # POLISH's step as configured (target_scale 4 is -4 here), reversed
+        changes["train.target_scale"] = -base.train.target_scale
+    return base.replace(**changes)
+
+
+def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
+                      display: Display) -> Path:
+    from polish_dist.api import train
+
+    cfg = method_config(spec, env_id, method, seed)
+    logdir = Path(cfg.run.logdir)
     if _finished(logdir, cfg.algo.iterations):
         return logdir
     if spec.reuse_only:

@@ -21,6 +21,12 @@ the driver, the reference loop and the validation gate treat it alike.
   iterations' rows before it generalises (``bench step``: one iteration's 1,300 Walker2d rows
   give none, eight iterations' 13,700 one worth +346), which dropping a rejected iteration's
   rows would never let it reach.
+- A longer step is ``train.target_scale``, applied to each row's offset from its own searching
+  policy before the fit (``iteration_targets``), as ``bench step --scales`` measures it. Not a
+  multiplier on the fitted correction: after a kept update the new rows' targets already hold
+  the kept correction, so the refit reproduces it and a multiplier would scale it again each
+  iteration (the first pilot's, x4: its candidates moved 0.20, 0.24, 0.27 stds from the kept
+  policy on iterations 8-10, against the search's 0.10, and lost validation each time).
 - The value network is the initial policy's and is not trained (the search's leaves read it).
 """
 
@@ -120,8 +126,6 @@ class ResidualLearner:
         return self.policy.to_weights(self.version)
 
     def train(self, segments, iteration: int, trajectories=None) -> TrainStats:
-        from polish_dist.algorithm.distillation import scale_residuals
-
         s = self.train_config
         new, shift, trained_shift = iteration_targets(s, self.discount, segments,
                                                       self.policy.action_space, self.seed,
@@ -137,11 +141,8 @@ class ResidualLearner:
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
                              s.residual_members, s.weigh_by,
                              derive_seed(self.seed, "residual", iteration))
-        student = fit.student
-        if s.residual_scale != 1.0:
-            student = scale_residuals(student, self.base, s.residual_scale)
         before = self.policy.numpy()
-        self.policy.set_weights(student.get_weights())
+        self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
         return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
 

@@ -68,13 +68,14 @@ class TrainConfig:
     # residual_members networks of the actor's shape regressed onto the targets' offsets (Adam
     # at 1e-3), up to residual_epochs epochs, the epoch best on every 5th segment held out
     # kept; each row's error weighted by its action spread (weigh_by: "spread", the std of its
-    # root candidates' Q over the rows' mean, capped at 5); the correction multiplied by
-    # residual_scale. The value network is the initial policy's, not trained.
+    # root candidates' Q over the rows' mean, capped at 5). A longer step is target_scale:
+    # each row's offset from its own searching policy scaled before the fit (a multiplier on
+    # the fitted correction would scale the kept iterations' correction again each time). The
+    # value network is the initial policy's, not trained.
     learner: str = "policy"
     residual_members: int = 5
     residual_epochs: int = 200
     weigh_by: str = "none"
-    residual_scale: float = 1.0
 
     def __post_init__(self):
         def need(ok, key, why):
@@ -105,7 +106,6 @@ class TrainConfig:
         need(self.residual_members >= 1, "residual_members", "must be >= 1")
         need(self.residual_epochs >= 1, "residual_epochs", "must be >= 1")
         need(self.weigh_by in ("none", "spread"), "weigh_by", "must be 'none' or 'spread'")
-        need(self.residual_scale > 0, "residual_scale", "must be > 0")
         if self.learner == "residual":  # the terms of the policy's own update don't apply
             for key in ("ppo_coef", "kl_coef", "anchor_coef"):
                 need(getattr(self, key) == 0, key, "must be 0 with train.learner = residual "
