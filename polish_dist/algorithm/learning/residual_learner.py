@@ -24,9 +24,9 @@ the driver, the reference loop and the validation gate treat it alike.
 - A longer step is ``train.target_scale``, applied to each row's offset from its own searching
   policy before the fit (``iteration_targets``), as ``bench step --scales`` measures it. Not a
   multiplier on the fitted correction: after a kept update the new rows' targets already hold
-  the kept correction, so the refit reproduces it and a multiplier would scale it again each
-  iteration (the first pilot's, x4: its candidates moved 0.20, 0.24, 0.27 stds from the kept
-  policy on iterations 8-10, against the search's 0.10, and lost validation each time).
+  the kept correction, so the refit reproduces it there and a multiplier would scale it again
+  each iteration (a target equal to the policy in use would move it by (scale - 1) times the
+  kept correction; the test of this holds it to under a fifth of one).
 - The value network is the initial policy's and is not trained (the search's leaves read it).
 """
 
