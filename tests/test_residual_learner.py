@@ -29,19 +29,21 @@ def _config(init, **train):
                       "eval": {"episodes": 2}})
 
 
+def _search(env, policy, seeds):
+    """One iteration's search data: ``policy``'s rollouts from ``seeds``, a segment searched
+    from every 8th state."""
+    settings = SearchConfig(num_actions=16, simulations=0, rollout_steps=8)
+    starts = [s for seed in seeds for s in rollout(env, policy, 8, seed).starts]
+    return [run_segment(s, policy, 8, settings, seed=i, env=env) for i, s in enumerate(starts)]
+
+
 @pytest.fixture(scope="module")
 def searched(weak_hopper_policy):
     """Two iterations' search data from a briefly trained policy (the second from other
     starts)."""
     env = SnapshotEnv("Hopper-v5", max_episode_steps=60)
     fast = Policy.load_sb3(weak_hopper_policy).numpy()
-    settings = SearchConfig(num_actions=16, simulations=0, rollout_steps=8)
-
-    def iteration(seeds):
-        starts = [s for seed in seeds for s in rollout(env, fast, 8, seed).starts]
-        return [run_segment(s, fast, 8, settings, seed=i, env=env) for i, s in enumerate(starts)]
-
-    return env, iteration((1, 2)), iteration((3, 4))
+    return env, _search(env, fast, (1, 2)), _search(env, fast, (3, 4))
 
 
 def _means(policy, obs):
@@ -139,11 +141,7 @@ def test_a_longer_step_is_taken_once_not_again_on_every_kept_iteration(searched,
     step, plain_step = rms(kept, base), rms(_means(plain.policy, obs), base)
     assert 2.0 * plain_step < step < 4.0 * plain_step
     # the kept policy searches, and its own means are the targets
-    policy = learner.policy.numpy()
-    settings = SearchConfig(num_actions=16, simulations=0, rollout_steps=8)
-    starts = [s for seed in (5, 6) for s in rollout(env, policy, 8, seed).starts]
-    searched_by_kept = [run_segment(s, policy, 8, settings, seed=i, env=env)
-                        for i, s in enumerate(starts)]
+    searched_by_kept = _search(env, learner.policy.numpy(), (5, 6))
     still = make_learner(_config(weak_hopper_policy, target_scale=0.0), env,
                          learner.state_files())
     still.train(searched_by_kept, 2)
