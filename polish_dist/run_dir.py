@@ -2,14 +2,17 @@
 
 ``plan_run`` resolves the config once (the file, then the overrides; for a resume, the run's own
 saved config with what a resume may change) and checks the log directory read-only, before any
-Ray process starts: a directory holding a run is never overwritten without ``overwrite``, and a
-resume needs a complete checkpoint. What it returns is all the driver needs.
+Ray process starts: a directory holding a run is never overwritten without ``overwrite``, a
+resume needs a complete checkpoint, and a directory another process is running in is refused
+(``RunLock``). What it returns is all the driver needs.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import socket
 import shutil
 import tempfile
 import time
@@ -26,6 +29,60 @@ from polish_dist.errors import CheckpointError, PolishError
 
 RUN_FILE = "run.json"
 CHECKPOINTS = "checkpoints"
+# held (flock) by the process running in the directory for as long as it runs; the kernel lets
+# go of it when that process ends however it ends, so a crashed run leaves nothing to clear
+LOCK_FILE = ".run.lock"
+
+
+class RunLock:
+    """The log directory claimed by one run at a time. A second run, resume or overwrite of a
+    directory that a live process is writing (two ``figure`` processes given the same seed, a
+    resume typed while the run still goes) would interleave two runs' checkpoints or delete
+    the live one's; it is refused in one line naming the holder instead."""
+
+    def __init__(self, logdir: Path):
+        self.logdir = Path(logdir)
+        self.path = self.logdir / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self) -> "RunLock":
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        self._take(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                 "since": time.strftime("%Y-%m-%d %H:%M:%S")}).encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def check_free(self) -> None:
+        """Refuse, as ``acquire`` would, without writing anything (the planning is read-only)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except FileNotFoundError:
+            return
+        self._take(fd)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+    def _take(self, fd: int) -> None:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = json.loads(os.pread(fd, 4096, 0) or b"{}")
+                who = f"pid {holder['pid']} on {holder['host']}, since {holder['since']}"
+            except (ValueError, KeyError, TypeError):
+                who = "its holder unrecorded"
+            os.close(fd)
+            raise PolishError(f"log directory {self.logdir} is in use by a run still going "
+                              f"({who}); wait for it to end, or choose another (--logdir, or "
+                              "run.logdir)") from None
 
 
 @dataclass
@@ -48,9 +105,16 @@ class RunPlan:
 def open_run_dir(plan: RunPlan, obs_dim: int, act_dim: int) -> None:
     """Make the plan's directory ready for the run (once every check has passed): the run
     already there removed if the plan overwrites it, ``config.yaml`` written, and for a new run
-    ``run.json`` (what it is, for the figure and eval commands)."""
+    ``run.json`` (what it is, for the figure and eval commands). The caller holds the
+    directory's ``RunLock``, which an overwrite keeps."""
     if plan.overwrite and holds_run(plan.logdir):
-        shutil.rmtree(plan.logdir)
+        for entry in plan.logdir.iterdir():
+            if entry.name == LOCK_FILE:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
     plan.logdir.mkdir(parents=True, exist_ok=True)
     (plan.logdir / "config.yaml").write_text(dump_config(plan.config))
     if plan.resume_from is None:
@@ -128,6 +192,7 @@ def plan_run(config: Config | str | os.PathLike | None = None, overrides=(), *,
         given = load_config(config, overrides)
     logdir = Path(given.run.logdir)
     check_writable(logdir)
+    RunLock(logdir).check_free()
     if resume:
         if not holds_run(logdir):
             raise PolishError(f"--resume: {logdir} holds no run to resume")

@@ -338,6 +338,31 @@ def test_logdir_holding_another_run(existing_run, capsys):
     _fails(capsys, ["run", "--logdir", str(existing_run)], "already holds a run")
 
 
+def test_a_directory_a_live_process_runs_in_is_neither_resumed_nor_overwritten(finished_run,
+                                                                               capsys):
+    from polish_dist.run_dir import LOCK_FILE, RunLock, plan_run
+
+    holder = subprocess.Popen(  # what a run still going does with its directory
+        [sys.executable, "-c", "import sys, time; from polish_dist.run_dir import RunLock; "
+         "RunLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(300)",
+         str(finished_run)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        files = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in finished_run.rglob("*")}
+        for argv in (["run", "--logdir", str(finished_run), "--resume", "--iterations", "5"],
+                     ["run", "--logdir", str(finished_run), "--overwrite"]):
+            _fails(capsys, argv, "in use by a run still going", f"pid {holder.pid}")
+        assert {p: (p.stat().st_mtime_ns, p.stat().st_size)
+                for p in finished_run.rglob("*")} == files
+        assert (finished_run / LOCK_FILE) in files
+    finally:
+        holder.kill()
+        holder.wait()
+    # the kernel let go when the holder died: a killed run leaves nothing to clear by hand
+    RunLock(finished_run).acquire().release()
+    assert plan_run(None, [f"run.logdir={finished_run}"], resume=True).resume_from is not None
+
+
 # ---------------------------------------------------------------------- numerical faults
 def test_nan_observation_stops_the_run_saying_where(ray_local, tmp_path, capsys):
     logdir = tmp_path / "nan"

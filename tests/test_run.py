@@ -135,6 +135,27 @@ def test_run_refuses_a_logdir_holding_another_run(ray_local, tiny):
     assert {p: p.stat().st_mtime_ns for p in logdir.rglob("*")} == before
 
 
+def test_a_run_holds_its_directory_until_it_ends(ray_local, tiny):
+    import os
+
+    from polish_dist.distributed.callbacks import Callback
+    from polish_dist.run_dir import RunLock, plan_run
+
+    cfg = tiny("held")
+    refusals = []
+
+    class ResumeWhileRunning(Callback):  # a second `--resume` typed while the run still goes
+        def on_iteration_end(self, driver, iteration, row):
+            with pytest.raises(PolishError, match="in use by a run still going") as refused:
+                plan_run(cfg, resume=True)
+            refusals.append(str(refused.value))
+
+    train(cfg, display=False, callbacks=[ResumeWhileRunning()])
+    assert len(refusals) == 1 and f"pid {os.getpid()}" in refusals[0]
+    RunLock(Path(cfg.run.logdir)).acquire().release()  # let go once the run ended
+    assert plan_run(cfg, resume=True).start_iteration == 2
+
+
 def test_metrics_jsonl_has_one_line_per_iteration(ray_local, tiny):
     result = train(tiny("jsonl", **{"algo.iterations": 2}), display=False)
     rows = read_metrics(result.logdir)

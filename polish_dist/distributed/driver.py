@@ -30,7 +30,8 @@ from polish_dist.distributed import telemetry
 from polish_dist.distributed.callbacks import Callback
 from polish_dist.distributed.pipeline import PhaseStarted, Progress, RolloutsSubmitted
 from polish_dist.metrics import Display, MetricsLog, initial_row
-from polish_dist.run_dir import CHECKPOINTS, RunPlan, open_run_dir, plan_run, save_checkpoint
+from polish_dist.run_dir import (CHECKPOINTS, RunLock, RunPlan, open_run_dir, plan_run,
+                                 save_checkpoint)
 
 __all__ = ["Callback", "Driver", "RunResult", "release_schedule"]
 release_schedule = telemetry.release_schedule
@@ -115,6 +116,15 @@ class Driver:
             self.display.line(f"run in {self.logdir} already finished: {c.algo.iterations} "
                               f"iterations done (raise --iterations to continue it)")
             return RunResult(self.logdir, self.history, self.resume_from, finished=True)
+        self.logdir.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(self.logdir).acquire()  # held until the run ends, however it ends
+        try:
+            return self._run_in_claimed_dir()
+        finally:
+            lock.release()
+
+    def _run_in_claimed_dir(self) -> RunResult:
+        c = self.config
         open_run_dir(self.plan, self.obs_dim, self.act_dim)  # only now: every check has passed
         self.metrics = MetricsLog(self.logdir, purge_step=self.start_iteration
                                   if self.resume_from is not None else None)
