@@ -201,3 +201,51 @@ def test_rows_without_a_spread_count_alike(searched, weak_hopper_policy):
     weighted = make_learner(config, env)
     a, b = plain.train(flat, 1), weighted.train(flat, 1)
     assert a.loss == b.loss and b.updates == a.updates
+
+
+def test_bench_refit_redraws_the_fit_and_a_seed_redrawn_is_the_same_fit(searched,
+                                                                         weak_hopper_policy,
+                                                                         tmp_path, capsys):
+    """``bench refit`` on a checkpoint of two iterations: a fit is a function of its seed (the
+    control: the same seed twice lands on the same correction), another seed lands elsewhere,
+    and the report counts the checkpoint's rows and every epoch of each fit."""
+    from polish_dist.run_dir import save_checkpoint
+
+    env, first, second = searched
+    config = _config(weak_hopper_policy)
+    learner = make_learner(config, env)
+    learner.train(first, 1)
+    learner.train(second, 2)
+    run = tmp_path / "run"
+    save_checkpoint(run, 2, learner.state_files(), {"iteration": 2, "config": config.to_dict()},
+                    keep=None, best=None)
+    out = tmp_path / "refit"
+    assert main(["bench", "refit", str(run), "--seeds", "3", "3", "4", "--epochs", "6",
+                 "--out", str(out)]) == 0
+    assert "fits apart" in capsys.readouterr().out
+    report = json.loads((out / "refit.json").read_text())
+    assert report["rows"] == sum(len(g.obs) for g in first + second)
+    assert report["newest_rows"] == sum(len(g.obs) for g in second)
+    assert report["iterations"] == [1, 2]
+    assert [len(f["held_out_curve"]) for f in report["fits"]] == [7, 7, 7]  # epochs 0..6
+    for apart in report["apart"]:
+        same, other, _ = apart["pairs"]  # (3, 3), (3, 4), (3, 4)
+        assert same["seeds"] == [3, 3] and same["distance"] == 0.0
+        assert other["distance"] > 1e-4
+    moved = report["move"][0]["from_policy_in_use"]
+    assert moved[0] == moved[1] and moved[2] > 0
+
+
+def test_bench_refit_refuses_what_it_can_not_refit(tmp_path, ray_local, capsys):
+    from polish_dist import train
+
+    from conftest import tiny_config
+
+    run = tmp_path / "policy_run"
+    train(tiny_config(run), display=False)
+    for argv, named in ((["bench", "refit", str(run)], "train.learner = 'policy'"),
+                        (["bench", "refit", str(run), "--seeds", "2", "2"], "--seeds 2 2"),
+                        (["bench", "refit", str(tmp_path / "none")], "no checkpoint")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], err

@@ -1,5 +1,6 @@
-"""``polish-dist bench search``, ``bench expert`` and ``bench step``: the search's throughput,
-the expert against the policy's mean action, and the learning step against its controls."""
+"""``polish-dist bench search``, ``bench expert``, ``bench step`` and ``bench refit``: the
+search's throughput, the expert against the policy's mean action, the learning step against its
+controls, and how much of the residual learner's step is its own fit's draw."""
 
 from __future__ import annotations
 
@@ -319,8 +320,39 @@ def _add_step(bench_sub) -> None:
     bst.set_defaults(func=cmd_bench_step)
 
 
+def cmd_bench_refit(args) -> int:
+    from polish_dist.studies.refit import format_report, refit_study
+
+    if len(set(args.seeds)) < 2:
+        raise PolishError(f"bench refit: --seeds {' '.join(map(str, args.seeds))}: give at "
+                          "least two different seeds (their fits' distance is the measure)")
+    if args.epochs is not None and args.epochs < 1:
+        raise PolishError(f"bench refit: --epochs {args.epochs}: must be >= 1")
+    report = refit_study(args.checkpoint, args.seeds, args.epochs, args.out)
+    print("\n".join(format_report(report)))
+    if args.out:
+        print(f"wrote {args.out}/refit.json ({report['seconds']:.0f}s)")
+    return 0
+
+
+def _add_refit(bench_sub) -> None:
+    """``bench refit``."""
+    br = bench_sub.add_parser("refit", help="the residual learner's fit redrawn: how much of its "
+                                            "step is its own seed",
+        description="From a residual-learner run's checkpoint (train.learner: residual): its rows refitted as the learner would at the next iteration, once per --seeds value. Prints each fit's move from the policy in use (mean |mean difference| / std, on all rows and on the newest iteration's), how far apart the fits are, and each fit's held-out error against train.residual_epochs when --epochs is larger. About 2 s per 1,000 rows per 100 epochs on one core.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    br.add_argument("checkpoint", help="a run directory (its newest intact checkpoint) or a "
+                                       "checkpoint directory")
+    br.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="one fit per seed")
+    br.add_argument("--epochs", type=int,
+                    help="epochs per fit (default: the run's train.residual_epochs)")
+    br.add_argument("--out", help="directory for refit.json")
+    br.set_defaults(func=cmd_bench_refit)
+
+
 def register(bench_sub) -> None:
-    """Add ``search``, ``expert`` and ``step`` to the bench subcommands."""
+    """Add ``search``, ``expert``, ``step`` and ``refit`` to the bench subcommands."""
     _add_search(bench_sub)
     _add_expert(bench_sub)
     _add_step(bench_sub)
+    _add_refit(bench_sub)

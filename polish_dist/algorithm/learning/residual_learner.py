@@ -132,19 +132,25 @@ class ResidualLearner:
                                                       iteration)
         self._before = (self.policy.get_weights(), self.version)
         self.parts.append((iteration, new, *segment_rows(segments)))
-        obs, targets, spread, segment = (
-            np.concatenate([p[1].obs for p in self.parts]),
-            # absolute targets: the searching policy's mean (search_mean) moved by the offset
-            np.concatenate([p[1].target_mean for p in self.parts]),
-            np.concatenate([p[2] for p in self.parts]),
-            np.concatenate([p[3] for p in self.parts]))
+        obs, targets, spread, segment = self.rows()
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
-                             s.residual_members, s.weigh_by,
-                             derive_seed(self.seed, "residual", iteration))
+                             s.residual_members, s.weigh_by, self.fit_seed(iteration))
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
         return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every kept iteration's rows as one fit sees them: states, absolute targets (the
+        searching policy's mean, ``search_mean``, moved by the offset), each row's action
+        spread and its segment's index within its iteration."""
+        return (np.concatenate([p[1].obs for p in self.parts]),
+                np.concatenate([p[1].target_mean for p in self.parts]),
+                np.concatenate([p[2] for p in self.parts]),
+                np.concatenate([p[3] for p in self.parts]))
+
+    def fit_seed(self, iteration: int) -> int:
+        return derive_seed(self.seed, "residual", iteration)
 
     def _stats(self, new: Dataset, before, fit, size: int, shift: float, trained_shift: float,
                segments) -> TrainStats:

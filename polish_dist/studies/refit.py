@@ -1,0 +1,110 @@
+"""``polish-dist bench refit``: how much of the residual learner's update is its own fit.
+
+The residual learner (``train.learner: residual``) refits its correction from zero on every
+kept iteration's rows each iteration, and the validation gate then judges that candidate. Two
+fits of the same rows differ by their members' initial weights and batches, and each
+candidate carries a fresh draw of that difference. This study takes a run's checkpoint, refits
+its rows exactly as the learner would at the next iteration, once per seed, and reports:
+
+- each fit's move from the policy in use (mean |mean difference| / the policy's std, the
+  learner's ``train/mean_shift_std``), on all rows and on the newest iteration's;
+- how far apart the fits are on the same states (two seeds' distance): if the draws are
+  independent, a fit's own share of its move is about that distance / sqrt(2);
+- each fit's held-out error curve, and where it bottoms out against ``train.residual_epochs``
+  when ``epochs`` is larger (does the cap bind?).
+
+A fit is a function of its seed: two fits with the same seed are identical, which the test
+checks as the control. Plain Python, one process, no Ray.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.errors import PolishError
+
+
+def _distance(a: np.ndarray, b: np.ndarray, std: np.ndarray) -> float:
+    return float(np.mean(np.abs(a - b) / std))
+
+
+def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = None,
+                out: str | Path | None = None) -> dict:
+    """Refit ``checkpoint``'s residual rows once per seed in ``seeds`` for ``epochs`` epochs
+    (default: the run's ``train.residual_epochs``); the result as a dict, also written to
+    ``out/refit.json`` when ``out`` is given."""
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learning.make import make_learner
+    from polish_dist.algorithm.learning.residual_learner import (ResidualLearner,
+                                                                 fit_correction)
+    from polish_dist.api import resolve_checkpoint
+    from polish_dist.checkpoint import read_checkpoint
+    from polish_dist.config import from_dict
+
+    ckpt = resolve_checkpoint(checkpoint)
+    files = read_checkpoint(ckpt)
+    config = from_dict(json.loads(files["state.json"])["config"])
+    if config.train.learner != "residual":
+        raise PolishError(f"bench refit: {ckpt} is a run of train.learner = "
+                          f"{config.train.learner!r}; only the residual learner refits")
+    learner = make_learner(config, make_env(config.env), files)
+    assert isinstance(learner, ResidualLearner)
+    s = config.train
+    epochs = epochs or s.residual_epochs
+    obs, targets, spread, segment = learner.rows()
+    newest = learner.parts[-1][1].obs
+    current = learner.policy.numpy()
+    std = current.std
+    began = time.perf_counter()
+    fits = []
+    for seed in seeds:
+        t = time.perf_counter()
+        fit = fit_correction(learner.base, obs, targets, spread, segment, epochs,
+                             s.residual_members, s.weigh_by, seed)
+        held = [h for _, h in fit.curve]
+        cap = min(s.residual_epochs, len(held) - 1)
+        fits.append((fit.student.numpy(), {
+            "seed": seed, "kept_epoch": fit.epoch, "held_out_error": fit.held_out_error,
+            "start_held_out_error": fit.start_held_out_error,
+            "best_within_cap": {"epoch": int(np.argmin(held[:cap + 1])),
+                                "held_out_error": float(min(held[:cap + 1]))},
+            "held_out_curve": held, "seconds": time.perf_counter() - t}))
+    report = {"checkpoint": str(ckpt), "rows": len(obs), "newest_rows": len(newest),
+              "iterations": [p[0] for p in learner.parts], "epochs": epochs,
+              "residual_epochs": s.residual_epochs, "members": s.residual_members,
+              "weigh_by": s.weigh_by, "fits": [f for _, f in fits], "move": [], "apart": []}
+    for where, x in (("all rows", obs), ("newest iteration's rows", newest)):
+        means = [student.mean(x) for student, _ in fits]
+        report["move"].append({"rows": where, "from_policy_in_use": [
+            _distance(m, current.mean(x), std) for m in means]})
+        report["apart"].append({"rows": where, "pairs": [
+            {"seeds": [seeds[i], seeds[j]], "distance": _distance(means[i], means[j], std)}
+            for i in range(len(means)) for j in range(i + 1, len(means))]})
+    report["seconds"] = time.perf_counter() - began
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "refit.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def format_report(r: dict) -> list[str]:
+    lines = [f"{r['checkpoint']}: {r['rows']} rows from iterations {r['iterations'][0]}-"
+             f"{r['iterations'][-1]} ({r['newest_rows']} the newest), {r['members']} members, "
+             f"weigh_by {r['weigh_by']}, up to {r['epochs']} epochs"]
+    for f in r["fits"]:
+        b = f["best_within_cap"]
+        lines.append(f"  seed {f['seed']}: kept epoch {f['kept_epoch']}, held-out error "
+                     f"{f['held_out_error']:.4f} (start {f['start_held_out_error']:.4f}; "
+                     f"within {r['residual_epochs']} epochs: {b['held_out_error']:.4f} at "
+                     f"epoch {b['epoch']}), {f['seconds']:.0f}s")
+    for move, apart in zip(r["move"], r["apart"]):
+        moved = ", ".join(f"{m:.3f}" for m in move["from_policy_in_use"])
+        pairs = ", ".join(f"{p['distance']:.3f} (seeds {p['seeds'][0]}, {p['seeds'][1]})"
+                          for p in apart["pairs"])
+        lines.append(f"  {move['rows']}: each fit moved {moved} stds from the policy in use; "
+                     f"fits apart {pairs}")
+    return lines
