@@ -316,6 +316,36 @@ def with_residuals(policy: Policy, members: list[torch.nn.Sequential]) -> Policy
     return out
 
 
+def residual_members(student: Policy, policy: Policy, members: int) -> list[torch.nn.Sequential]:
+    """The ``members`` networks of ``student``, a ``with_residuals`` actor of ``policy``: its
+    inverse, except that the members' head biases, which the actor keeps only as their sum,
+    come back split alike (the same average, so the same function)."""
+    base = actor_widths(policy)
+    width = (actor_widths(student)[0] - base[0]) // members
+    if width < 1 or base[0] + members * width != actor_widths(student)[0]:
+        raise ValueError(f"the student's actor ({actor_widths(student)}) is not {policy} with "
+                         f"{members} members beside it")
+    state = student.torch.state_dict()
+    std = torch.as_tensor(policy.numpy().std, dtype=torch.float32)
+    hidden = sorted((k for k in state if k.startswith("mlp_extractor.policy_net.") and
+                     k.endswith(".weight")), key=lambda k: int(k.split(".")[2]))
+    own_bias = policy.torch.state_dict()["action_net.bias"]
+    with torch.random.fork_rng():  # (shapes only: every weight is overwritten below)
+        nets = [_residual_net(policy, width) for _ in range(members)]
+    with torch.no_grad():
+        for m, net in enumerate(nets):
+            for layer, key in enumerate(hidden):
+                rows = slice(base[layer] + m * width, base[layer] + (m + 1) * width)
+                cols = (slice(None, policy.torch.observation_space.shape[0]) if layer == 0 else
+                        slice(base[layer - 1] + m * width, base[layer - 1] + (m + 1) * width))
+                net[2 * layer].weight.copy_(state[key][rows, cols])
+                net[2 * layer].bias.copy_(state[key[:-len("weight")] + "bias"][rows])
+            cols = slice(base[-1] + m * width, base[-1] + (m + 1) * width)
+            net[-1].weight.copy_(state["action_net.weight"][:, cols] * members / std[:, None])
+            net[-1].bias.copy_((state["action_net.bias"] - own_bias) / std)
+    return nets
+
+
 def scale_residuals(student: Policy, policy: Policy, scale: float) -> Policy:
     """``student``, a ``with_residuals`` actor of ``policy``, with its correction to the mean
     multiplied by ``scale`` (> 0; 1: the student itself). Why: a student regressed onto
@@ -338,7 +368,8 @@ def scale_residuals(student: Policy, policy: Policy, scale: float) -> Policy:
 
 def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: int = 200,
                  learning_rate: float = 1e-3, batch_size: int = 256, seed: int = 0,
-                 width: int = 64, members: int = 1) -> Fit:
+                 width: int = 64, members: int = 1,
+                 start: list[torch.nn.Sequential] | None = None) -> Fit:
     """A residual on the policy's frozen mean: ``members`` networks of the actor's shape at
     ``width`` units, each regressed (its own initial weights and batches) onto the targets'
     offsets from the mean in the policy's stds, their average the correction. The epoch whose
@@ -349,7 +380,10 @@ def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: in
     at 1e-4 it has not converged in 100), while a residual starts at zero and can be trained at
     the rate it needs without touching the mean it corrects. Why several: a member's error on
     states it has not seen is partly its own initialisation and batches; their average keeps
-    what they agree on, and the student acts on it at every step of an episode."""
+    what they agree on, and the student acts on it at every step of an episode.
+
+    ``start``: members to train on from (copies; ``residual_members`` of a correction kept
+    earlier) instead of fresh ones, so that epoch 0 is that correction, not the policy."""
     mean = policy.numpy()
     std = mean.std
 
@@ -363,7 +397,8 @@ def fit_residual(policy: Policy, train: Labelled, held_out: Labelled, epochs: in
     hx, hy, hw = tensors(held_out)
     with torch.random.fork_rng():  # (the members' initial weights, seeded here only)
         torch.manual_seed(seed)
-        nets = [_residual_net(policy, width) for _ in range(members)]
+        nets = ([_residual_net(policy, width) for _ in range(members)] if start is None
+                else [copy.deepcopy(n) for n in start])
     optimizers = [torch.optim.Adam(n.parameters(), lr=learning_rate) for n in nets]
     rngs = [np.random.default_rng([seed, m]) for m in range(members)]
 

@@ -328,7 +328,8 @@ def cmd_bench_refit(args) -> int:
                           "least two different seeds (their fits' distance is the measure)")
     if args.epochs is not None and args.epochs < 1:
         raise PolishError(f"bench refit: --epochs {args.epochs}: must be >= 1")
-    report = refit_study(args.checkpoint, args.seeds, args.epochs, args.out)
+    report = refit_study(args.checkpoint, args.seeds, args.epochs, args.out,
+                         warm_start=args.warm_start)
     print("\n".join(format_report(report)))
     if args.out:
         print(f"wrote {args.out}/refit.json ({report['seconds']:.0f}s)")
@@ -346,6 +347,9 @@ def _add_refit(bench_sub) -> None:
     br.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="one fit per seed")
     br.add_argument("--epochs", type=int,
                     help="epochs per fit (default: the run's train.residual_epochs)")
+    br.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=None,
+                    help="fit from the policy in use's correction (train.residual_warm_start) "
+                         "or from zero (--no-warm-start); default: as the run did")
     br.add_argument("--out", help="directory for refit.json")
     br.set_defaults(func=cmd_bench_refit)
 

@@ -21,6 +21,10 @@ the driver, the reference loop and the validation gate treat it alike.
   iterations' rows before it generalises (``bench step``: one iteration's 1,300 Walker2d rows
   give none, eight iterations' 13,700 one worth +346), which dropping a rejected iteration's
   rows would never let it reach.
+- ``train.residual_warm_start`` trains from the policy in use's correction instead of from
+  zero: two refits of the same rows from zero land 0.07 stds apart on Walker2d against a move
+  of 0.09 from the policy in use (``bench refit``), so each from-zero candidate carries a
+  fresh draw of its own fit that the gate then judges.
 - A longer step is ``train.target_scale``, applied to each row's offset from its own searching
   policy before the fit (``iteration_targets``), as ``bench step --scales`` measures it. Not a
   multiplier on the fitted correction: after a kept update the new rows' targets already hold
@@ -67,12 +71,14 @@ def segment_rows(segments) -> tuple[np.ndarray, np.ndarray]:
 
 def fit_correction(base: Policy, obs: np.ndarray, targets: np.ndarray, spread: np.ndarray,
                    segment: np.ndarray, epochs: int, members: int, weigh_by: str, seed: int,
-                   learning_rate: float = LEARNING_RATE, weight_clip: float = WEIGHT_CLIP):
+                   learning_rate: float = LEARNING_RATE, weight_clip: float = WEIGHT_CLIP,
+                   start=None):
     """The correction beside ``base`` regressed onto absolute ``targets``: every HOLD_OUT-th
     segment held out to pick the epoch (all rows trained on when there are too few segments
     to hold any out), each row's error weighted by its spread when ``weigh_by`` is "spread"
     (alike where no row has any, as with one candidate in the noise control). Returns the
-    ``distillation.Fit``."""
+    ``distillation.Fit``. ``start``: the members to train on from (a kept correction's),
+    by default fresh ones."""
     from polish_dist.algorithm.distillation import (Labelled, actor_widths, fit_residual,
                                                     loss_weights)
 
@@ -91,7 +97,7 @@ def fit_correction(base: Policy, obs: np.ndarray, targets: np.ndarray, spread: n
     train = part(~held)
     return fit_residual(base, train, part(held) if held.any() else train, epochs=epochs,
                         learning_rate=learning_rate, seed=seed, width=actor_widths(base)[0],
-                        members=members)
+                        members=members, start=start)
 
 
 def zero_residual(base: Policy, members: int) -> Policy:
@@ -134,7 +140,8 @@ class ResidualLearner:
         self.parts.append((iteration, new, *segment_rows(segments)))
         obs, targets, spread, segment = self.rows()
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
-                             s.residual_members, s.weigh_by, self.fit_seed(iteration))
+                             s.residual_members, s.weigh_by, self.fit_seed(iteration),
+                             start=self.warm_start())
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
@@ -148,6 +155,16 @@ class ResidualLearner:
                 np.concatenate([p[1].target_mean for p in self.parts]),
                 np.concatenate([p[2] for p in self.parts]),
                 np.concatenate([p[3] for p in self.parts]))
+
+    def warm_start(self):
+        """The members a fit trains on from: the policy in use's own with
+        ``train.residual_warm_start`` (its epoch 0 is then the policy in use, and two fits of
+        the same rows share their start), else None (fresh members, refitted from zero)."""
+        if not self.train_config.residual_warm_start:
+            return None
+        from polish_dist.algorithm.distillation import residual_members
+
+        return residual_members(self.policy, self.base, self.train_config.residual_members)
 
     def fit_seed(self, iteration: int) -> int:
         return derive_seed(self.seed, "residual", iteration)
