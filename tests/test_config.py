@@ -57,9 +57,8 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     # train.target_scale, the sign-flip control; 72: search.smooth_samples and smooth_scale,
     # the neighbourhood-scored expert; 77: train.learner, residual_members, residual_epochs,
     # weigh_by and residual_scale, the residual learner that bench step and bench expert's
-    # students measured; 76: residual_scale removed, target_scale does its job; 77:
-    # residual_warm_start, the refit's own draw that bench refit measures)
-    assert len(_knobs()) <= 77
+    # students measured; 76: residual_scale removed, target_scale does its job)
+    assert len(_knobs()) <= 76
 
 
 def test_a_removed_knob_names_what_replaced_it():

@@ -161,30 +161,27 @@ def test_settings_that_do_not_apply_are_refused(key, value, named, tmp_path):
 def test_weighing_the_policy_learner_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="train.weigh_by"):
         _config(tmp_path / "p.zip", learner="policy", weigh_by="spread")
-    with pytest.raises(ConfigError, match="train.residual_warm_start"):
-        _config(tmp_path / "p.zip", learner="policy", residual_warm_start=True)
 
 
 def test_a_warm_fit_starts_at_the_policy_in_use(searched, weak_hopper_policy):
-    """With train.residual_warm_start, epoch 0 of the next fit is the kept correction (the
-    members read back from the published actor, ``distillation.residual_members``); from zero
-    it is the initial policy. A checkpoint's round trip keeps the start."""
+    """``bench refit --warm-start``: epoch 0 of a fit from the kept correction (its members
+    read back from the published actor, ``distillation.residual_members``) is the policy in
+    use; from zero it is the initial policy. A checkpoint's round trip keeps the members."""
     from polish_dist.algorithm.learning.residual_learner import fit_correction
 
     env, first, second = searched
-    learner = make_learner(_config(weak_hopper_policy, residual_warm_start=True), env)
+    learner = make_learner(_config(weak_hopper_policy), env)
     learner.train(first, 1)
     obs = np.concatenate([g.obs for g in second])
     moved = np.abs(_means(learner.policy, obs) - _means(learner.base, obs)).max()
     assert moved > 1e-3  # (a correction to start from)
     rows = learner.rows()
-    for start, expected in ((learner.warm_start(), learner.policy), (None, learner.base)):
+    for start, expected in ((learner.kept_members(), learner.policy), (None, learner.base)):
         fit = fit_correction(learner.base, *rows, epochs=0, members=2, weigh_by="none",
                              seed=5, start=start)
         np.testing.assert_allclose(_means(fit.student, obs), _means(expected, obs), atol=1e-5)
-    again = make_learner(_config(weak_hopper_policy, residual_warm_start=True), env,
-                         {**learner.state_files(), "state.json": b"{}"})
-    for a, b in zip(again.warm_start(), learner.warm_start()):
+    again = make_learner(_config(weak_hopper_policy), env, learner.state_files())
+    for a, b in zip(again.kept_members(), learner.kept_members()):
         for pa, pb in zip(a.parameters(), b.parameters()):
             np.testing.assert_array_equal(pa.detach().numpy(), pb.detach().numpy())
 

@@ -347,9 +347,9 @@ def _add_refit(bench_sub) -> None:
     br.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="one fit per seed")
     br.add_argument("--epochs", type=int,
                     help="epochs per fit (default: the run's train.residual_epochs)")
-    br.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=None,
-                    help="fit from the policy in use's correction (train.residual_warm_start) "
-                         "or from zero (--no-warm-start); default: as the run did")
+    br.add_argument("--warm-start", action="store_true",
+                    help="fit from the policy in use's correction instead of from zero (as the "
+                         "learner does)")
     br.add_argument("--out", help="directory for refit.json")
     br.set_defaults(func=cmd_bench_refit)
 

@@ -13,8 +13,10 @@ its rows exactly as the learner would at the next iteration, once per seed, and 
 - each fit's held-out error curve, and where it bottoms out against ``train.residual_epochs``
   when ``epochs`` is larger (does the cap bind?).
 
-``warm_start`` refits as ``train.residual_warm_start`` would: from the policy in use's
-correction, so that the two fits share their start and differ only by their batches.
+``warm_start`` asks what a refit from the kept correction instead of from zero would do: the
+fits then share their start and differ only by their batches. (Measured on Walker2d: it keeps
+epoch 0, since the kept fit was chosen on the same held-out segments, so it is no option of
+the learner's.)
 
 A fit is a function of its seed: two fits with the same seed are identical, which the test
 checks as the control. Plain Python, one process, no Ray.
@@ -36,12 +38,11 @@ def _distance(a: np.ndarray, b: np.ndarray, std: np.ndarray) -> float:
 
 
 def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = None,
-                out: str | Path | None = None, warm_start: bool | None = None) -> dict:
+                out: str | Path | None = None, warm_start: bool = False) -> dict:
     """Refit ``checkpoint``'s residual rows once per seed in ``seeds`` for ``epochs`` epochs
-    (default: the run's ``train.residual_epochs``), each fit from zero or from the policy in
-    use's correction as ``warm_start`` says (default: as the run's
-    ``train.residual_warm_start``); the result as a dict, also written to ``out/refit.json``
-    when ``out`` is given."""
+    (default: the run's ``train.residual_epochs``), each from zero as the learner fits, or with
+    ``warm_start`` from the policy in use's correction; the result as a dict, also written to
+    ``out/refit.json`` when ``out`` is given."""
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.learning.make import make_learner
     from polish_dist.algorithm.learning.residual_learner import (ResidualLearner,
@@ -56,8 +57,6 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     if config.train.learner != "residual":
         raise PolishError(f"bench refit: {ckpt} is a run of train.learner = "
                           f"{config.train.learner!r}; only the residual learner refits")
-    if warm_start is not None:
-        config = config.replace(**{"train.residual_warm_start": bool(warm_start)})
     learner = make_learner(config, make_env(config.env), files)
     assert isinstance(learner, ResidualLearner)
     s = config.train
@@ -66,12 +65,13 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     newest = learner.parts[-1][1].obs
     current = learner.policy.numpy()
     std = current.std
+    start = learner.kept_members() if warm_start else None
     began = time.perf_counter()
     fits = []
     for seed in seeds:
         t = time.perf_counter()
         fit = fit_correction(learner.base, obs, targets, spread, segment, epochs,
-                             s.residual_members, s.weigh_by, seed, start=learner.warm_start())
+                             s.residual_members, s.weigh_by, seed, start=start)
         held = [h for _, h in fit.curve]
         cap = min(s.residual_epochs, len(held) - 1)
         fits.append((fit.student.numpy(), {
@@ -83,7 +83,8 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     report = {"checkpoint": str(ckpt), "rows": len(obs), "newest_rows": len(newest),
               "iterations": [p[0] for p in learner.parts], "epochs": epochs,
               "residual_epochs": s.residual_epochs, "members": s.residual_members,
-              "weigh_by": s.weigh_by, "warm_start": s.residual_warm_start, "fits": [f for _, f in fits], "move": [], "apart": []}
+              "weigh_by": s.weigh_by, "warm_start": bool(warm_start),
+              "fits": [f for _, f in fits], "move": [], "apart": []}
     for where, x in (("all rows", obs), ("newest iteration's rows", newest)):
         means = [student.mean(x) for student, _ in fits]
         report["move"].append({"rows": where, "from_policy_in_use": [

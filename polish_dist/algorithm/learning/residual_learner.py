@@ -21,10 +21,12 @@ the driver, the reference loop and the validation gate treat it alike.
   iterations' rows before it generalises (``bench step``: one iteration's 1,300 Walker2d rows
   give none, eight iterations' 13,700 one worth +346), which dropping a rejected iteration's
   rows would never let it reach.
-- ``train.residual_warm_start`` trains from the policy in use's correction instead of from
-  zero: two refits of the same rows from zero land 0.07 stds apart on Walker2d against a move
-  of 0.09 from the policy in use (``bench refit``), so each from-zero candidate carries a
-  fresh draw of its own fit that the gate then judges.
+- Refitted from zero, not from the kept correction: two refits of the same Walker2d rows land
+  0.07 stds apart against a move of 0.09 from the policy in use, so each candidate carries a
+  draw of its own fit; but a fit started from the kept correction keeps epoch 0 (the kept
+  fit was chosen on the same held-out segments, so training on from it never beats it
+  there), and the learner would stop learning at its first kept update (``bench refit
+  --warm-start``, docs/results.md).
 - A longer step is ``train.target_scale``, applied to each row's offset from its own searching
   policy before the fit (``iteration_targets``), as ``bench step --scales`` measures it. Not a
   multiplier on the fitted correction: after a kept update the new rows' targets already hold
@@ -140,8 +142,7 @@ class ResidualLearner:
         self.parts.append((iteration, new, *segment_rows(segments)))
         obs, targets, spread, segment = self.rows()
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
-                             s.residual_members, s.weigh_by, self.fit_seed(iteration),
-                             start=self.warm_start())
+                             s.residual_members, s.weigh_by, self.fit_seed(iteration))
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
@@ -156,12 +157,9 @@ class ResidualLearner:
                 np.concatenate([p[2] for p in self.parts]),
                 np.concatenate([p[3] for p in self.parts]))
 
-    def warm_start(self):
-        """The members a fit trains on from: the policy in use's own with
-        ``train.residual_warm_start`` (its epoch 0 is then the policy in use, and two fits of
-        the same rows share their start), else None (fresh members, refitted from zero)."""
-        if not self.train_config.residual_warm_start:
-            return None
+    def kept_members(self):
+        """The policy in use's correction as its members (``distillation.residual_members``):
+        what a fit started from it would train on from (``bench refit --warm-start``)."""
         from polish_dist.algorithm.distillation import residual_members
 
         return residual_members(self.policy, self.base, self.train_config.residual_members)

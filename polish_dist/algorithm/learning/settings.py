@@ -71,14 +71,11 @@ class TrainConfig:
     # root candidates' Q over the rows' mean, capped at 5). A longer step is target_scale:
     # each row's offset from its own searching policy scaled before the fit (a multiplier on
     # the fitted correction would scale the kept iterations' correction again each time). The
-    # value network is the initial policy's, not trained. residual_warm_start: each fit starts
-    # from the policy in use's correction (epoch 0: the policy in use) rather than from zero,
-    # whose own draw is a large part of a candidate's move (bench refit).
+    # value network is the initial policy's, not trained.
     learner: str = "policy"
     residual_members: int = 5
     residual_epochs: int = 200
     weigh_by: str = "none"
-    residual_warm_start: bool = False
 
     def __post_init__(self):
         def need(ok, key, why):
@@ -116,8 +113,6 @@ class TrainConfig:
         else:
             need(self.weigh_by == "none", "weigh_by",
                  "weighs the residual learner's rows: needs train.learner = residual")
-            need(not self.residual_warm_start, "residual_warm_start",
-                 "starts the residual learner's fit: needs train.learner = residual")
 
     @property
     def uses_rollouts(self) -> bool:
