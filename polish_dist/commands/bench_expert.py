@@ -348,8 +348,8 @@ def _add_refit(bench_sub) -> None:
     br.add_argument("--epochs", type=int,
                     help="epochs per fit (default: the run's train.residual_epochs)")
     br.add_argument("--warm-start", action="store_true",
-                    help="fit from the policy in use's correction instead of from zero (as the "
-                         "learner does)")
+                    help="fit from the policy in use's correction; by default from zero, "
+                         "as the learner fits")
     br.add_argument("--out", help="directory for refit.json")
     br.set_defaults(func=cmd_bench_refit)
 
