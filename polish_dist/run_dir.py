@@ -12,8 +12,8 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import socket
 import shutil
+import socket
 import tempfile
 import time
 from dataclasses import dataclass
