@@ -142,16 +142,17 @@ class ResidualLearner:
         self.parts.append((iteration, new, *segment_rows(segments)))
         obs, targets, spread, segment = self.rows()
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
-                             s.residual_members, s.weigh_by, self.fit_seed(iteration))
+                             s.residual_members, s.weigh_by,
+                             derive_seed(self.seed, "residual", iteration))
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
         return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Every kept iteration's rows as one fit sees them: states, absolute targets (the
-        searching policy's mean, ``search_mean``, moved by the offset), each row's action
-        spread and its segment's index within its iteration."""
+        """Every iteration's rows (a rejected one's stay) as a fit sees them: states, absolute
+        targets (the searching policy's mean, ``search_mean``, moved by the offset), each row's
+        action spread and its segment's index within its iteration."""
         return (np.concatenate([p[1].obs for p in self.parts]),
                 np.concatenate([p[1].target_mean for p in self.parts]),
                 np.concatenate([p[2] for p in self.parts]),
@@ -163,9 +164,6 @@ class ResidualLearner:
         from polish_dist.algorithm.distillation import residual_members
 
         return residual_members(self.policy, self.base, self.train_config.residual_members)
-
-    def fit_seed(self, iteration: int) -> int:
-        return derive_seed(self.seed, "residual", iteration)
 
     def _stats(self, new: Dataset, before, fit, size: int, shift: float, trained_shift: float,
                segments) -> TrainStats:
