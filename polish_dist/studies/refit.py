@@ -1,9 +1,9 @@
 """``polish-dist bench refit``: how much of the residual learner's update is its own fit.
 
 The residual learner (``train.learner: residual``) refits its correction from zero on every
-kept iteration's rows each iteration, and the validation gate then judges that candidate. Two
-fits of the same rows differ by their members' initial weights and batches, and each
-candidate carries a fresh draw of that difference. This study takes a run's checkpoint, refits
+iteration's rows (a rejected one's stay) each iteration, and the validation gate then judges
+that candidate. Two fits of the same rows differ by their members' initial weights and
+batches, and each candidate carries a fresh draw of that difference. This study takes a run's checkpoint, refits
 its rows exactly as the learner would at the next iteration, once per seed, and reports:
 
 - each fit's move from the policy in use (mean |mean difference| / the policy's std, the
@@ -48,12 +48,12 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     from polish_dist.algorithm.learning.residual_learner import (ResidualLearner,
                                                                  fit_correction)
     from polish_dist.api import resolve_checkpoint
-    from polish_dist.checkpoint import read_checkpoint
     from polish_dist.config import from_dict
+    from polish_dist.run_dir import checkpoint_state
 
     ckpt = resolve_checkpoint(checkpoint)
-    files = read_checkpoint(ckpt)
-    config = from_dict(json.loads(files["state.json"])["config"])
+    files, state = checkpoint_state(ckpt)
+    config = from_dict(state["config"])
     if config.train.learner != "residual":
         raise PolishError(f"bench refit: {ckpt} is a run of train.learner = "
                           f"{config.train.learner!r}; only the residual learner refits")
