@@ -257,6 +257,19 @@ def test_bench_refit_redraws_the_fit_and_a_seed_redrawn_is_the_same_fit(searched
         assert other["distance"] > 1e-4
     moved = report["move"][0]["from_policy_in_use"]
     assert moved[0] == moved[1] and moved[2] > 0
+    # --members: the fit averages that many members (the run's 2 the default); seed 3 with
+    # 3 members is another fit than seed 3 with 2
+    assert report["members"] == report["run_members"] == 2
+    assert main(["bench", "refit", str(run), "--seeds", "3", "4", "--epochs", "6",
+                 "--members", "3", "--out", str(out)]) == 0
+    wider = json.loads((out / "refit.json").read_text())
+    assert wider["members"] == 3 and wider["run_members"] == 2
+    assert wider["move"][0]["from_policy_in_use"][0] != moved[0]
+    capsys.readouterr()
+    # a warm start's members are the kept correction's: another count is refused
+    assert main(["bench", "refit", str(run), "--warm-start", "--members", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "3 members with a warm start" in err[0], err
 
 
 def test_bench_refit_refuses_what_it_can_not_refit(tmp_path, ray_local, capsys):
@@ -268,6 +281,7 @@ def test_bench_refit_refuses_what_it_can_not_refit(tmp_path, ray_local, capsys):
     train(tiny_config(run), display=False)
     for argv, named in ((["bench", "refit", str(run)], "train.learner = 'policy'"),
                         (["bench", "refit", str(run), "--seeds", "2", "2"], "--seeds 2 2"),
+                        (["bench", "refit", str(run), "--members", "0"], "--members 0"),
                         (["bench", "refit", str(tmp_path / "none")], "no checkpoint")):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()

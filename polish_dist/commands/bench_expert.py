@@ -328,8 +328,10 @@ def cmd_bench_refit(args) -> int:
                           "least two different seeds (their fits' distance is the measure)")
     if args.epochs is not None and args.epochs < 1:
         raise PolishError(f"bench refit: --epochs {args.epochs}: must be >= 1")
+    if args.members is not None and args.members < 1:
+        raise PolishError(f"bench refit: --members {args.members}: must be >= 1")
     report = refit_study(args.checkpoint, args.seeds, args.epochs, args.out,
-                         warm_start=args.warm_start)
+                         warm_start=args.warm_start, members=args.members)
     print("\n".join(format_report(report)))
     if args.out:
         print(f"wrote {args.out}/refit.json ({report['seconds']:.0f}s)")
@@ -347,6 +349,8 @@ def _add_refit(bench_sub) -> None:
     br.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="one fit per seed")
     br.add_argument("--epochs", type=int,
                     help="epochs per fit (default: the run's train.residual_epochs)")
+    br.add_argument("--members", type=int,
+                    help="members per fit (default: the run's train.residual_members)")
     br.add_argument("--warm-start", action="store_true",
                     help="fit from the policy in use's correction; by default from zero, "
                          "as the learner fits")

@@ -13,6 +13,10 @@ its rows exactly as the learner would at the next iteration, once per seed, and 
 - each fit's held-out error curve, and where it bottoms out against ``train.residual_epochs``
   when ``epochs`` is larger (does the cap bind?).
 
+``members`` asks whether more members would cut that draw: their average is the correction,
+so if each member's own error were independent, the fits' distance would fall as
+1/sqrt(members).
+
 ``warm_start`` asks what a refit from the kept correction instead of from zero would do: the
 fits then share their start and differ only by their batches. (Measured on Walker2d: it keeps
 epoch 0, since the kept fit was chosen on the same held-out segments, so it is no option of
@@ -38,9 +42,11 @@ def _distance(a: np.ndarray, b: np.ndarray, std: np.ndarray) -> float:
 
 
 def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = None,
-                out: str | Path | None = None, warm_start: bool = False) -> dict:
+                out: str | Path | None = None, warm_start: bool = False,
+                members: int | None = None) -> dict:
     """Refit ``checkpoint``'s residual rows once per seed in ``seeds`` for ``epochs`` epochs
-    (default: the run's ``train.residual_epochs``), each from zero as the learner fits, or with
+    (default: the run's ``train.residual_epochs``) with ``members`` members (default: the run's
+    ``train.residual_members``), each from zero as the learner fits, or with
     ``warm_start`` from the policy in use's correction; the result as a dict, also written to
     ``out/refit.json`` when ``out`` is given."""
     from polish_dist.algorithm.envs import make_env
@@ -61,6 +67,10 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     assert isinstance(learner, ResidualLearner)
     s = config.train
     epochs = epochs or s.residual_epochs
+    members = members or s.residual_members
+    if warm_start and members != s.residual_members:
+        raise PolishError(f"bench refit: {members} members with a warm start: the kept "
+                          f"correction has the run's {s.residual_members}")
     obs, targets, spread, segment = learner.rows()
     newest = learner.parts[-1][1].obs
     current = learner.policy.numpy()
@@ -71,7 +81,7 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     for seed in seeds:
         t = time.perf_counter()
         fit = fit_correction(learner.base, obs, targets, spread, segment, epochs,
-                             s.residual_members, s.weigh_by, seed, start=start)
+                             members, s.weigh_by, seed, start=start)
         held = [h for _, h in fit.curve]
         cap = min(s.residual_epochs, len(held) - 1)
         fits.append((fit.student.numpy(), {
@@ -82,7 +92,8 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
             "held_out_curve": held, "seconds": time.perf_counter() - t}))
     report = {"checkpoint": str(ckpt), "rows": len(obs), "newest_rows": len(newest),
               "iterations": [p[0] for p in learner.parts], "epochs": epochs,
-              "residual_epochs": s.residual_epochs, "members": s.residual_members,
+              "residual_epochs": s.residual_epochs, "members": members,
+              "run_members": s.residual_members,
               "weigh_by": s.weigh_by, "warm_start": bool(warm_start),
               "fits": [f for _, f in fits], "move": [], "apart": []}
     for where, x in (("all rows", obs), ("newest iteration's rows", newest)):
