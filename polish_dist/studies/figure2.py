@@ -349,8 +349,8 @@ def final_table(rows: list[dict]) -> str:
     """One line per env and method: the final evaluation (mean ± std over seeds, and each
     seed's), its change over the initial policy, updates kept, wall-clock, real and all env
     steps."""
-    lines = ["| env | method | seeds | final eval return | change | per seed | updates kept | "
-             "wall-clock (s) | real env steps | all env steps |",
+    lines = ["| env | method | seeds | final eval return (mean ± population std over seeds) | "
+             "change | per seed | updates kept | wall-clock (s) | real env steps | all env steps |",
              "| --- | --- | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |"]
     groups = {}
     for r in rows:
