@@ -15,7 +15,8 @@ its rows exactly as the learner would at the next iteration, once per seed, and 
 
 ``members`` asks whether more members would cut that draw: their average is the correction,
 so if each member's own error were independent, the fits' distance would fall as
-1/sqrt(members).
+1/sqrt(members). (Measured on Walker2d: 0.074, 0.064 and 0.042 apart at 5, 10 and 20
+members, each fit's move from the policy in use unchanged.)
 
 ``warm_start`` asks what a refit from the kept correction instead of from zero would do: the
 fits then share their start and differ only by their batches. (Measured on Walker2d: it keeps
