@@ -3,8 +3,9 @@
 The residual learner (``train.learner: residual``) refits its correction from zero on every
 iteration's rows (a rejected one's stay) each iteration, and the validation gate then judges
 that candidate. Two fits of the same rows differ by their members' initial weights and
-batches, and each candidate carries a fresh draw of that difference. This study takes a run's checkpoint, refits
-its rows exactly as the learner would at the next iteration, once per seed, and reports:
+batches, and each candidate carries a fresh draw of that difference. This study takes a
+run's checkpoint, refits its rows exactly as the learner would at the next iteration, once
+per seed, and reports:
 
 - each fit's move from the policy in use (mean |mean difference| / the policy's std, the
   learner's ``train/mean_shift_std``), on all rows and on the newest iteration's;
@@ -64,14 +65,14 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     if config.train.learner != "residual":
         raise PolishError(f"bench refit: {ckpt} is a run of train.learner = "
                           f"{config.train.learner!r}; only the residual learner refits")
-    learner = make_learner(config, make_env(config.env), files)
-    assert isinstance(learner, ResidualLearner)
     s = config.train
     epochs = epochs or s.residual_epochs
     members = members or s.residual_members
-    if warm_start and members != s.residual_members:
+    if warm_start and members != s.residual_members:  # (refused before the learner loads)
         raise PolishError(f"bench refit: {members} members with a warm start: the kept "
                           f"correction has the run's {s.residual_members}")
+    learner = make_learner(config, make_env(config.env), files)
+    assert isinstance(learner, ResidualLearner)
     obs, targets, spread, segment = learner.rows()
     newest = learner.parts[-1][1].obs
     current = learner.policy.numpy()
