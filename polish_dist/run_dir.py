@@ -21,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from polish_dist.checkpoint import (describe_skipped, newest_intact_checkpoint, prune_checkpoints,
-                                    read_checkpoint, write_checkpoint)
+from polish_dist.checkpoint import (atomic_write, describe_skipped, newest_intact_checkpoint,
+                                    prune_checkpoints, read_checkpoint, write_checkpoint)
 from polish_dist.config import (Config, dump_config, from_dict, load_config, resume_config,
                                 with_overrides)
 from polish_dist.errors import CheckpointError, PolishError
+from polish_dist.provenance import differences, software
 
 RUN_FILE = "run.json"
 CHECKPOINTS = "checkpoints"
@@ -102,11 +103,13 @@ class RunPlan:
         return int(self.state["iteration"]) + 1 if self.state else 1
 
 
-def open_run_dir(plan: RunPlan, obs_dim: int, act_dim: int) -> None:
+def open_run_dir(plan: RunPlan, obs_dim: int, act_dim: int) -> list[str]:
     """Make the plan's directory ready for the run (once every check has passed): the run
     already there removed if the plan overwrites it, ``config.yaml`` written, and for a new run
-    ``run.json`` (what it is, for the figure and eval commands). The caller holds the
-    directory's ``RunLock``, which an overwrite keeps."""
+    ``run.json`` (what it is, for the figure and eval commands, and the software it is made
+    with). A resume under other software than the run's adds an entry to ``run.json``'s
+    ``resumes`` and returns what changed (``name old -> new``), else ``[]``. The caller holds
+    the directory's ``RunLock``, which an overwrite keeps."""
     if plan.overwrite and holds_run(plan.logdir):
         for entry in plan.logdir.iterdir():
             if entry.name == LOCK_FILE:
@@ -117,10 +120,24 @@ def open_run_dir(plan: RunPlan, obs_dim: int, act_dim: int) -> None:
                 entry.unlink()
     plan.logdir.mkdir(parents=True, exist_ok=True)
     (plan.logdir / "config.yaml").write_text(dump_config(plan.config))
+    now = software()
+    run_file = plan.logdir / RUN_FILE
     if plan.resume_from is None:
-        (plan.logdir / RUN_FILE).write_text(json.dumps(
+        atomic_write(run_file, json.dumps(
             {"env": plan.config.env.id, "created": time.time(),
-             "obs_dim": obs_dim, "act_dim": act_dim}, indent=1))
+             "obs_dim": obs_dim, "act_dim": act_dim, "software": now}, indent=1).encode())
+        return []
+    try:
+        run = json.loads(run_file.read_text())
+    except (OSError, ValueError):
+        return []  # (a run from before run.json, or one whose run.json is gone: nothing to compare)
+    changed = differences(run.get("software"), now)
+    if changed:
+        run.setdefault("resumes", []).append(
+            {"at": time.time(), "iteration": plan.start_iteration, "software": now,
+             "changed": changed})
+        atomic_write(run_file, json.dumps(run, indent=1).encode())
+    return changed
 
 
 def holds_run(logdir: Path) -> bool:

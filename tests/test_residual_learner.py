@@ -286,3 +286,10 @@ def test_bench_refit_refuses_what_it_can_not_refit(tmp_path, ray_local, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and named in err[0], err
+    # The Python API refuses what the command refuses: a 0 must not fall back to the run's count.
+    from polish_dist.errors import PolishError
+    from polish_dist.studies.refit import refit_study
+
+    for kwargs, named in (({"members": 0}, "--members 0"), ({"epochs": 0}, "--epochs 0")):
+        with pytest.raises(PolishError, match=named):
+            refit_study(run, [1, 2], **kwargs)

@@ -125,6 +125,44 @@ def test_resume_ends_with_the_weights_of_an_uninterrupted_run(ray_local, tiny):
     assert first.finished
 
 
+def test_a_run_records_its_software_and_a_resume_under_other_software_says_so(
+        ray_local, tiny, tmp_path, capsys):
+    import re
+    from importlib import metadata
+
+    import mujoco
+
+    cfg = tiny("software", **{"algo.iterations": 1})
+    path = _write_config(tmp_path, cfg)
+    logdir = tmp_path / "software"
+    assert main(["run", "--config", str(path), "--logdir", str(logdir)]) == 0
+    capsys.readouterr()
+    run = json.loads((logdir / "run.json").read_text())
+    packages = run["software"]["packages"]
+    assert packages["mujoco"] == mujoco.__version__
+    assert packages["torch"] == metadata.version("torch")
+    assert packages["numpy"] == np.__version__
+    commit = run["software"]["git_commit"]
+    assert commit is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", commit), commit
+
+    # the same software: the resume adds nothing to run.json
+    assert main(["run", "--config", str(path), "--logdir", str(logdir), "--resume",
+                 "--iterations", "2"]) == 0
+    assert "other software" not in capsys.readouterr().out
+    assert "resumes" not in json.loads((logdir / "run.json").read_text())
+    # a run begun under another numpy: the resume says so and records what it ran under
+    run["software"]["packages"]["numpy"] = "0.0"
+    (logdir / "run.json").write_text(json.dumps(run))
+    assert main(["run", "--config", str(path), "--logdir", str(logdir), "--resume",
+                 "--iterations", "3"]) == 0
+    out = capsys.readouterr().out
+    assert f"under other software than the run so far (numpy 0.0 -> {np.__version__})" in out
+    resumes = json.loads((logdir / "run.json").read_text())["resumes"]
+    assert len(resumes) == 1 and resumes[0]["iteration"] == 3
+    assert resumes[0]["changed"] == [f"numpy 0.0 -> {np.__version__}"]
+    assert resumes[0]["software"]["packages"]["numpy"] == np.__version__
+
+
 def test_run_refuses_a_logdir_holding_another_run(ray_local, tiny):
     cfg = tiny("taken")
     train(cfg, display=False)

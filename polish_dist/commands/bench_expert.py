@@ -323,13 +323,6 @@ def _add_step(bench_sub) -> None:
 def cmd_bench_refit(args) -> int:
     from polish_dist.studies.refit import format_report, refit_study
 
-    if len(set(args.seeds)) < 2:
-        raise PolishError(f"bench refit: --seeds {' '.join(map(str, args.seeds))}: give at "
-                          "least two different seeds (their fits' distance is the measure)")
-    if args.epochs is not None and args.epochs < 1:
-        raise PolishError(f"bench refit: --epochs {args.epochs}: must be >= 1")
-    if args.members is not None and args.members < 1:
-        raise PolishError(f"bench refit: --members {args.members}: must be >= 1")
     report = refit_study(args.checkpoint, args.seeds, args.epochs, args.out,
                          warm_start=args.warm_start, members=args.members)
     print("\n".join(format_report(report)))

@@ -125,7 +125,8 @@ class Driver:
 
     def _run_in_claimed_dir(self) -> RunResult:
         c = self.config
-        open_run_dir(self.plan, self.obs_dim, self.act_dim)  # only now: every check has passed
+        # only now: every check has passed
+        self.software_changed = open_run_dir(self.plan, self.obs_dim, self.act_dim)
         self.metrics = MetricsLog(self.logdir, purge_step=self.start_iteration
                                   if self.resume_from is not None else None)
         self.began = time.perf_counter()
@@ -347,4 +348,8 @@ class Driver:
         for line in telemetry.banner_lines(self.config, self.logdir, self.start_iteration,
                                            self.resume_from):
             self.display.line(line)
+        if self.software_changed:  # (recorded in run.json's "resumes")
+            self.display.line("resume: under other software than the run so far ("
+                              + ", ".join(self.software_changed) + "): the iterations from "
+                              "here may differ from the ones the first would have made")
 

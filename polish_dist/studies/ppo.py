@@ -25,6 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from polish_dist import metric_keys as mk
 from polish_dist.errors import PolishError
 from polish_dist.metrics import Display, MetricsLog
+from polish_dist.provenance import software
 from polish_dist.runtime import one_torch_thread
 from polish_dist.algorithm.policy import METADATA_KEY, Policy, vecnormalize_path
 
@@ -478,7 +479,7 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
          "ppo_kwargs": ppo_kwargs,
          "gate": None if gate is None else {**gate.__dict__, "checks": validation.checks,
                                             "kept": validation.kept},
-         "finished": True}, indent=1))
+         "software": software(), "finished": True}, indent=1))
     metrics.close()
     venv.close()
     return logdir

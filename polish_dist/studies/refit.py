@@ -59,6 +59,14 @@ def refit_study(checkpoint: str | Path, seeds: list[int], epochs: int | None = N
     from polish_dist.config import from_dict
     from polish_dist.run_dir import checkpoint_state
 
+    # Checked here, not only in the command, so that the Python API refuses the same values
+    # (a 0 would otherwise fall back to the run's count like a missing one).
+    if len(set(seeds)) < 2:
+        raise PolishError(f"bench refit: --seeds {' '.join(map(str, seeds))}: give at least "
+                          "two different seeds (their fits' distance is the measure)")
+    for name, value in (("epochs", epochs), ("members", members)):
+        if value is not None and value < 1:
+            raise PolishError(f"bench refit: --{name} {value}: must be >= 1")
     ckpt = resolve_checkpoint(checkpoint)
     files, state = checkpoint_state(ckpt)
     config = from_dict(state["config"])
