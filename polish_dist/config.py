@@ -99,10 +99,18 @@ class ValidationConfig:
     # the draws' first reset seed; None: each run seed its own block (``first_seed``), so the
     # seeds of a study don't share the episodes their gates decide on
     seed: int | None = None
+    # paired: an update passing on its draw is kept only if it also passes with this many more
+    # fresh episodes pooled in (0: none; each iteration's seed block is episodes + confirm long)
+    confirm_episodes: int = 0
 
     def __post_init__(self):
         need(self.mode in VALIDATION_MODES, "validation.mode", self.mode,
              "must be 'paired' or 'ratchet'")
+        need(self.confirm_episodes >= 0, "validation.confirm_episodes", self.confirm_episodes,
+             "must be >= 0")
+        need(not self.confirm_episodes or self.mode == "paired", "validation.confirm_episodes",
+             self.confirm_episodes, "a confirmation is the paired check's: mode is "
+             f"{self.mode!r}")
         need(self.z >= 0, "validation.z", self.z, "must be >= 0")
         need(self.episodes >= 0, "validation.episodes", self.episodes, "must be >= 0")
         need(self.seed is None or self.seed >= 0, "validation.seed", self.seed,

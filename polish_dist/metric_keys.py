@@ -84,7 +84,9 @@ TRAIN_TARGET_SHIFT = "train/target_shift"
 TRAIN_VALIDATION_CHECKS = "train/validation_checks"
 TRAIN_VALIDATION_KEPT = "train/validation_kept"
 
-# validation/: the validation episodes' means: the candidate's and the policy in use's
+# validation/: the validation episodes' means: the candidate's and the policy in use's; and
+# how many episodes each ran (the draw's, with the confirmation's where one was run)
+VALIDATION_EPISODES = "validation/episodes"
 VALIDATION_INCUMBENT_MEAN = "validation/incumbent_mean"
 VALIDATION_RETURN_MEAN = "validation/return_mean"
 

@@ -158,10 +158,11 @@ def validation_row(verdict) -> dict:
     """The keep-or-undo decision's numbers (``validation.Verdict``, or None when it is off)."""
     if verdict is None:
         return {mk.TRAIN_ACCEPTED: None, mk.VALIDATION_RETURN_MEAN: None,
-                mk.VALIDATION_INCUMBENT_MEAN: None, mk.ENV_STEPS_VALIDATION: 0}
+                mk.VALIDATION_INCUMBENT_MEAN: None, mk.VALIDATION_EPISODES: 0,
+                mk.ENV_STEPS_VALIDATION: 0}
     return {mk.TRAIN_ACCEPTED: float(verdict.kept), mk.VALIDATION_RETURN_MEAN: verdict.candidate,
             mk.VALIDATION_INCUMBENT_MEAN: verdict.incumbent,
-            mk.ENV_STEPS_VALIDATION: verdict.env_steps}
+            mk.VALIDATION_EPISODES: verdict.episodes, mk.ENV_STEPS_VALIDATION: verdict.env_steps}
 
 
 def initial_row(ev: tuple[float, float], bar: float | None, validation_steps: int) -> dict:

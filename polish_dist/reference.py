@@ -88,7 +88,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
                                learner.get_weights().numpy_policy(), np_policy,
                                c.validation.episodes, c.validation.first_seed(c.run.seed),
                                it, bar,
-                               c.validation.z)
+                               c.validation.z, c.validation.confirm_episodes)
             bar = verdict.bar
             if not verdict.kept:
                 learner.revert()

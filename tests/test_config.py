@@ -57,8 +57,9 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     # train.target_scale, the sign-flip control; 72: search.smooth_samples and smooth_scale,
     # the neighbourhood-scored expert; 77: train.learner, residual_members, residual_epochs,
     # weigh_by and residual_scale, the residual learner that bench step and bench expert's
-    # students measured; 76: residual_scale removed, target_scale does its job)
-    assert len(_knobs()) <= 76
+    # students measured; 76: residual_scale removed, target_scale does its job; 77:
+    # validation.confirm_episodes, measured on the gated PPO's kept falls)
+    assert len(_knobs()) <= 77
 
 
 def test_a_removed_knob_names_what_replaced_it():
@@ -156,3 +157,12 @@ def test_each_run_seed_draws_its_own_validation_episodes_unless_one_seed_is_give
     assert {given.validation.first_seed(s) for s in range(3)} == {2_000_000}
     with pytest.raises(ConfigError, match="validation.seed"):
         load_config(None, ["validation.seed=-1"])
+
+
+def test_a_confirmation_is_the_paired_checks_and_not_negative():
+    c = load_config(None, ["validation.confirm_episodes=20"])
+    assert c.validation.confirm_episodes == 20 and load_config(None).validation.confirm_episodes == 0
+    with pytest.raises(ConfigError, match=r"validation.confirm_episodes = -1: must be >= 0"):
+        load_config(None, ["validation.confirm_episodes=-1"])
+    with pytest.raises(ConfigError, match=r"validation.confirm_episodes = 20: .*'ratchet'"):
+        load_config(None, ["validation.mode=ratchet", "validation.confirm_episodes=20"])

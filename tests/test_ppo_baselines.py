@@ -5,6 +5,7 @@ import io
 import json
 import pickle
 import zipfile
+from importlib import metadata
 
 import numpy as np
 import pytest
@@ -49,11 +50,25 @@ def test_a_gate_that_keeps_nothing_hands_back_the_initial_policy_bit_for_bit(tmp
     np.testing.assert_array_equal(before.var, after.var)
 
 
-def test_the_gate_keeps_an_update_that_passes(tmp_path):
-    out = continue_ppo(INIT, "Hopper-v5", tmp_path / "run", timesteps=5000, eval_episodes=2,
-                       max_episode_steps=100, gate=GateSpec(episodes=2, z=-1e9))
+def test_the_gate_keeps_an_update_that_passes(tmp_path, capsys):
+    # from the command, with a confirmation and the gate's own first seed
+    out = tmp_path / "run"
+    assert main(["ppo", "--init", INIT, "--env", "Hopper-v5", "--logdir", str(out),
+                 "--timesteps", "5000", "--eval-episodes", "2", "--gate-episodes", "2",
+                 "--gate-z=-1e9", "--gate-confirm", "3", "--gate-seed", "5000000"]) == 0
     run = json.loads((out / "run.json").read_text())
     assert run["gate"]["kept"] == run["gate"]["checks"] >= 1
+    assert run["gate"]["confirm"] == 3 and run["gate"]["seed"] == 5_000_000
+    assert run["software"]["packages"]["stable-baselines3"] == metadata.version("stable-baselines3")
+    capsys.readouterr()
+    for argv, named in ((["--gate-confirm", "3"], "--gate-confirm without a gate"),
+                        (["--gate-seed", "1"], "--gate-seed without a gate"),
+                        (["--gate-episodes", "2", "--gate-confirm=-1"], "--gate-confirm -1")):
+        assert main(["ppo", "--init", INIT, "--env", "Hopper-v5", "--logdir",
+                     str(tmp_path / "refused"), "--timesteps", "5000", *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], err
+    assert not (tmp_path / "refused").exists()
     # every name metric_keys says gated PPO writes is in every evaluated update's line
     from polish_dist import metric_keys as mk
 

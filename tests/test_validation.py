@@ -100,3 +100,56 @@ def test_what_the_test_adds_and_what_only_more_episodes_give():
     assert mixed[1.0] < 0.7 * mixed[0.0], mixed
     assert abs(rare[10, 1.0] - 400 * (7 / 8) ** 10) < 40, rare
     assert rare[20, 1.0] < 0.5 * rare[10, 1.0], rare
+
+
+def test_a_confirmation_runs_only_for_an_update_about_to_be_kept_on_the_next_seeds():
+    calls = []
+    run = _noisy_episodes({"old": 1000.0, "good": 1300.0, "bad": 700.0}, calls)
+    kept = validate("paired", run, "good", "old", 10, 2_000_000, iteration=2, bar=None,
+                    confirm=6)
+    first = paired_seed(2_000_000, 2, 16)  # each iteration's block: the draw and its confirmation
+    assert calls == [("good", 10, first), ("old", 10, first), ("good", 6, first + 10),
+                     ("old", 6, first + 10)]
+    assert kept.kept and kept.episodes == 16 and kept.env_steps == 2 * 16 * 100
+    calls.clear()
+    undone = validate("paired", run, "bad", "old", 10, 2_000_000, iteration=3, bar=None,
+                      confirm=6)
+    assert calls == [("bad", 10, paired_seed(2_000_000, 3, 16)),
+                     ("old", 10, paired_seed(2_000_000, 3, 16))]  # no confirmation paid
+    assert not undone.kept and undone.episodes == 10 and undone.env_steps == 2 * 10 * 100
+    # no confirmation: the blocks and the verdict are the ones validate always drew
+    calls.clear()
+    plain = validate("paired", run, "good", "old", 10, 2_000_000, iteration=2, bar=None)
+    assert calls[0][2] == paired_seed(2_000_000, 2, 10) and plain.episodes == 10
+    with pytest.raises(ValueError, match="ratchet has none"):
+        validate("ratchet", run, "good", "old", 10, 2_000_000, iteration=1, bar=0.0, confirm=6)
+
+
+def test_a_confirmation_undoes_more_of_the_updates_whose_falls_the_draw_missed():
+    # A candidate that adds a rare fall (1 episode in 8, -2000) and is 30 better otherwise, and
+    # one that is 300 better everywhere: 20 more episodes undo most of the keeps the first 20
+    # let through for the first, and keep the second as often.
+    def run_for(falls: bool):
+        def run(policy, count, seed):
+            out = []
+            for e in range(count):
+                r = np.random.default_rng([seed + e, 7])
+                base = 1000.0 + 100 * r.standard_normal()
+                if policy == "old":
+                    out.append((base, 100))
+                elif falls:
+                    out.append((base - 2000.0 if r.random() < 1 / 8 else base + 30.0, 100))
+                else:
+                    out.append((base + 300.0, 100))
+            return out
+        return run
+
+    counts = {}
+    for falls in (True, False):
+        for confirm in (0, 20):
+            counts[falls, confirm] = sum(
+                validate("paired", run_for(falls), "new", "old", 20, 9_000_000, iteration=i,
+                         bar=None, confirm=confirm).kept for i in range(300))
+    assert counts[True, 20] < 0.5 * counts[True, 0], counts
+    assert counts[True, 0] > 0.02 * 300, counts  # (the draw alone lets a share through)
+    assert counts[False, 0] == counts[False, 20] == 300, counts

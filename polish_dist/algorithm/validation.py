@@ -18,6 +18,13 @@ in use. Two ways to ask "as well as":
   kept so far. Each lucky update raises the bar that later ones must clear, so runs plateau
   (docs/results.md measures both).
 
+A paired check can ask for a confirmation (``confirm`` episodes): an update that passes on its
+draw runs both policies on ``confirm`` more fresh episodes and is kept only if it passes on all
+of them pooled. A rare fall is what a 20-episode draw misses (docs/results.md: kept updates that
+evaluate hundreds lower), and the extra episodes are paid only for updates about to be kept.
+Each iteration's block of reset seeds is ``episodes + confirm`` long, so ``confirm: 0`` draws
+exactly the episodes it always did.
+
 Both cost real env steps (the episodes' lengths), counted in ``Verdict.env_steps``. The
 episodes are run by a callable, so the reference loop (one process) and the driver (episodes
 spread over Ray workers) share this decision.
@@ -43,6 +50,7 @@ class Verdict:
     incumbent: float  # what it was compared with (paired: the policy in use on the same draw)
     env_steps: int  # real env steps the check took
     bar: float | None  # ratchet: the score later updates must beat; paired: None
+    episodes: int = 0  # the episodes each policy ran (paired: with the confirmation's, if run)
 
 
 def paired_seed(seed: int, iteration: int, episodes: int) -> int:
@@ -83,18 +91,28 @@ def paired_test(candidate: np.ndarray, incumbent: np.ndarray, z: float) -> bool:
 
 
 def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, seed: int,
-             iteration: int, bar: float | None, z: float = 1.0) -> Verdict:
+             iteration: int, bar: float | None, z: float = 1.0, confirm: int = 0) -> Verdict:
     """Whether the candidate replaces the incumbent (``bar``: the ratchet's current bar;
-    ``z``: the paired test's standard errors)."""
+    ``z``: the paired test's standard errors; ``confirm``: paired only, the episodes more that
+    an update passing on its draw must pass on too, pooled with the draw)."""
     if mode == "ratchet":
+        if confirm:
+            raise ValueError("a confirmation is a paired check's: ratchet has none")
         returns, steps = _returns_and_steps(run(candidate, episodes, seed))
         score = float(returns.mean())
         kept = score >= bar
-        return Verdict(kept, score, bar, steps, score if kept else bar)
+        return Verdict(kept, score, bar, steps, score if kept else bar, episodes)
     if mode != "paired":
         raise ValueError(f"validation mode {mode!r}: must be one of {MODES}")
-    first = paired_seed(seed, iteration, episodes)
+    first = paired_seed(seed, iteration, episodes + confirm)
     ours, our_steps = _returns_and_steps(run(candidate, episodes, first))
     theirs, their_steps = _returns_and_steps(run(incumbent, episodes, first))
-    return Verdict(paired_test(ours, theirs, z), float(ours.mean()), float(theirs.mean()),
-                   our_steps + their_steps, None)
+    steps = our_steps + their_steps
+    kept = paired_test(ours, theirs, z)
+    if kept and confirm:  # (the same block's next seeds: fresh to both policies)
+        more, more_steps = _returns_and_steps(run(candidate, confirm, first + episodes))
+        also, also_steps = _returns_and_steps(run(incumbent, confirm, first + episodes))
+        ours, theirs = np.concatenate([ours, more]), np.concatenate([theirs, also])
+        steps += more_steps + also_steps
+        kept = paired_test(ours, theirs, z)
+    return Verdict(kept, float(ours.mean()), float(theirs.mean()), steps, None, len(ours))

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from polish_dist.errors import PolishError
+
 
 def cmd_pretrain(args) -> int:
     from polish_dist.studies.ppo import pretrain
@@ -20,8 +22,14 @@ def cmd_ppo(args) -> int:
     from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
 
     gate = None
+    if args.gate_confirm < 0:
+        raise PolishError(f"ppo: --gate-confirm {args.gate_confirm}: must be >= 0")
+    if (args.gate_confirm or args.gate_seed is not None) and not args.gate_episodes:
+        flag = "--gate-confirm" if args.gate_confirm else "--gate-seed"
+        raise PolishError(f"ppo: {flag} without a gate: give --gate-episodes too")
     if args.gate_episodes:
-        gate = GateSpec(args.gate_episodes, z=args.gate_z, every=args.gate_every)
+        gate = GateSpec(args.gate_episodes, seed=args.gate_seed, z=args.gate_z,
+                        every=args.gate_every, confirm=args.gate_confirm)
     continue_ppo(args.init, args.env, args.logdir, seconds=args.seconds,
                  timesteps=args.timesteps, n_envs=args.envs, eval_every=args.eval_every,
                  eval_episodes=args.eval_episodes, seed=args.seed,
@@ -76,4 +84,10 @@ def register(sub) -> None:
     ppo.add_argument("--gate-every", type=int, default=1, help="updates between checks")
     ppo.add_argument("--gate-z", type=float, default=1.0,
                      help="standard errors the mean difference must reach")
+    ppo.add_argument("--gate-confirm", type=int, default=0,
+                     help="an update that passes must pass again with this many more fresh "
+                     "episodes pooled in (POLISH's validation.confirm_episodes; 0: none)")
+    ppo.add_argument("--gate-seed", type=int,
+                     help="the gate's first reset seed (POLISH's validation.seed; default: "
+                     "the PPO seed's own block)")
     ppo.set_defaults(func=cmd_ppo)

@@ -318,7 +318,7 @@ class Driver:
                                self.weights_ref, c.validation.episodes,
                                c.validation.first_seed(c.run.seed), it,
                                self.accepted_validation,
-                               c.validation.z)
+                               c.validation.z, c.validation.confirm_episodes)
             if not verdict.kept:  # keep the weights in use; the learner goes back to them too
                 weights = self.weights_ref
                 learner.call("revert", where=where)

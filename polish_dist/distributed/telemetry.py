@@ -186,6 +186,8 @@ def banner_lines(c, logdir, start_iteration: int, resume_from) -> list[str]:
         kept = (f"; updates kept if better than the policy in use by >= "
                 f"{c.validation.z:g} standard errors on {c.validation.episodes} "
                 "fresh validation episodes")
+        if c.validation.confirm_episodes:
+            kept += f" and again with {c.validation.confirm_episodes} more"
     elif c.validation.episodes:
         kept = (f"; updates kept if {c.validation.episodes} fixed validation "
                 "episodes do no worse than the best kept")

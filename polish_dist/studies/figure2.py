@@ -163,7 +163,8 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     gate = kwargs = None
     if method == "ppo_gated":  # POLISH's own check, on each update (as on each iteration)
         v = base.validation
-        gate = GateSpec(v.episodes, v.first_seed(seed), v.z, 1)  # (the same seed's draws)
+        # (the same seed's draws, and the same confirmation)
+        gate = GateSpec(v.episodes, v.first_seed(seed), v.z, 1, v.confirm_episodes)
         every = 1  # (an evaluation after each kept or undone update: few updates fit)
     if method == "ppo_small":
         kwargs = parse_ppo_kwargs(spec.ppo_small)

@@ -73,12 +73,14 @@ def parse_ppo_kwargs(items) -> dict:
 class GateSpec:
     """POLISH's held-out check applied to PPO (``algorithm/validation.py``, paired): every
     ``every`` updates, the policy now and the one last kept run the same ``episodes`` fresh
-    episodes (reset seeds ``seed + gate * episodes + e``), and the updates are kept only if
-    the mean difference is at least ``z`` standard errors."""
+    episodes (reset seeds ``seed + gate * (episodes + confirm) + e``), and the updates are
+    kept only if the mean difference is at least ``z`` standard errors (and, with ``confirm``,
+    again with ``confirm`` more episodes pooled in)."""
     episodes: int = 20
     seed: int | None = None  # None: the PPO seed's own block (``config.validation_first_seed``)
     z: float = 1.0
     every: int = 1
+    confirm: int = 0  # validation.confirm_episodes: more episodes an update that passes must pass
 
 
 class ValidationGate:
@@ -123,7 +125,7 @@ class ValidationGate:
         self.checks += 1
         candidate = self._numpy(model)
         verdict = validate("paired", run, candidate, self._kept["numpy"], self.spec.episodes,
-                           self.spec.seed, self.checks, None, self.spec.z)
+                           self.spec.seed, self.checks, None, self.spec.z, self.spec.confirm)
         self.steps += verdict.env_steps
         if verdict.kept:
             self.kept += 1
