@@ -27,39 +27,46 @@ def _version(name: str) -> str | None:
         return None
 
 
-def _git_commit(source: Path) -> str | None:
-    """The source tree's commit, with ``+dirty`` when tracked files differ from it; None when
-    the package is not a git checkout (a wheel install) or git is missing."""
+def _git(source: Path, *args: str) -> str | None:
     try:
-        head = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"],
-                              capture_output=True, text=True, timeout=10)
-        if head.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "-C", str(source), "status", "--porcelain",
-                                "--untracked-files=no", "--", "polish_dist"],
-                               capture_output=True, text=True, timeout=30)
+        out = subprocess.run(["git", "-C", str(source), *args], capture_output=True, text=True,
+                             timeout=30)
     except (OSError, subprocess.SubprocessError):
         return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _git_source(source: Path) -> tuple[str | None, str | None]:
+    """The checkout's commit, and the git tree of its ``polish_dist/`` (what decides the numbers:
+    a commit that changes only the docs keeps it), with ``+dirty`` when tracked files there
+    differ from it; (None, None) when the package is not a git checkout (a wheel install) or
+    git is missing."""
+    commit = _git(source, "rev-parse", "HEAD")
+    tree = _git(source, "rev-parse", "HEAD:polish_dist")
+    if commit is None or tree is None:
+        return None, None
+    dirty = _git(source, "status", "--porcelain", "--untracked-files=no", "--", "polish_dist")
+    return commit, tree + ("+dirty" if dirty else "")
 
 
 def software() -> dict:
-    """The Python version, each of ``PACKAGES``' installed version (None where absent) and the
-    polish-dist source tree's git commit (None outside a checkout)."""
-    source = Path(__file__).resolve().parent.parent
+    """The Python version, each of ``PACKAGES``' installed version (None where absent), and
+    the polish-dist checkout's git commit and package tree (None outside a checkout)."""
+    commit, tree = _git_source(Path(__file__).resolve().parent.parent)
     return {"python": platform.python_version(),
             "packages": {name: _version(name) for name in PACKAGES},
-            "git_commit": _git_commit(source)}
+            "git_commit": commit, "source_tree": tree}
 
 
 def differences(recorded: dict | None, now: dict) -> list[str]:
-    """``name recorded -> now`` for each recorded version that differs from ``now``'s (the
-    commit and Python included); empty when nothing was recorded (a run from before
-    ``software`` was kept) or nothing changed."""
+    """``name recorded -> now`` for each recorded version that differs from ``now``'s (Python
+    and the package's source tree included, not the commit: one that changes only the docs
+    changes no number); empty when nothing was recorded (a run from before ``software`` was
+    kept) or nothing changed."""
     if not recorded:
         return []
     pairs = [("python", recorded.get("python"), now.get("python")),
-             ("git commit", recorded.get("git_commit"), now.get("git_commit"))]
+             ("polish_dist tree", recorded.get("source_tree"), now.get("source_tree"))]
     old, new = recorded.get("packages", {}), now.get("packages", {})
     pairs += [(name, old.get(name), new.get(name)) for name in sorted(set(old) | set(new))]
     return [f"{name} {a} -> {b}" for name, a, b in pairs if a != b]

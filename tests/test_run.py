@@ -142,8 +142,10 @@ def test_a_run_records_its_software_and_a_resume_under_other_software_says_so(
     assert packages["mujoco"] == mujoco.__version__
     assert packages["torch"] == metadata.version("torch")
     assert packages["numpy"] == np.__version__
-    commit = run["software"]["git_commit"]
-    assert commit is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", commit), commit
+    commit, tree = run["software"]["git_commit"], run["software"]["source_tree"]
+    assert commit is None or re.fullmatch(r"[0-9a-f]{40}", commit), commit
+    assert (tree is None) == (commit is None)
+    assert tree is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", tree), tree
 
     # the same software: the resume adds nothing to run.json
     assert main(["run", "--config", str(path), "--logdir", str(logdir), "--resume",
