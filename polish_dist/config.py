@@ -100,7 +100,8 @@ class ValidationConfig:
     # seeds of a study don't share the episodes their gates decide on
     seed: int | None = None
     # paired: an update passing on its draw is kept only if it also passes with this many more
-    # fresh episodes pooled in (0: none; each iteration's seed block is episodes + confirm long)
+    # fresh episodes pooled in (0: none; each iteration's seed block is episodes + confirm long;
+    # on gated PPO, Walker2d, 20 more kept half the updates and gained nothing: docs/results.md)
     confirm_episodes: int = 0
 
     def __post_init__(self):

@@ -23,7 +23,8 @@ draw runs both policies on ``confirm`` more fresh episodes and is kept only if i
 of them pooled. A rare fall is what a 20-episode draw misses (docs/results.md: kept updates that
 evaluate hundreds lower), and the extra episodes are paid only for updates about to be kept.
 Each iteration's block of reset seeds is ``episodes + confirm`` long, so ``confirm: 0`` draws
-exactly the episodes it always did.
+exactly the episodes it always did. Measured on PPO under this gate (Walker2d, 5 seeds, 20
+more): it kept half as many updates and the policy handed back was no better (docs/results.md).
 
 Both cost real env steps (the episodes' lengths), counted in ``Verdict.env_steps``. The
 episodes are run by a callable, so the reference loop (one process) and the driver (episodes
