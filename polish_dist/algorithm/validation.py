@@ -106,14 +106,20 @@ def validate(mode: str, run: RunEpisodes, candidate, incumbent, episodes: int, s
     if mode != "paired":
         raise ValueError(f"validation mode {mode!r}: must be one of {MODES}")
     first = paired_seed(seed, iteration, episodes + confirm)
-    ours, our_steps = _returns_and_steps(run(candidate, episodes, first))
-    theirs, their_steps = _returns_and_steps(run(incumbent, episodes, first))
-    steps = our_steps + their_steps
+    ours, theirs, steps = _both(run, candidate, incumbent, episodes, first)
     kept = paired_test(ours, theirs, z)
     if kept and confirm:  # (the same block's next seeds: fresh to both policies)
-        more, more_steps = _returns_and_steps(run(candidate, confirm, first + episodes))
-        also, also_steps = _returns_and_steps(run(incumbent, confirm, first + episodes))
+        more, also, more_steps = _both(run, candidate, incumbent, confirm, first + episodes)
         ours, theirs = np.concatenate([ours, more]), np.concatenate([theirs, also])
-        steps += more_steps + also_steps
+        steps += more_steps
         kept = paired_test(ours, theirs, z)
     return Verdict(kept, float(ours.mean()), float(theirs.mean()), steps, None, len(ours))
+
+
+def _both(run: RunEpisodes, candidate, incumbent, count: int, first: int
+          ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Both policies on the same ``count`` episodes from reset seed ``first``: their returns
+    and the real env steps the two took."""
+    ours, our_steps = _returns_and_steps(run(candidate, count, first))
+    theirs, their_steps = _returns_and_steps(run(incumbent, count, first))
+    return ours, theirs, our_steps + their_steps
