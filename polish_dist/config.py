@@ -461,16 +461,23 @@ RESUMABLE_KEYS = ("algo.iterations", "run.logdir", "run.address", "run.num_cpus"
                   "fault_tolerance.max_retries")
 
 
+def config_differences(saved: Config, given: Config) -> list[tuple[str, object, object]]:
+    """``(key, saved value, given value)`` for each key outside ``RESUMABLE_KEYS`` whose value
+    differs: what makes ``given`` another run than ``saved``."""
+    s, g = saved.to_dict(), given.to_dict()
+    return [(f"{section}.{key}", s[section][key], g[section][key])
+            for section in s for key in s[section]
+            if f"{section}.{key}" not in RESUMABLE_KEYS and s[section][key] != g[section][key]]
+
+
 def resume_config(saved: Config, given: Config) -> Config:
     """The run's saved config with the given values of ``RESUMABLE_KEYS``; any other key that
     differs is refused (it would not be the same run)."""
-    s, g = saved.to_dict(), given.to_dict()
-    for section in s:
-        for key in s[section]:
-            dotted = f"{section}.{key}"
-            if dotted not in RESUMABLE_KEYS and s[section][key] != g[section][key]:
-                raise ConfigError(
-                    f"--resume: config key {dotted} = {g[section][key]!r} differs from the "
-                    f"run's {s[section][key]!r}; resume with the run's own config (omit "
-                    "--config) or start a new run in another --logdir")
+    differences = config_differences(saved, given)
+    if differences:
+        dotted, old, new = differences[0]
+        raise ConfigError(
+            f"--resume: config key {dotted} = {new!r} differs from the run's {old!r}; resume "
+            "with the run's own config (omit --config) or start a new run in another --logdir")
+    g = given.to_dict()
     return saved.replace(**{k: g[k.split(".")[0]][k.split(".")[1]] for k in RESUMABLE_KEYS})

@@ -10,6 +10,7 @@ iterations after it are not the ones the first software would have made.
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import subprocess
 from importlib import metadata
@@ -38,15 +39,22 @@ def _git(source: Path, *args: str) -> str | None:
 
 def _git_source(source: Path) -> tuple[str | None, str | None]:
     """The checkout's commit, and the git tree of its ``polish_dist/`` (what decides the numbers:
-    a commit that changes only the docs keeps it), with ``+dirty`` when tracked files there
-    differ from it; (None, None) when the package is not a git checkout (a wheel install) or
-    git is missing."""
+    a commit that changes only the docs keeps it); where files there differ from it (edited,
+    or new and not ignored), ``+dirty-`` and a hash of those differences, so that two
+    different edits of the same tree don't read as the same software. (None, None) when the
+    package is not a git checkout (a wheel install) or git is missing."""
     commit = _git(source, "rev-parse", "HEAD")
     tree = _git(source, "rev-parse", "HEAD:polish_dist")
     if commit is None or tree is None:
         return None, None
-    dirty = _git(source, "status", "--porcelain", "--untracked-files=no", "--", "polish_dist")
-    return commit, tree + ("+dirty" if dirty else "")
+    diff = _git(source, "diff", "HEAD", "--binary", "--", "polish_dist")
+    new = _git(source, "ls-files", "--others", "--exclude-standard", "--", "polish_dist")
+    if not (diff or new):
+        return commit, tree
+    h = hashlib.sha256((diff or "").encode())
+    for name in sorted((new or "").splitlines()):
+        h.update(name.encode() + b"\0" + (source / name).read_bytes())
+    return commit, f"{tree}+dirty-{h.hexdigest()[:12]}"
 
 
 def software() -> dict:

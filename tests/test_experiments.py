@@ -9,7 +9,7 @@ import yaml
 
 from polish_dist.cli import main
 from polish_dist.config import load_config
-from polish_dist.studies.figure2 import Figure2Spec, method_config
+from polish_dist.studies.figure2 import Figure2Spec, method_config, ppo_differences
 from polish_dist.algorithm.policy import Policy
 
 
@@ -150,6 +150,23 @@ def test_the_flip_control_reverses_the_configured_step(tmp_path):
     assert flip.run.logdir == str(tmp_path / "Hopper-v5" / "flip" / "seed_1")
 
 
+def test_a_finished_ppo_run_is_the_one_asked_for_only_with_the_same_settings():
+    # what a finished run's run.json records against what the figure would run now; runs
+    # recorded before a setting existed ran its default (no confirmation, no hyperparameters)
+    gate = {"episodes": 20, "seed": 2000000, "z": 1.0, "every": 1, "confirm": 0}
+    asked = {"env": "Hopper-v5", "n_envs": 1, "timesteps_budget": 5000, "ppo_kwargs": {},
+             "gate": gate}
+    legacy = {"env": "Hopper-v5", "n_envs": 1, "timesteps_budget": 5000, "ppo_kwargs": None,
+              "gate": {"episodes": 20, "seed": 2000000, "z": 1.0, "every": 1, "checks": 15,
+                       "kept": 4}, "finished": True}
+    assert ppo_differences(legacy, asked) == []
+    assert ppo_differences(legacy, {**asked, "gate": {**gate, "confirm": 20}}) == [
+        ("gate", {**gate, "confirm": 0}, {**gate, "confirm": 20})]
+    assert ppo_differences(legacy, {**asked, "timesteps_budget": 6000}) == [
+        ("timesteps_budget", 5000, 6000)]
+    assert ppo_differences({**legacy, "gate": None}, asked)[0][0] == "gate"
+
+
 @pytest.mark.slow
 def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, capsys):
     out = tmp_path / "fig2"
@@ -194,6 +211,20 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     assert main(["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
                  str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out),
                  "--reuse-only"]) == 0
+    # the same command again reads them all; one asking for other runs is refused in one line
+    # (a finished run is not mixed into another figure, and not removed)
+    command = ["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
+               str(_tiny_base(tmp_path)), "--seeds", "0", "--ppo-envs", "1", "--out", str(out)]
+    before = {p: p.read_bytes() for p in out.glob("*/*/seed_*/metrics.jsonl")}
+    capsys.readouterr()
+    assert main(command) == 0
+    assert "[figure 2]" not in capsys.readouterr().out  # (nothing run: every run was read)
+    for changed, key in ((["--set", "validation.z=2"], "validation.z"),
+                         (["--ppo-envs", "2"], "n_envs")):
+        assert main(command + changed) != 0
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "is a finished run with " + key in err[0], err
+    assert {p: p.read_bytes() for p in out.glob("*/*/seed_*/metrics.jsonl")} == before
 
 
 @pytest.mark.slow

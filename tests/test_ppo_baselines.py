@@ -63,7 +63,10 @@ def test_the_gate_keeps_an_update_that_passes(tmp_path, capsys):
     capsys.readouterr()
     for argv, named in ((["--gate-confirm", "3"], "--gate-confirm without a gate"),
                         (["--gate-seed", "1"], "--gate-seed without a gate"),
-                        (["--gate-episodes", "2", "--gate-confirm=-1"], "--gate-confirm -1")):
+                        (["--gate-episodes", "2", "--gate-confirm=-1"], "--gate-confirm -1"),
+                        (["--gate-episodes", "2", "--gate-seed=-1"], "--gate-seed -1"),
+                        (["--gate-episodes", "2", "--gate-every", "0"], "--gate-every 0"),
+                        (["--gate-episodes=-2"], "--gate-episodes -2")):
         assert main(["ppo", "--init", INIT, "--env", "Hopper-v5", "--logdir",
                      str(tmp_path / "refused"), "--timesteps", "5000", *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()

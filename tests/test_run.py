@@ -145,7 +145,7 @@ def test_a_run_records_its_software_and_a_resume_under_other_software_says_so(
     commit, tree = run["software"]["git_commit"], run["software"]["source_tree"]
     assert commit is None or re.fullmatch(r"[0-9a-f]{40}", commit), commit
     assert (tree is None) == (commit is None)
-    assert tree is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", tree), tree
+    assert tree is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty-[0-9a-f]{12})?", tree), tree
 
     # the same software: the resume adds nothing to run.json
     assert main(["run", "--config", str(path), "--logdir", str(logdir), "--resume",
@@ -163,6 +163,39 @@ def test_a_run_records_its_software_and_a_resume_under_other_software_says_so(
     assert len(resumes) == 1 and resumes[0]["iteration"] == 3
     assert resumes[0]["changed"] == [f"numpy 0.0 -> {np.__version__}"]
     assert resumes[0]["software"]["packages"]["numpy"] == np.__version__
+
+
+def test_two_different_edits_of_the_package_are_two_different_sources(tmp_path):
+    import subprocess
+
+    from polish_dist.provenance import _git_source
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t",
+                        *args], check=True, capture_output=True)
+
+    (tmp_path / "polish_dist").mkdir()
+    module = tmp_path / "polish_dist" / "search.py"
+    module.write_text("K = 8\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "first")
+    commit, clean = _git_source(tmp_path)
+    assert len(commit) == 40 and len(clean) == 40
+    (tmp_path / "README.md").write_text("docs only\n")  # outside the package: the same source
+    assert _git_source(tmp_path)[1] == clean
+    module.write_text("K = 16\n")
+    first = _git_source(tmp_path)[1]
+    module.write_text("K = 32\n")
+    second = _git_source(tmp_path)[1]
+    assert first.startswith(clean + "+dirty-") and second.startswith(clean + "+dirty-")
+    assert first != second
+    assert _git_source(tmp_path)[1] == second  # (the same edit, the same name)
+    (tmp_path / "polish_dist" / "extra.py").write_text("x = 1\n")  # new, not yet added
+    assert _git_source(tmp_path)[1] not in (clean, second)
+    module.write_text("K = 8\n")
+    (tmp_path / "polish_dist" / "extra.py").unlink()
+    assert _git_source(tmp_path)[1] == clean
 
 
 def test_run_refuses_a_logdir_holding_another_run(ray_local, tiny):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from polish_dist import metric_keys as mk
-from polish_dist.config import Config, load_config
+from polish_dist.config import Config, config_differences, load_config
 from polish_dist.errors import PolishError
 from polish_dist.studies.cluster_model import model_table
 from polish_dist.studies.tables import write_csv
@@ -126,6 +126,7 @@ def run_search_method(spec: Figure2Spec, env_id: str, method: str, seed: int,
     cfg = method_config(spec, env_id, method, seed)
     logdir = Path(cfg.run.logdir)
     if _finished(logdir, cfg.algo.iterations):
+        _same_run(logdir, config_differences(load_config(logdir / "config.yaml"), cfg))
         return logdir
     if spec.reuse_only:
         raise PolishError(f"--reuse-only: no finished run in {logdir}")
@@ -144,8 +145,23 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
 
     logdir = spec.out / env_id / method / f"seed_{seed}"
+    base = load_config(spec.configs[env_id], spec.overrides)
+    gate = kwargs = None
+    if method == "ppo_gated":  # POLISH's own check, on each update (as on each iteration)
+        v = base.validation
+        if not v.episodes:
+            raise PolishError("figure 2: ppo_gated is PPO under POLISH's validation gate, and "
+                              "validation.episodes is 0 (no gate): drop ppo_gated or set it")
+        # (the same seed's draws, and the same confirmation)
+        gate = GateSpec(v.episodes, v.first_seed(seed), v.z, 1, v.confirm_episodes)
+    if method == "ppo_small":
+        kwargs = parse_ppo_kwargs(spec.ppo_small)
     done = logdir / "run.json"
     if done.is_file() and json.loads(done.read_text()).get("finished"):
+        asked = {"env": env_id, "init": str(spec.inits[env_id]), "n_envs": spec.ppo_envs,
+                 "seconds_budget": budget_s, "timesteps_budget": timesteps,
+                 "ppo_kwargs": kwargs or {}, "gate": gate and gate.__dict__}
+        _same_run(logdir, ppo_differences(json.loads(done.read_text()), asked))
         return logdir
     if spec.reuse_only:
         raise PolishError(f"--reuse-only: no finished PPO run in {logdir}")
@@ -153,27 +169,45 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
         import shutil
 
         shutil.rmtree(logdir)  # PPO runs are short and not resumable: start it over
-    base = load_config(spec.configs[env_id], spec.overrides)
     budget = f"{budget_s:.0f}s of training" if budget_s else f"{timesteps:,} env steps"
     display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: {budget}")
     # about 40 evaluations a run (each costs as many steps as several updates): by steps for a
     # step budget, by training time for a wall-clock one
     every = max(1, (timesteps or 0) // 2048 // EVALUATIONS)
     every_s = budget_s / EVALUATIONS if budget_s and timesteps is None else None
-    gate = kwargs = None
-    if method == "ppo_gated":  # POLISH's own check, on each update (as on each iteration)
-        v = base.validation
-        # (the same seed's draws, and the same confirmation)
-        gate = GateSpec(v.episodes, v.first_seed(seed), v.z, 1, v.confirm_episodes)
+    if gate is not None:
         every = 1  # (an evaluation after each kept or undone update: few updates fit)
-    if method == "ppo_small":
-        kwargs = parse_ppo_kwargs(spec.ppo_small)
     continue_ppo(spec.inits[env_id], env_id, logdir, seconds=budget_s, timesteps=timesteps,
                  n_envs=spec.ppo_envs, eval_episodes=base.eval.episodes, seed=seed,
                  max_episode_steps=base.env.max_episode_steps, display=display,
                  eval_seed=base.eval.seed, eval_every=every, eval_every_s=every_s,
                  ppo_kwargs=kwargs, gate=gate)
     return logdir
+
+
+def ppo_differences(recorded: dict, asked: dict) -> list[tuple[str, object, object]]:
+    """``(key, recorded, asked)`` for each of ``asked``'s settings that a finished PPO run's
+    ``run.json`` records otherwise. Runs from before a setting was recorded ran its default:
+    no hyperparameter changed (``ppo_kwargs`` None), no confirmation (``gate.confirm``)."""
+    out = []
+    for key, want in asked.items():
+        have = recorded.get(key)
+        if key == "ppo_kwargs":
+            have = have or {}
+        if key == "gate" and have is not None and want is not None:
+            have = {"confirm": 0, **{k: have[k] for k in have if k not in ("checks", "kept")}}
+        if have != want:
+            out.append((key, have, want))
+    return out
+
+
+def _same_run(logdir: Path, differences: list[tuple[str, object, object]]) -> None:
+    """A finished run is read only if it is the run this figure asks for; another one is
+    refused, not mixed into the figure and not removed (it is finished work)."""
+    if differences:
+        key, have, want = differences[0]
+        raise PolishError(f"{logdir} is a finished run with {key} = {have!r}, where this "
+                          f"figure asks {want!r}: give another --out, or move that run away")
 
 
 def finished_runs(out: Path, env_id: str) -> list[dict]:

@@ -82,6 +82,17 @@ class GateSpec:
     every: int = 1
     confirm: int = 0  # validation.confirm_episodes: more episodes an update that passes must pass
 
+    def __post_init__(self):
+        # (the command's flags name these; the API refuses the same values)
+        for flag, value, ok, want in (
+                ("--gate-episodes", self.episodes, self.episodes >= 1, ">= 1"),
+                ("--gate-every", self.every, self.every >= 1, ">= 1"),
+                ("--gate-confirm", self.confirm, self.confirm >= 0, ">= 0"),
+                ("--gate-seed", self.seed, self.seed is None or self.seed >= 0,
+                 ">= 0 (a reset seed)")):
+            if not ok:
+                raise PolishError(f"ppo: {flag} {value}: must be {want}")
+
 
 class ValidationGate:
     """Keeps or undoes PPO's updates by ``GateSpec``; undoing puts back the policy kept, its
