@@ -4,7 +4,9 @@ mean and ±1 std over seeds, one row of panels per env.
 
 Runs live under ``out/<env>/<method>/seed_<s>``; a finished run is read, not run again, and a
 partial one is resumed, so the command can be interrupted and re-run, or pointed at runs
-finished elsewhere (a cluster) with ``--reuse-only``.
+finished elsewhere (a cluster) with ``--reuse-only``. A finished run made with other settings
+(a search method's config, a PPO run's budget, gate or hyperparameters) is refused, not read
+into the figure and not removed.
 """
 
 from __future__ import annotations
