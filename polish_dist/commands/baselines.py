@@ -21,9 +21,7 @@ def cmd_pretrain(args) -> int:
 def cmd_ppo(args) -> int:
     from polish_dist.studies.ppo import GateSpec, continue_ppo, parse_ppo_kwargs
 
-    gate = None
-    if args.gate_episodes < 0:
-        raise PolishError(f"ppo: --gate-episodes {args.gate_episodes}: must be >= 0 (0: off)")
+    gate = None  # (GateSpec refuses bad values, a negative --gate-episodes among them)
     if (args.gate_confirm or args.gate_seed is not None) and not args.gate_episodes:
         flag = "--gate-confirm" if args.gate_confirm else "--gate-seed"
         raise PolishError(f"ppo: {flag} without a gate: give --gate-episodes too")
