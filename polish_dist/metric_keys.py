@@ -81,6 +81,7 @@ TIME_WALL_CLOCK_S = "time/wall_clock_s"
 TRAIN_ACCEPTED = "train/accepted"
 TRAIN_DATASET_SIZE = "train/dataset_size"
 TRAIN_TARGET_SHIFT = "train/target_shift"
+TRAIN_UNCHANGED = "train/unchanged"
 TRAIN_VALIDATION_CHECKS = "train/validation_checks"
 TRAIN_VALIDATION_KEPT = "train/validation_kept"
 

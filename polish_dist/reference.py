@@ -83,7 +83,7 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         trajectories, segments = iteration_segments(c, env, np_policy, it)
         stats = learner.train(segments, it, trajectories)
         verdict = None
-        if c.validation.episodes:
+        if c.validation.episodes and not stats.unchanged:
             verdict = validate(c.validation.mode, run_episodes,
                                learner.get_weights().numpy_policy(), np_policy,
                                c.validation.episodes, c.validation.first_seed(c.run.seed),

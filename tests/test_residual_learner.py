@@ -10,7 +10,7 @@ import pytest
 
 from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
 from polish_dist.algorithm.learning.make import make_learner
-from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ROWS_FILE
+from polish_dist.algorithm.learning.residual_learner import BASE_FILE, ROWS_FILE, adds_nothing
 from polish_dist.algorithm.policy import Policy
 from polish_dist.algorithm.rollout import rollout
 from polish_dist.algorithm.search.settings import SearchConfig
@@ -85,6 +85,39 @@ def test_a_target_equal_to_the_policy_changes_nothing(searched, weak_hopper_poli
     stats = learner.train(first, 1)
     assert stats.trained_shift == 0.0
     np.testing.assert_allclose(_means(learner.policy, obs), before, atol=1e-5)
+    # the fit kept its epoch 0, the initial policy's function, which the call says
+    assert stats.updates == 0 and stats.unchanged == 1.0
+    assert adds_nothing(learner.policy, learner.base)
+    # and after a kept correction, a fit's epoch 0 (the initial policy again) is a change
+    moved = make_learner(_config(weak_hopper_policy), env)
+    assert moved.train(first, 1).unchanged == 0.0
+    assert not adds_nothing(moved.policy, moved.base)
+    again = make_learner(_config(weak_hopper_policy, target_scale=0.0), env)
+    again.policy.set_weights(moved.policy.get_weights())  # (a kept correction in use)
+    stats = again.train(first, 2)
+    assert stats.updates == 0 and stats.unchanged == 0.0  # back to the initial policy: a move
+
+
+@pytest.mark.parametrize("scale", [0.0, 4.0])
+def test_an_unchanged_policy_is_not_validated_and_a_changed_one_is(scale, weak_hopper_policy):
+    """The reference loop with validation on: a fit that hands back the policy in use (a
+    target equal to it) runs no validation episodes and has no verdict; one that moves it is
+    checked on its episodes, paid in real env steps."""
+    from polish_dist.reference import run_reference
+
+    config = from_dict({**_config(weak_hopper_policy, target_scale=scale).to_dict(),
+                        "validation": {"episodes": 2}, "eval": {"episodes": 0}})
+    history = run_reference(config, iterations=2).history
+    for row in history[1:]:
+        if scale == 0.0:
+            assert row["train/unchanged"] == 1.0 and row["train/accepted"] is None
+            assert row["env_steps/validation"] == 0 and row["validation/episodes"] == 0
+        else:
+            assert row["train/unchanged"] == 0.0 and row["train/accepted"] in (0.0, 1.0)
+            assert row["env_steps/validation"] > 0 and row["validation/episodes"] == 2
+    real = [r["env_steps/real_total"] for r in history]
+    assert real[-1] - real[0] == sum(r["env_steps/rollout"] + r["env_steps/validation"]
+                                     for r in history[1:])
 
 
 def test_rows_aggregate_revert_drops_them_and_the_checkpoint_round_trips(searched,

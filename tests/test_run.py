@@ -27,6 +27,10 @@ def _weights(run_dir):
     import torch
 
     files = read_checkpoint(latest_checkpoint(run_dir / "checkpoints"))
+    if "learner.pt" not in files:  # (the residual learner's state is its published actor)
+        from polish_dist.algorithm.policy import Policy
+
+        return Policy.from_bytes(files["policy.zip"]).get_weights()
     return torch.load(io.BytesIO(files["learner.pt"]), weights_only=False)["weights"]
 
 
@@ -277,6 +281,13 @@ EQUALS_REFERENCE = {
     # groups (more segments than the 2 rollouts' s_0: some rollout streamed a group)
     "start states grouped": ({"algo.segment_length": 1, "scheduling.stream_interval_s": 10.0},
                              lambda r: r["search/segments"] > 2),
+    # the residual learner on targets equal to the policy: its fit keeps the policy in use,
+    # which the driver, like the reference loop, does not validate
+    "unchanged, not validated": ({"train.learner": "residual", "train.target_scale": 0.0,
+                                  "train.residual_members": 2, "train.residual_epochs": 5,
+                                  "train.value_data": "search"},
+                                 lambda r: r["train/unchanged"] == 1.0
+                                 and r["env_steps/validation"] == 0),
 }
 
 
@@ -298,8 +309,9 @@ def test_the_distributed_run_equals_the_ray_free_reference_loop(ray_local, tiny,
     for key in ("eval/return_mean", "validation/return_mean", "validation/incumbent_mean",
                 "train/accepted", "train/target_shift", "train/dataset_size",
                 "search/segments", "search/return_mean", "env_steps/real_total",
-                "env_steps/search_total", "env_steps/validation"):
+                "env_steps/search_total", "env_steps/validation", "train/unchanged"):
         assert [r.get(key) for r in result.history] == \
             [r.get(key) for r in reference.history], key
-    assert result.history[-1]["env_steps/validation"] > 0
+    assert (result.history[-1]["env_steps/validation"] > 0) != \
+        bool(result.history[-1]["train/unchanged"])
     assert shows is None or shows(result.final), result.final

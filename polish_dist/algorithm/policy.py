@@ -179,6 +179,11 @@ class Policy:
                 "share_features_extractor": p.share_features_extractor}
 
 
+def same_weights(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    """Whether two ``get_weights`` results are the same network, to the last bit."""
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
 def policy_kwargs(net_arch, activation: str, log_std_init: float) -> dict:
     if activation not in ACTIVATIONS:
         raise PolicyError(f"unknown activation {activation!r} (choose from {sorted(ACTIVATIONS)})")

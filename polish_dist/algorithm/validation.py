@@ -12,8 +12,11 @@ in use. Two ways to ask "as well as":
   start states) takes the start states' spread out of the comparison. With z = 0 any update
   that does no worse on the draw is kept; measured on Walker2d and Ant (docs/results.md), that
   let updates through that fell in episodes the draw didn't contain, a random walk down, so
-  the default asks for z = 1. A target equal to the policy gives the same returns (no
-  difference, no spread) and is kept with nothing changed.
+  the default asks for z = 1. A candidate whose returns equal the incumbent's on every
+  episode (no difference, no spread) is kept: it changed nothing that the episodes show. A
+  training call that handed back the policy it started from (``TrainStats.unchanged``: its
+  weights, or a residual fit's epoch 0 while nothing was kept) is not checked at all: the driver and the reference loop skip
+  the episodes, and the row has no verdict (``train/accepted`` empty, no validation steps).
 - ``ratchet``: the same fixed episodes every iteration; an update must beat the best score
   kept so far. Each lucky update raises the bar that later ones must clear, so runs plateau
   (docs/results.md measures both).

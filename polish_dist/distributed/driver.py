@@ -311,7 +311,7 @@ class Driver:
         candidate = learner.publish(where)
         broadcast_done = time.perf_counter()
         weights, verdict = candidate, None
-        if c.validation.episodes:
+        if c.validation.episodes and not stats.unchanged:  # (nothing to check: no verdict)
             self.display.status(f"iter {it}/{c.algo.iterations}  validating", force=True)
             self._phase("validation", it)
             verdict = validate(c.validation.mode, self.episodes, candidate,

@@ -165,6 +165,8 @@ def summary_line(row: dict, total: int, horizon: int) -> str:
         and not math.isnan(ev) else "eval -"
     kept = "" if row.get(mk.TRAIN_ACCEPTED) is None else \
         ("  kept" if row[mk.TRAIN_ACCEPTED] else "  undone (validation)")
+    if row.get(mk.TRAIN_UNCHANGED):
+        kept = "  unchanged (the fit kept the policy in use: not validated)"
     return (f"iter {row['iteration']}/{total}  {ev_txt}{kept}  rollout "
             f"{row[mk.ROLLOUT_RETURN_MEAN]:.1f}  search-policy "
             f"{row[mk.SEARCH_IMPROVEMENT_MEAN]:+.2f}"

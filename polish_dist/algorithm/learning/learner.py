@@ -19,7 +19,7 @@ from polish_dist.algorithm.learning.dataset import Dataset, RolloutData
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.train_stats import TrainStats
 from polish_dist.algorithm.learning.update import PolicyUpdate
-from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
+from polish_dist.algorithm.policy import Policy, PolicyWeights, same_weights, vecnormalize_path
 from polish_dist.seeds import derive_seed
 
 POLICY_FILE = "policy.zip"
@@ -143,7 +143,8 @@ class Learner:
             dataset_size=len(data), new_rows=len(new),
             rollout_rows=len(rollouts) if rollouts is not None else 0,
             segments_better=float(np.mean([g.segment_advantage > 0 for g in segments])),
-            target_shift=shift, trained_shift=trained_shift, learning_rate=s.learning_rate)
+            target_shift=shift, trained_shift=trained_shift, learning_rate=s.learning_rate,
+            unchanged=float(same_weights(self._before[0], self.policy.get_weights())))
 
     def revert(self) -> None:
         """Undo the last ``train``: the weights and optimizer state it started from (its

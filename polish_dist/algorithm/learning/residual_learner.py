@@ -49,7 +49,7 @@ from polish_dist.algorithm.learning.dataset import Dataset
 from polish_dist.algorithm.learning.learner import POLICY_FILE, iteration_targets
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.train_stats import TrainStats
-from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
+from polish_dist.algorithm.policy import Policy, PolicyWeights, same_weights, vecnormalize_path
 from polish_dist.errors import CheckpointError
 from polish_dist.seeds import derive_seed
 
@@ -113,6 +113,20 @@ def zero_residual(base: Policy, members: int) -> Policy:
         return with_residuals(base, [_residual_net(base, width) for _ in range(members)])
 
 
+def adds_nothing(policy: Policy, base: Policy) -> bool:
+    """Whether ``policy``, a residual actor of ``base``, is ``base``'s function: its members'
+    columns of the head zero, its head bias and std ``base``'s (the units it adds then reach
+    nothing, whatever their hidden weights: a fit from zero that keeps its epoch 0 differs
+    from ``zero_residual`` there only)."""
+    from polish_dist.algorithm.distillation import actor_widths
+
+    w, own = policy.torch.state_dict(), base.torch.state_dict()
+    width = actor_widths(base)[-1]
+    return bool((w["action_net.weight"][:, width:] == 0).all()
+                and torch.equal(w["action_net.bias"], own["action_net.bias"])
+                and torch.equal(w["log_std"], own["log_std"]))
+
+
 class ResidualLearner:
     def __init__(self, base: Policy, train: TrainConfig, discount: float, seed: int = 0):
         """``base``: the run's initial policy (a resumed run's is in its checkpoint's
@@ -139,6 +153,7 @@ class ResidualLearner:
                                                       self.policy.action_space, self.seed,
                                                       iteration)
         self._before = (self.policy.get_weights(), self.version)
+        was_base = adds_nothing(self.policy, self.base)
         self.parts.append((iteration, new, *segment_rows(segments)))
         obs, targets, spread, segment = self.rows()
         fit = fit_correction(self.base, obs, targets, spread, segment, s.residual_epochs,
@@ -147,7 +162,10 @@ class ResidualLearner:
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
-        return self._stats(new, before, fit, len(obs), shift, trained_shift, segments)
+        unchanged = (same_weights(self._before[0], self.policy.get_weights())
+                     or (was_base and adds_nothing(self.policy, self.base)))
+        return self._stats(new, before, fit, len(obs), shift, trained_shift, segments,
+                           unchanged)
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every iteration's rows (a rejected one's stay) as a fit sees them: states, absolute
@@ -166,7 +184,7 @@ class ResidualLearner:
         return residual_members(self.policy, self.base, self.train_config.residual_members)
 
     def _stats(self, new: Dataset, before, fit, size: int, shift: float, trained_shift: float,
-               segments) -> TrainStats:
+               segments, unchanged: bool) -> TrainStats:
         """The policy update's report, in its names: the fit's held-out error as the loss, how
         far the policy moved on this iteration's rows."""
         after = self.policy.numpy()
@@ -184,7 +202,8 @@ class ResidualLearner:
             rollout_rows=0,
             segments_better=float(np.mean([g.segment_advantage > 0 for g in segments])),
             target_shift=shift, trained_shift=trained_shift,
-            learning_rate=LEARNING_RATE)
+            learning_rate=LEARNING_RATE,
+            unchanged=float(unchanged))
 
     def revert(self) -> None:
         """Undo the last ``train``'s correction (its iteration's rows stay: see the module)."""

@@ -46,6 +46,10 @@ class TrainStats:
     trust_kl: float | None = None  # the trust region's term (train.kl_coef > 0)
     anchor_kl: float | None = None  # the anchor's, on the rollouts' states (train.anchor_coef)
     compute_s: float | None = None  # the learner's compute (the actor's call adds transfers)
+    # 1.0 when the call handed back the policy it started from (its weights, or for the
+    # residual learner its function: a fit from zero that kept its epoch 0 while nothing was
+    # kept yet): no candidate, so the validation has nothing to check and is skipped
+    unchanged: float = 0.0
 
     def row(self) -> dict:
         """The metrics row's ``train/`` scalars (absent terms left out)."""
