@@ -165,6 +165,16 @@ def test_a_finished_ppo_run_is_the_one_asked_for_only_with_the_same_settings():
     assert ppo_differences(legacy, {**asked, "timesteps_budget": 6000}) == [
         ("timesteps_budget", 5000, 6000)]
     assert ppo_differences({**legacy, "gate": None}, asked)[0][0] == "gate"
+    # the seed, episode length and evaluation, recorded since: compared where recorded
+    evaluation = {"episodes": 30, "seed": 1000000}
+    now = {**asked, "seed": 2, "max_episode_steps": 1000, "eval": evaluation}
+    assert ppo_differences(legacy, now) == []
+    recorded = {**legacy, "seed": 2, "max_episode_steps": 1000, "eval": evaluation}
+    assert ppo_differences(recorded, now) == []
+    assert ppo_differences({**recorded, "eval": {**evaluation, "episodes": 10}}, now) == [
+        ("eval", {**evaluation, "episodes": 10}, evaluation)]
+    assert ppo_differences({**recorded, "max_episode_steps": 200}, now) == [
+        ("max_episode_steps", 200, 1000)]
 
 
 @pytest.mark.slow

@@ -39,6 +39,9 @@ def test_a_gate_that_keeps_nothing_hands_back_the_initial_policy_bit_for_bit(tmp
     run = json.loads((out / "run.json").read_text())
     assert run["gate"]["kept"] == 0 and run["gate"]["checks"] == run["updates"] >= 1
     assert run["gate"]["seed"] == 10_000_000  # seed 0's own draws, as POLISH's gate for seed 0
+    # what figure 2 checks before it reads a finished run back
+    assert (run["seed"], run["max_episode_steps"]) == (0, 100)
+    assert run["eval"] == {"episodes": 2, "seed": 1_000_000}
     assert rows[-1]["env_steps/real_total"] == run["real_env_steps"]
     assert run["real_env_steps"] >= 5000 > run["timesteps"]  # validation paid from the budget
     assert rows[-1]["env_steps/validation"] == run["real_env_steps"] - run["timesteps"]

@@ -162,7 +162,9 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     if done.is_file() and json.loads(done.read_text()).get("finished"):
         asked = {"env": env_id, "init": str(spec.inits[env_id]), "n_envs": spec.ppo_envs,
                  "seconds_budget": budget_s, "timesteps_budget": timesteps,
-                 "ppo_kwargs": kwargs or {}, "gate": gate and gate.__dict__}
+                 "ppo_kwargs": kwargs or {}, "gate": gate and gate.__dict__, "seed": seed,
+                 "max_episode_steps": base.env.max_episode_steps,
+                 "eval": {"episodes": base.eval.episodes, "seed": base.eval.seed}}
         _same_run(logdir, ppo_differences(json.loads(done.read_text()), asked))
         return logdir
     if spec.reuse_only:
@@ -187,12 +189,20 @@ def run_ppo(spec: Figure2Spec, env_id: str, seed: int, budget_s: float | None, d
     return logdir
 
 
+# run.json's keys that PPO runs made before them lack
+RECORDED_SINCE = ("seed", "max_episode_steps", "eval")
+
+
 def ppo_differences(recorded: dict, asked: dict) -> list[tuple[str, object, object]]:
     """``(key, recorded, asked)`` for each of ``asked``'s settings that a finished PPO run's
     ``run.json`` records otherwise. Runs from before a setting was recorded ran its default:
-    no hyperparameter changed (``ppo_kwargs`` None), no confirmation (``gate.confirm``)."""
+    no hyperparameter changed (``ppo_kwargs`` None), no confirmation (``gate.confirm``); the
+    seed, the episode length and the evaluation's settings, recorded since, are unknown for
+    the runs before (taken as asked: the figure's command has set them from the config)."""
     out = []
     for key, want in asked.items():
+        if key in RECORDED_SINCE and key not in recorded:
+            continue
         have = recorded.get(key)
         if key == "ppo_kwargs":
             have = have or {}

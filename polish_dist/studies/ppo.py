@@ -489,7 +489,8 @@ def continue_ppo(init: str | os.PathLike, env_id: str, logdir: str | os.PathLike
         {"method": "ppo", "env": env_id, "init": str(init), "seconds_budget": seconds,
          "timesteps_budget": timesteps, "n_envs": n_envs, "updates": cb.updates,
          "timesteps": int(model.num_timesteps), "real_env_steps": cb.real_steps(),
-         "ppo_kwargs": ppo_kwargs,
+         "ppo_kwargs": ppo_kwargs, "seed": seed, "max_episode_steps": max_episode_steps,
+         "eval": {"episodes": eval_episodes, "seed": eval_seed},
          "gate": None if gate is None else {**gate.__dict__, "checks": validation.checks,
                                             "kept": validation.kept},
          "software": software(), "finished": True}, indent=1))
