@@ -9,7 +9,7 @@ import yaml
 
 from polish_dist.cli import main
 from polish_dist.config import load_config
-from polish_dist.studies.figure2 import Figure2Spec, method_config, ppo_differences
+from polish_dist.studies.figure2 import Figure2Spec, method_config, polish_shift, ppo_differences
 from polish_dist.algorithm.policy import Policy
 
 
@@ -177,6 +177,19 @@ def test_a_finished_ppo_run_is_the_one_asked_for_only_with_the_same_settings():
         ("max_episode_steps", 200, 1000)]
 
 
+def test_the_noise_control_asks_for_the_step_polish_took(tmp_path):
+    """The noise's size is the shift POLISH trained on (with targets x4: four times the
+    search's own); a run from before that was logged trained on the search's."""
+    rows = [{"iteration": 0}] + [{"iteration": i, "train/target_shift": 0.3 * i,
+                                  "train/trained_shift": 1.2 * i} for i in (1, 2)]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert polish_shift(tmp_path) == pytest.approx(1.8)
+    for r in rows:
+        r.pop("train/trained_shift", None)
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert polish_shift(tmp_path) == pytest.approx(0.45)
+
+
 @pytest.mark.slow
 def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, capsys):
     out = tmp_path / "fig2"
@@ -212,7 +225,7 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     # the noise control: no search, targets of POLISH's measured shift
     noise = load_config(out / "Hopper-v5" / "noise" / "seed_0" / "config.yaml")
     assert noise.search.num_actions == 1 and noise.search.guard == "none"
-    shifts = [r["train/target_shift"] for r in polish_metrics if "train/target_shift" in r]
+    shifts = [r["train/trained_shift"] for r in polish_metrics if "train/trained_shift" in r]
     assert noise.train.target_noise == pytest.approx(sum(shifts) / len(shifts))
     # finished runs are read, not run again, also without their checkpoints (docs/results
     # keeps only the metrics and configs)

@@ -74,10 +74,13 @@ KEYS = {"iteration": "iteration", mk.TIME_WALL_CLOCK_S: "wall_clock_s",
 
 
 def polish_shift(logdir: Path) -> float:
-    """The search's mean target shift over a finished POLISH run (train/target_shift, in units
-    of the policy's std): the noise control's size."""
-    shifts = [r[mk.TRAIN_TARGET_SHIFT] for r in read_metrics(logdir)
-              if r.get(mk.TRAIN_TARGET_SHIFT) is not None]
+    """The mean shift a finished POLISH run trained on (train/trained_shift, in units of the
+    policy's std: the search's own, train/target_shift, times train.target_scale; runs made
+    before it was logged trained at scale 1): the noise control's size."""
+    rows = read_metrics(logdir)
+    key = mk.TRAIN_TRAINED_SHIFT if any(mk.TRAIN_TRAINED_SHIFT in r for r in rows) else \
+        mk.TRAIN_TARGET_SHIFT
+    shifts = [r[key] for r in rows if r.get(key) is not None]
     if not shifts:
         raise PolishError(f"the noise control needs a finished POLISH run with "
                           f"train/target_shift in {logdir}")
@@ -114,7 +117,7 @@ def method_config(spec: Figure2Spec, env_id: str, method: str, seed: int) -> Con
     logdir = spec.out / env_id / method / f"seed_{seed}"
     changes = {**SEARCH_METHODS[method](T), "run.seed": seed, "run.logdir": str(logdir),
                "policy.init": spec.inits[env_id]}
-    if method == "noise":  # as large as the same seed's POLISH shift, in no direction
+    if method == "noise":  # as large as the same seed's POLISH step, in no direction
         changes["train.target_noise"] = polish_shift(spec.out / env_id / "polish" / f"seed_{seed}")
     if method == "flip":  # POLISH's step as configured (target_scale 4 is -4 here), reversed
         changes["train.target_scale"] = -base.train.target_scale
