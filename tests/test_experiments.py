@@ -227,13 +227,41 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     assert noise.search.num_actions == 1 and noise.search.guard == "none"
     shifts = [r["train/trained_shift"] for r in polish_metrics if "train/trained_shift" in r]
     assert noise.train.target_noise == pytest.approx(sum(shifts) / len(shifts))
+    # every final and the start on the same fresh episodes, each written beside its run
+    reuse = ["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
+             str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out), "--reuse-only"]
+    assert main([*reuse, "--fresh-episodes", "3"]) == 0
+    written = sorted(out.glob("Hopper-v5/*/seed_0/fresh_resets/final_6000000.json"))
+    assert {p.parts[-4] for p in written} == {"polish", "bc", "dagger", "noise", "ppo",
+                                              "ppo_steps"}
+    start = json.loads((out / "Hopper-v5/fresh_resets/start_6000000.json").read_text())
+    ppo = json.loads((out / "Hopper-v5/ppo/seed_0/fresh_resets/final_6000000.json").read_text())
+    T = load_config(_tiny_base(tmp_path)).env.max_episode_steps  # (the figure's, for both)
+    assert start["episodes"] == ppo["episodes"] == 3 and start["T"] == ppo["T"] == T
+    from polish_dist.api import evaluate  # (the same episodes as the eval command's)
+
+    for policy, row in ((out / "Hopper-v5/ppo/seed_0/ppo.zip", ppo), (pretrained, start)):
+        again = evaluate(policy, episodes=3, seed=6_000_000, max_episode_steps=T)[2]
+        assert [float(r) for r in again] == row["returns"]
+    table = (out / "figure2_fresh.md").read_text()
+    assert "| Hopper-v5 | the start | |" in table and "DAgger" in table
     # finished runs are read, not run again, also without their checkpoints (docs/results
-    # keeps only the metrics and configs)
+    # keeps only the metrics, configs and fresh returns)
     for checkpoints in out.glob("*/*/seed_*/checkpoints"):
         shutil.rmtree(checkpoints)
-    assert main(["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",
-                 str(_tiny_base(tmp_path)), "--seeds", "0", "--out", str(out),
-                 "--reuse-only"]) == 0
+    stamps = {p: p.stat().st_mtime_ns for p in written}
+    assert main(reuse) == 0
+    assert main([*reuse, "--fresh-episodes", "3"]) == 0  # (read back: nothing evaluated)
+    assert {p: p.stat().st_mtime_ns for p in written} == stamps
+    assert (out / "figure2_fresh.md").read_text() == table
+    capsys.readouterr()
+    for flags, named in ((["--fresh-episodes", "4"], "holds 3 episodes from seed 6000000"),
+                         (["--fresh-seed", "5"], "--fresh-seed 5 without --fresh-episodes"),
+                         (["--fresh-episodes", "-1"], "--fresh-episodes -1: must be >= 1")):
+        assert main([*reuse, *flags]) != 0
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], err
+    assert {p: p.stat().st_mtime_ns for p in written} == stamps
     # the same command again reads them all; one asking for other runs is refused in one line
     # (a finished run is not mixed into another figure, and not removed)
     command = ["figure", "2", "--env", "Hopper-v5", "--init", str(pretrained), "--config",

@@ -18,6 +18,7 @@ def _init_map(envs: list[str], inits: list[str]) -> dict[str, str]:
 
 
 def cmd_figure2(args) -> int:
+    from polish_dist.errors import PolishError
     from polish_dist.studies.figure2 import Figure2Spec, run_figure2
 
     configs = dict(zip(args.env, args.config)) if args.config else {
@@ -29,8 +30,18 @@ def cmd_figure2(args) -> int:
                        baseline_seeds=args.baseline_seeds)
     if args.ppo_small:
         spec.ppo_small = list(args.ppo_small)
+    if args.fresh_episodes or args.fresh_seed is not None:
+        from polish_dist.studies.fresh import DEFAULT_SEED, FreshSpec
+
+        if not args.fresh_episodes:
+            raise PolishError(f"--fresh-seed {args.fresh_seed} without --fresh-episodes: "
+                              "give how many fresh episodes")
+        spec.fresh = FreshSpec(args.fresh_episodes, DEFAULT_SEED if args.fresh_seed is None
+                               else args.fresh_seed)
     result = run_figure2(spec)
     print(result["table"])
+    if "fresh" in result:
+        print(result["fresh"])
     print(f"wrote {result['png']} and {result['csv']}")
     return 0
 
@@ -86,6 +97,13 @@ def register(sub) -> None:
     f2.add_argument("--reuse-only", action="store_true",
                     help="run nothing: the figure and tables of every finished run under --out "
                     "for the envs (any method and seed)")
+    f2.add_argument("--fresh-episodes", type=int, default=0,
+                    help="also run the start and every finished run's final on this many "
+                    "fresh episodes, paired by reset seed (figure2_fresh.md; each policy's "
+                    "returns kept beside its run and read back)")
+    f2.add_argument("--fresh-seed", type=int,
+                    help="the fresh episodes' first reset seed (default: 6000000, apart from "
+                    "the evaluation's and the validation's)")
     f2.set_defaults(func=cmd_figure2)
     f3 = exp_sub.add_parser("3", help="search improvement and KL against t, from one policy",
         description="Figure 3a/3b: the search's return over the policy's (mean action and sampled) and the KL, against t. On 2 cores, about 1 min per t and seed with 2 Hopper-v5 rollouts.",

@@ -35,7 +35,9 @@ def cmd_eval(args) -> int:
     print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
           f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
     if args.returns:
-        _write_returns(Path(args.returns), {
+        from polish_dist.studies.fresh import write_returns
+
+        write_returns(Path(args.returns), {
             "policy": str(args.checkpoint), "env": args.env, "T": horizon,
             "actions": how, "seeds_from": args.seed, "episodes": args.episodes,
             "returns": [float(r) for r in returns]})
@@ -54,17 +56,6 @@ def cmd_eval(args) -> int:
               f"{args.seed}: return {v['return']:.2f} in {v['steps']} steps; rendered in "
               f"{v['seconds']:.0f}s)")
     return 0
-
-
-def _write_returns(path: Path, row: dict) -> None:
-    """Each episode's return by reset seed, so that two policies evaluated from the same
-    --seed pair by reset; written whole or not at all."""
-    import json
-
-    from polish_dist.checkpoint import atomic_write
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, json.dumps(row, indent=1).encode())
 
 
 def cmd_export(args) -> int:

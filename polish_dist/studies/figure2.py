@@ -20,6 +20,7 @@ import numpy as np
 from polish_dist import metric_keys as mk
 from polish_dist.config import Config, config_differences, load_config
 from polish_dist.errors import PolishError
+from polish_dist.studies import fresh
 from polish_dist.studies.cluster_model import model_table
 from polish_dist.studies.tables import write_csv
 from polish_dist.metrics import Display, read_metrics
@@ -100,6 +101,7 @@ class Figure2Spec:
     reuse_only: bool = False
     baseline_seeds: int | None = None  # BC, DAgger and PPO run the first this many seeds
     ppo_small: list[str] = field(default_factory=lambda: list(PPO_SMALL))  # NAME=VALUE
+    fresh: fresh.FreshSpec | None = None  # every final on fresh episodes too (studies/fresh.py)
 
 
 def _finished(logdir: Path, iterations: int) -> bool:
@@ -254,7 +256,7 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
         if not rows:
             raise PolishError(f"--reuse-only: no finished run under {spec.out} for "
                               f"{', '.join(spec.envs)}")
-        return write_figure2(rows, spec.out)
+        return _written(spec, rows, display)
     rows = []
     n_base = spec.baseline_seeds if spec.baseline_seeds is not None else len(spec.seeds)
     if "polish" not in spec.methods and n_base == 0:
@@ -283,7 +285,46 @@ def run_figure2(spec: Figure2Spec, display: Display | None = None) -> dict:
                           run_ppo(spec, env_id, seed, None, display, timesteps=steps,
                                   method=method))
                 rows += _rows(env_id, method, seed, read_metrics(logdir))
-    return write_figure2(rows, spec.out)
+    return _written(spec, rows, display)
+
+
+def _written(spec: Figure2Spec, rows: list[dict], display: Display) -> dict:
+    """The figure and its tables; with ``spec.fresh``, every final on the fresh episodes too
+    (``studies/fresh.py``: ``figure2_fresh.md``)."""
+    result = write_figure2(rows, spec.out)
+    if spec.fresh is not None:
+        result["fresh"] = fresh_finals(spec, rows, display)
+        (spec.out / "figure2_fresh.md").write_text(result["fresh"])
+    return result
+
+
+def fresh_finals(spec: Figure2Spec, rows: list[dict], display: Display) -> str:
+    """Each run of ``rows`` and the initial policy on the spec's fresh episodes (read back
+    where written before, else run: a run whose final policy was not kept is left out, and
+    said so)."""
+    finals, starts = {}, {}
+    for env_id in sorted({r["env"] for r in rows}):
+        f = fresh.FreshSpec(spec.fresh.episodes, spec.fresh.seed,
+                            load_config(spec.configs[env_id], spec.overrides).env.max_episode_steps)
+        starts[env_id] = fresh.start_returns(spec.out / env_id, spec.inits.get(env_id), env_id, f)
+        if starts[env_id] is None:
+            display.line(f"[figure 2] fresh episodes: no start policy for {env_id} (give "
+                         "--init): its finals are not paired with it")
+        for method, seed in sorted({(r["method"], r["seed"]) for r in rows
+                                    if r["env"] == env_id}):
+            logdir = spec.out / env_id / method / f"seed_{seed}"
+            path = fresh.final_path(logdir, f)
+            policy = None if path.is_file() else fresh.final_policy(logdir, method)
+            if policy is not None:
+                display.line(f"[figure 2] {env_id} {LABELS[method]} seed {seed}: its final "
+                             f"on {f.episodes} fresh episodes")
+            got = fresh.fresh_returns(path, policy, env_id, f)
+            if got is None:
+                display.line(f"[figure 2] fresh episodes: {logdir} kept neither {path.name} "
+                             "nor its final policy: left out")
+                continue
+            finals.setdefault((env_id, method), {})[seed] = got
+    return fresh.fresh_table(finals, starts, LABELS, spec.fresh)
 
 
 def real_env_steps(metrics: list[dict]) -> list[int]:

@@ -1,0 +1,173 @@
+"""Each finished run's final policy on the same fresh episodes: figure 2's second look.
+
+Figure 2's finals are each run's own evaluation (``eval.episodes`` from ``eval.seed``), the
+episodes every iteration was evaluated on, so the figure's curves may have been read off
+them. A fresh block of reset seeds (``--fresh-seed``, apart from the evaluation's and the
+validation's) run by the initial policy and by every final gives each method's finals on
+start states no decision saw, paired by reset seed: the same episode from the same state for
+the start and for every method and seed.
+
+Each policy's returns are written beside its run (``fresh_resets/final_<seed>.json``; the
+start's in ``<out>/<env>/fresh_resets/start_<seed>.json``), in ``polish-dist eval
+--returns``' format, and read back rather than run again: docs/results keeps these files
+and not the checkpoints. A file of another block or length is refused, not overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from polish_dist.errors import PolishError
+
+FRESH_DIR = "fresh_resets"
+DEFAULT_SEED = 6_000_000  # (evaluation: 1,000,000 on; validation: 2,000,000 or 10M x (seed + 1))
+
+
+@dataclass(frozen=True)
+class FreshSpec:
+    episodes: int
+    seed: int = DEFAULT_SEED
+    horizon: int | None = None  # T (None: the policy's own run's, else the env's limit)
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise PolishError(f"--fresh-episodes {self.episodes}: must be >= 1")
+        if self.seed < 0:
+            raise PolishError(f"--fresh-seed {self.seed}: must be >= 0")
+
+
+def final_path(logdir: Path, spec: FreshSpec) -> Path:
+    return logdir / FRESH_DIR / f"final_{spec.seed}.json"
+
+
+def start_path(env_dir: Path, spec: FreshSpec) -> Path:
+    return env_dir / FRESH_DIR / f"start_{spec.seed}.json"
+
+
+def final_policy(logdir: Path, method: str) -> Path | None:
+    """What a finished run handed back: PPO's ``ppo.zip``, a search method's newest checkpoint
+    (its last iteration's); None where it was not kept."""
+    from polish_dist.checkpoint import latest_checkpoint
+
+    if method.startswith("ppo"):
+        path = logdir / "ppo.zip"
+        return path if path.is_file() else None
+    return latest_checkpoint(logdir / "checkpoints")
+
+
+def read_returns(path: Path, spec: FreshSpec) -> np.ndarray | None:
+    """The returns a file holds, if it is there; one of other episodes is refused."""
+    if not path.is_file():
+        return None
+    row = json.loads(path.read_text())
+    if (row.get("episodes"), row.get("seeds_from")) != (spec.episodes, spec.seed) or (
+            spec.horizon is not None and row.get("T") != spec.horizon):
+        raise PolishError(f"{path} holds {row.get('episodes')} episodes from seed "
+                          f"{row.get('seeds_from')} at T = {row.get('T')}, where this asks "
+                          f"{spec.episodes} from {spec.seed} at T = {spec.horizon}: give "
+                          "another --fresh-seed, or move the file away")
+    return np.asarray(row["returns"], dtype=np.float64)
+
+
+def fresh_returns(path: Path, policy: str | Path | None, env_id: str,
+                  spec: FreshSpec) -> np.ndarray | None:
+    """``policy``'s mean-action returns on the spec's episodes: read from ``path``, or run and
+    written there; None when there is neither the file nor a policy to run."""
+    got = read_returns(path, spec)
+    if got is not None or policy is None:
+        return got
+    from polish_dist.api import evaluate, evaluation_horizon
+
+    horizon = evaluation_horizon(policy, spec.horizon, env_id)
+    _, _, returns = evaluate(policy, episodes=spec.episodes, env_id=env_id, seed=spec.seed,
+                             max_episode_steps=horizon)
+    write_returns(path, {"policy": str(policy), "env": env_id, "T": horizon,
+                          "actions": "mean action", "seeds_from": spec.seed,
+                          "episodes": spec.episodes, "returns": [float(r) for r in returns]})
+    return np.asarray(returns, dtype=np.float64)
+
+
+def write_returns(path: Path, row: dict) -> None:
+    """Each episode's return by reset seed (``polish-dist eval --returns``' file), so that two
+    policies evaluated from the same seed pair by reset; written whole or not at all."""
+    from polish_dist.checkpoint import atomic_write
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, json.dumps(row, indent=1).encode())
+
+
+def start_returns(env_dir: Path, init: str | None, env_id: str,
+                  spec: FreshSpec) -> np.ndarray | None:
+    """The initial policy's: its own file, else one a seed's directory holds (the layout the
+    first of these evaluations were written in), else run from ``init``."""
+    own = start_path(env_dir, spec)
+    if not own.is_file():
+        for legacy in sorted(env_dir.glob(f"*/seed_*/{FRESH_DIR}/start_{spec.seed}.json")):
+            return read_returns(legacy, spec)
+    return fresh_returns(own, init, env_id, spec)
+
+
+@dataclass(frozen=True)
+class Paired:
+    """A final against the start on the same episodes: the mean of the per-episode
+    differences, its 95% half-width and the two-sided paired t-test's p."""
+    mean: float
+    diff: float
+    half: float
+    p: float
+
+
+def paired(final: np.ndarray, start: np.ndarray) -> Paired:
+    from scipy import stats
+
+    d = final - start
+    half = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+    p = float(stats.ttest_rel(final, start).pvalue) if d.std() > 0 else \
+        (1.0 if d.mean() == 0 else 0.0)
+    return Paired(float(final.mean()), float(d.mean()), half, p)
+
+
+def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
+                against: str = "polish") -> str:
+    """``finals``: (env, method) -> {seed: returns}; ``starts``: env -> returns or None. One
+    line per env and method (each seed's mean, and against the start paired by episode),
+    then ``against`` beside each other method over seeds (Welch, as figure 2's finals)."""
+    from polish_dist.studies.stats import welch
+
+    lines = [f"Every final on the same {spec.episodes} fresh episodes (reset seeds "
+             f"{spec.seed} on, mean action), the start's beside it:", "",
+             "| env | method | seeds | mean over seeds | per seed | against the start, per "
+             "seed (paired by episode: difference ± 95%, p) |", "| --- | --- | ---: | ---: | "
+             "--- | --- |"]
+    for env_id in sorted({e for e, _ in finals}):
+        start = starts.get(env_id)
+        if start is not None:
+            lines.append(f"| {env_id} | the start | | {start.mean():.1f} | | |")
+        for method in [m for m in labels if (env_id, m) in finals]:
+            by_seed = finals[env_id, method]
+            means = [r.mean() for _, r in sorted(by_seed.items())]
+            vs = ""
+            if start is not None:
+                vs = "; ".join(f"{s}: {q.diff:+.0f} ± {q.half:.0f} (p = {q.p:.2g})"
+                               for s, q in ((s, paired(r, start))
+                                            for s, r in sorted(by_seed.items())))
+            lines.append(f"| {env_id} | {labels[method]} | {len(means)} | {np.mean(means):.1f} "
+                         f"| {', '.join(f'{m:.0f}' for m in means)} | {vs} |")
+    lines += ["", f"{labels[against]} against each other method on the fresh episodes (each "
+              "seed's mean; Welch's t-test, 95% interval of the difference of means):", "",
+              f"| env | {labels[against]} (seeds) | against (seeds) | difference [95% "
+              "interval] | claim: it is higher |", "| --- | --- | --- | ---: | --- |"]
+    for env_id in sorted({e for e, _ in finals}):
+        ours = finals.get((env_id, against))
+        if not ours:
+            continue
+        for method in [m for m in labels if m != against and (env_id, m) in finals]:
+            c = welch([r.mean() for r in ours.values()],
+                      [r.mean() for r in finals[env_id, method].values()])
+            lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {labels[method]}: "
+                         f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
+    return "\n".join(lines) + "\n"
