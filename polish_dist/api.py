@@ -131,8 +131,18 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
 
     The horizon is ``max_episode_steps``, else the run's own T (for a run or checkpoint), else
     the env's limit (``evaluation_horizon``)."""
+    returns = [r for r, _ in evaluate_episodes(path, episodes, env_id, seed, deterministic,
+                                               max_episode_steps)]
+    return float(np.mean(returns)), float(np.std(returns)), returns
+
+
+def evaluate_episodes(path: str | os.PathLike, episodes: int = 10, env_id: str | None = None,
+                      seed: int = 0, deterministic: bool = True,
+                      max_episode_steps: int | None = None) -> list[tuple[float, int]]:
+    """``evaluate``'s episodes as (return, length): an episode shorter than the horizon ended
+    on the env's termination (a fall, on Hopper and Walker2d)."""
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
-    from polish_dist.algorithm.rollout import episode_returns
+    from polish_dist.algorithm.rollout import episodes as run_episodes
 
     if episodes < 1:
         raise PolishError(f"--episodes = {episodes}: must be >= 1")
@@ -143,5 +153,4 @@ def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = N
     env = SnapshotEnv(env_id, max_episode_steps=evaluation_horizon(path, max_episode_steps,
                                                                    env_id))
     policy.check_fits(env.obs_dim, env.act_dim, env_id)
-    returns = episode_returns(env, policy.numpy(), episodes, seed, deterministic)
-    return float(np.mean(returns)), float(np.std(returns)), returns
+    return run_episodes(env, policy.numpy(), episodes, seed, deterministic)

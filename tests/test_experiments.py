@@ -238,6 +238,7 @@ def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, cap
     ppo = json.loads((out / "Hopper-v5/ppo/seed_0/fresh_resets/final_6000000.json").read_text())
     T = load_config(_tiny_base(tmp_path)).env.max_episode_steps  # (the figure's, for both)
     assert start["episodes"] == ppo["episodes"] == 3 and start["T"] == ppo["T"] == T
+    assert len(ppo["lengths"]) == 3 and all(1 <= n <= T for n in ppo["lengths"])
     from polish_dist.api import evaluate  # (the same episodes as the eval command's)
 
     for policy, row in ((out / "Hopper-v5/ppo/seed_0/ppo.zip", ppo), (pretrained, start)):

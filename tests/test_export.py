@@ -105,7 +105,7 @@ def test_eval_writes_each_episodes_return_by_reset_and_keeps_an_existing_file(
         weak_hopper_policy, tmp_path, capsys):
     import json
 
-    from polish_dist.api import evaluate
+    from polish_dist.api import evaluate, evaluate_episodes
     from polish_dist.cli import main
 
     out = tmp_path / "returns.json"
@@ -117,6 +117,10 @@ def test_eval_writes_each_episodes_return_by_reset_and_keeps_an_existing_file(
     # the same episodes as the Python API's, reset by reset
     assert row["returns"] == pytest.approx(list(evaluate(
         weak_hopper_policy, episodes=3, env_id="Hopper-v5", seed=70, max_episode_steps=20)[2]))
+    # and each episode's length: T where the horizon cut it, fewer where the env ended it
+    assert row["lengths"] == [n for _, n in evaluate_episodes(
+        weak_hopper_policy, episodes=3, env_id="Hopper-v5", seed=70, max_episode_steps=20)]
+    assert all(1 <= n <= 20 for n in row["lengths"])
     capsys.readouterr()
     assert main(run) == 2  # a second evaluation never replaces the first's file
     assert "exists" in capsys.readouterr().err and json.loads(out.read_text()) == row

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from polish_dist.errors import PolishError
 
 
@@ -18,9 +20,7 @@ def cmd_eval(args) -> int:
         choose_backend()  # before anything imports mujoco
     if args.returns and Path(args.returns).exists():  # (refused before any episode is run)
         raise PolishError(f"--returns {args.returns}: the file exists; give a new path")
-    from polish_dist.api import evaluate
-
-    from polish_dist.api import describe_policy_source, evaluation_horizon
+    from polish_dist.api import describe_policy_source, evaluate_episodes, evaluation_horizon
 
     import warnings
 
@@ -28,9 +28,11 @@ def cmd_eval(args) -> int:
     with warnings.catch_warnings():  # ... which the source line says once
         warnings.simplefilter("ignore", UserWarning)
         horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
-        mean, std, returns = evaluate(args.checkpoint, episodes=args.episodes, env_id=args.env,
-                                      seed=args.seed, deterministic=not args.stochastic,
-                                      max_episode_steps=horizon)
+        runs = evaluate_episodes(args.checkpoint, episodes=args.episodes, env_id=args.env,
+                                 seed=args.seed, deterministic=not args.stochastic,
+                                 max_episode_steps=horizon)
+    returns = [r for r, _ in runs]
+    mean, std = float(np.mean(returns)), float(np.std(returns))
     how = "sampled actions" if args.stochastic else "mean action"
     print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
           f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
@@ -40,7 +42,8 @@ def cmd_eval(args) -> int:
         write_returns(Path(args.returns), {
             "policy": str(args.checkpoint), "env": args.env, "T": horizon,
             "actions": how, "seeds_from": args.seed, "episodes": args.episodes,
-            "returns": [float(r) for r in returns]})
+            "returns": [float(r) for r in returns],
+            "lengths": [int(n) for _, n in runs]})  # (shorter than T: the env terminated it)
         print(f"wrote each episode's return to {args.returns}")
     if args.video:
         from polish_dist.api import load_policy

@@ -59,8 +59,27 @@ def final_policy(logdir: Path, method: str) -> Path | None:
     return latest_checkpoint(logdir / "checkpoints")
 
 
-def read_returns(path: Path, spec: FreshSpec) -> np.ndarray | None:
-    """The returns a file holds, if it is there; one of other episodes is refused."""
+@dataclass(frozen=True)
+class Episodes:
+    """One policy's fresh episodes, by reset seed: returns, and lengths where the file has them
+    (those written before they were kept have not)."""
+    returns: np.ndarray
+    lengths: np.ndarray | None
+    horizon: int | None
+
+    def mean(self) -> float:
+        return float(self.returns.mean())
+
+    def cut_short(self) -> int | None:
+        """How many ended before T: the env terminated them (a fall, on Hopper and
+        Walker2d); None where the lengths were not kept."""
+        if self.lengths is None or self.horizon is None:
+            return None
+        return int((self.lengths < self.horizon).sum())
+
+
+def read_returns(path: Path, spec: FreshSpec) -> Episodes | None:
+    """The episodes a file holds, if it is there; one of other episodes is refused."""
     if not path.is_file():
         return None
     row = json.loads(path.read_text())
@@ -70,25 +89,28 @@ def read_returns(path: Path, spec: FreshSpec) -> np.ndarray | None:
                           f"{row.get('seeds_from')} at T = {row.get('T')}, where this asks "
                           f"{spec.episodes} from {spec.seed} at T = {spec.horizon}: give "
                           "another --fresh-seed, or move the file away")
-    return np.asarray(row["returns"], dtype=np.float64)
+    lengths = row.get("lengths")
+    return Episodes(np.asarray(row["returns"], dtype=np.float64),
+                    None if lengths is None else np.asarray(lengths), row.get("T"))
 
 
 def fresh_returns(path: Path, policy: str | Path | None, env_id: str,
-                  spec: FreshSpec) -> np.ndarray | None:
+                  spec: FreshSpec) -> Episodes | None:
     """``policy``'s mean-action returns on the spec's episodes: read from ``path``, or run and
     written there; None when there is neither the file nor a policy to run."""
     got = read_returns(path, spec)
     if got is not None or policy is None:
         return got
-    from polish_dist.api import evaluate, evaluation_horizon
+    from polish_dist.api import evaluate_episodes, evaluation_horizon
 
     horizon = evaluation_horizon(policy, spec.horizon, env_id)
-    _, _, returns = evaluate(policy, episodes=spec.episodes, env_id=env_id, seed=spec.seed,
+    runs = evaluate_episodes(policy, episodes=spec.episodes, env_id=env_id, seed=spec.seed,
                              max_episode_steps=horizon)
     write_returns(path, {"policy": str(policy), "env": env_id, "T": horizon,
-                          "actions": "mean action", "seeds_from": spec.seed,
-                          "episodes": spec.episodes, "returns": [float(r) for r in returns]})
-    return np.asarray(returns, dtype=np.float64)
+                         "actions": "mean action", "seeds_from": spec.seed,
+                         "episodes": spec.episodes, "returns": [float(r) for r, _ in runs],
+                         "lengths": [int(n) for _, n in runs]})
+    return read_returns(path, spec)
 
 
 def write_returns(path: Path, row: dict) -> None:
@@ -101,7 +123,7 @@ def write_returns(path: Path, row: dict) -> None:
 
 
 def start_returns(env_dir: Path, init: str | None, env_id: str,
-                  spec: FreshSpec) -> np.ndarray | None:
+                  spec: FreshSpec) -> Episodes | None:
     """The initial policy's: its own file, else one a seed's directory holds (the layout the
     first of these evaluations were written in), else run from ``init``."""
     own = start_path(env_dir, spec)
@@ -124,6 +146,7 @@ class Paired:
 def paired(final: np.ndarray, start: np.ndarray) -> Paired:
     from scipy import stats
 
+    final, start = np.asarray(final, dtype=np.float64), np.asarray(start, dtype=np.float64)
     d = final - start
     half = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
     p = float(stats.ttest_rel(final, start).pvalue) if d.std() > 0 else \
@@ -131,32 +154,41 @@ def paired(final: np.ndarray, start: np.ndarray) -> Paired:
     return Paired(float(final.mean()), float(d.mean()), half, p)
 
 
+def _cut_short(episodes) -> str:
+    n = [e.cut_short() for e in episodes]
+    return "" if any(x is None for x in n) else ", ".join(str(x) for x in n)
+
+
 def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
                 against: str = "polish") -> str:
-    """``finals``: (env, method) -> {seed: returns}; ``starts``: env -> returns or None. One
-    line per env and method (each seed's mean, and against the start paired by episode),
-    then ``against`` beside each other method over seeds (Welch, as figure 2's finals)."""
+    """``finals``: (env, method) -> {seed: ``Episodes``}; ``starts``: env -> ``Episodes`` or
+    None. One line per env and method (each seed's mean, how many of its episodes ended
+    before T, and against the start paired by episode), then ``against`` beside each other
+    method over seeds (Welch, as figure 2's finals)."""
     from polish_dist.studies.stats import welch
 
     lines = [f"Every final on the same {spec.episodes} fresh episodes (reset seeds "
              f"{spec.seed} on, mean action), the start's beside it:", "",
-             "| env | method | seeds | mean over seeds | per seed | against the start, per "
-             "seed (paired by episode: difference ± 95%, p) |", "| --- | --- | ---: | ---: | "
-             "--- | --- |"]
+             "| env | method | seeds | mean over seeds | per seed | ended before T, per seed "
+             "| against the start, per seed (paired by episode: difference ± 95%, p) |",
+             "| --- | --- | ---: | ---: | --- | --- | --- |"]
     for env_id in sorted({e for e, _ in finals}):
         start = starts.get(env_id)
         if start is not None:
-            lines.append(f"| {env_id} | the start | | {start.mean():.1f} | | |")
+            lines.append(f"| {env_id} | the start | | {start.mean():.1f} | | "
+                         f"{_cut_short([start])} | |")
         for method in [m for m in labels if (env_id, m) in finals]:
-            by_seed = finals[env_id, method]
-            means = [r.mean() for _, r in sorted(by_seed.items())]
+            runs = [e for _, e in sorted(finals[env_id, method].items())]
+            seeds = sorted(finals[env_id, method])
+            means = [e.mean() for e in runs]
             vs = ""
             if start is not None:
                 vs = "; ".join(f"{s}: {q.diff:+.0f} ± {q.half:.0f} (p = {q.p:.2g})"
-                               for s, q in ((s, paired(r, start))
-                                            for s, r in sorted(by_seed.items())))
+                               for s, q in zip(seeds, (paired(e.returns, start.returns)
+                                                       for e in runs)))
             lines.append(f"| {env_id} | {labels[method]} | {len(means)} | {np.mean(means):.1f} "
-                         f"| {', '.join(f'{m:.0f}' for m in means)} | {vs} |")
+                         f"| {', '.join(f'{m:.0f}' for m in means)} | {_cut_short(runs)} "
+                         f"| {vs} |")
     lines += ["", f"{labels[against]} against each other method on the fresh episodes (each "
               "seed's mean; Welch's t-test, 95% interval of the difference of means):", "",
               f"| env | {labels[against]} (seeds) | against (seeds) | difference [95% "
@@ -166,8 +198,8 @@ def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
         if not ours:
             continue
         for method in [m for m in labels if m != against and (env_id, m) in finals]:
-            c = welch([r.mean() for r in ours.values()],
-                      [r.mean() for r in finals[env_id, method].values()])
+            c = welch([e.mean() for e in ours.values()],
+                      [e.mean() for e in finals[env_id, method].values()])
             lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {labels[method]}: "
                          f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
     return "\n".join(lines) + "\n"
