@@ -5,8 +5,10 @@ mean and ±1 std over seeds, one row of panels per env.
 Runs live under ``out/<env>/<method>/seed_<s>``; a finished run is read, not run again, and a
 partial one is resumed, so the command can be interrupted and re-run, or pointed at runs
 finished elsewhere (a cluster) with ``--reuse-only``. A finished run made with other settings
-(a search method's config, a PPO run's budget, gate or hyperparameters) is refused, not read
-into the figure and not removed.
+(a search method's config, a PPO run's budget, gate, hyperparameters, seed, episode length or
+evaluation) is refused, not read into the figure and not removed. With ``fresh``
+(``--fresh-episodes``), the start and every final also run the same fresh episodes
+(``studies/fresh.py``, ``figure2_fresh.md``).
 """
 
 from __future__ import annotations
