@@ -482,22 +482,10 @@ def comparisons_table(rows: list[dict], against: str = "polish") -> str:
     """POLISH against every other method of the same env, on the final evaluations over
     seeds: the difference of the means with its 95% interval and Welch's p, and what may be
     claimed of it (``studies/stats.py``: "established" only at p < 0.05)."""
-    from polish_dist.studies.stats import welch
+    from polish_dist.studies.stats import comparison_lines
 
-    finals = _finals(rows)
-    lines = [f"{LABELS[against]} against each other method (final evaluations over seeds; "
-             "Welch's t-test, 95% interval of the difference of means):", "",
-             f"| env | {LABELS[against]} (seeds) | against (seeds) | difference [95% interval] "
-             "| claim: it is higher |", "| --- | --- | --- | ---: | --- |"]
-    for env_id in sorted({e for e, _ in finals}):
-        ours = finals.get((env_id, against))
-        if not ours:
-            continue
-        for method in LABELS:
-            theirs = finals.get((env_id, method))
-            if method == against or not theirs:
-                continue
-            c = welch(list(ours.values()), list(theirs.values()))
-            lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {LABELS[method]}: "
-                         f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
+    lines = comparison_lines(_finals(rows), LABELS, against,
+                             f"{LABELS[against]} against each other method (final evaluations "
+                             "over seeds; Welch's t-test, 95% interval of the difference of "
+                             "means):")
     return "\n".join(lines) + "\n"

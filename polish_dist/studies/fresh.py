@@ -165,7 +165,7 @@ def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
     None. One line per env and method (each seed's mean, how many of its episodes ended
     before T, and against the start paired by episode), then ``against`` beside each other
     method over seeds (Welch, as figure 2's finals)."""
-    from polish_dist.studies.stats import welch
+    from polish_dist.studies.stats import comparison_lines
 
     lines = [f"Every final on the same {spec.episodes} fresh episodes (reset seeds "
              f"{spec.seed} on, mean action), the start's beside it:", "",
@@ -189,17 +189,9 @@ def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
             lines.append(f"| {env_id} | {labels[method]} | {len(means)} | {np.mean(means):.1f} "
                          f"| {', '.join(f'{m:.0f}' for m in means)} | {_cut_short(runs)} "
                          f"| {vs} |")
-    lines += ["", f"{labels[against]} against each other method on the fresh episodes (each "
-              "seed's mean; Welch's t-test, 95% interval of the difference of means):", "",
-              f"| env | {labels[against]} (seeds) | against (seeds) | difference [95% "
-              "interval] | claim: it is higher |", "| --- | --- | --- | ---: | --- |"]
-    for env_id in sorted({e for e, _ in finals}):
-        ours = finals.get((env_id, against))
-        if not ours:
-            continue
-        for method in [m for m in labels if m != against and (env_id, m) in finals]:
-            c = welch([e.mean() for e in ours.values()],
-                      [e.mean() for e in finals[env_id, method].values()])
-            lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {labels[method]}: "
-                         f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
+    means = {key: {seed: e.mean() for seed, e in by_seed.items()}
+             for key, by_seed in finals.items()}
+    lines += [""] + comparison_lines(
+        means, labels, against, f"{labels[against]} against each other method on the fresh "
+        "episodes (each seed's mean; Welch's t-test, 95% interval of the difference of means):")
     return "\n".join(lines) + "\n"

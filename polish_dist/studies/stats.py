@@ -66,3 +66,23 @@ def welch(a, b) -> Comparison:
     p = float(2 * stats.t.sf(abs(diff) / se, dof))
     return Comparison(len(a), len(b), float(a.mean()), float(b.mean()), diff, diff - half,
                       diff + half, p)
+
+
+def comparison_lines(finals: dict, labels: dict, against: str, heading: str) -> list[str]:
+    """``against`` beside every other method of the same env (``finals``: (env, method) ->
+    {seed: value}; ``labels``' order), as a markdown table under ``heading``: the means,
+    the difference with its 95% interval, and the words a claim may use."""
+    lines = [heading, "", f"| env | {labels[against]} (seeds) | against (seeds) | difference "
+             "[95% interval] | claim: it is higher |", "| --- | --- | --- | ---: | --- |"]
+    for env_id in sorted({e for e, _ in finals}):
+        ours = finals.get((env_id, against))
+        if not ours:
+            continue
+        for method in labels:
+            theirs = finals.get((env_id, method))
+            if method == against or not theirs:
+                continue
+            c = welch(list(ours.values()), list(theirs.values()))
+            lines.append(f"| {env_id} | {c.mean_a:.1f} ({c.n_a}) | {labels[method]}: "
+                         f"{c.mean_b:.1f} ({c.n_b}) | {c.interval()} | {c.verdict()} |")
+    return lines
