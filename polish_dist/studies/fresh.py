@@ -106,11 +106,11 @@ def fresh_returns(path: Path, policy: str | Path | None, env_id: str,
     horizon = evaluation_horizon(policy, spec.horizon, env_id)
     runs = evaluate_episodes(policy, episodes=spec.episodes, env_id=env_id, seed=spec.seed,
                              max_episode_steps=horizon)
+    returns, lengths = [float(r) for r, _ in runs], [int(n) for _, n in runs]
     write_returns(path, {"policy": str(policy), "env": env_id, "T": horizon,
                          "actions": "mean action", "seeds_from": spec.seed,
-                         "episodes": spec.episodes, "returns": [float(r) for r, _ in runs],
-                         "lengths": [int(n) for _, n in runs]})
-    return read_returns(path, spec)
+                         "episodes": spec.episodes, "returns": returns, "lengths": lengths})
+    return Episodes(np.asarray(returns), np.asarray(lengths), horizon)
 
 
 def write_returns(path: Path, row: dict) -> None:

@@ -49,7 +49,7 @@ from polish_dist.algorithm.learning.dataset import Dataset
 from polish_dist.algorithm.learning.learner import POLICY_FILE, iteration_targets
 from polish_dist.algorithm.learning.settings import TrainConfig
 from polish_dist.algorithm.learning.train_stats import TrainStats
-from polish_dist.algorithm.policy import Policy, PolicyWeights, same_weights, vecnormalize_path
+from polish_dist.algorithm.policy import Policy, PolicyWeights, vecnormalize_path
 from polish_dist.errors import CheckpointError
 from polish_dist.seeds import derive_seed
 
@@ -162,8 +162,9 @@ class ResidualLearner:
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
-        unchanged = (same_weights(self._before[0], self.policy.get_weights())
-                     or (was_base and adds_nothing(self.policy, self.base)))
+        # (each fit starts from fresh members, so its weights never equal the kept ones: only
+        # its function can be the policy in use's, the initial policy's before anything is kept)
+        unchanged = was_base and adds_nothing(self.policy, self.base)
         return self._stats(new, before, fit, len(obs), shift, trained_shift, segments,
                            unchanged)
 
