@@ -39,6 +39,7 @@ validation:
   episodes: 20
   z: 1.0
   seed: 2000000
+  confirm_episodes: 0
 train:
   learning_rate: 0.0003
   adam_eps: 1.0e-05
@@ -62,6 +63,10 @@ train:
   target_noise: 0.0
   target_scale: 1.0
   on_nonfinite: stop
+  learner: policy
+  residual_members: 5
+  residual_epochs: 200
+  weigh_by: none
 eval:
   episodes: 30
   every: 1
