@@ -329,6 +329,13 @@ def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     assert s["denoised"]["n"] == 1 and np.isfinite(s["denoised"]["b"])
     assert [r["round"] for r in s["distillation"]["rounds"]] == [0, 1]
     assert s["distillation"]["rounds"][1]["states"] > s["distillation"]["rounds"][0]["states"]
+    # the share of the way to the expert is read on one set of resets, the evaluation ones
+    g, last = s["distillation"], s["distillation"]["rounds"][1]
+    if g["expert_return"] > g["start_return"]:
+        assert g["share_of_gap"] == pytest.approx((last["student_return"] - g["start_return"])
+                                                  / (g["expert_return"] - g["start_return"]))
+    assert g["against_halfway"] == pytest.approx(
+        last["student_return"] - (g["start_return"] + g["expert_return"]) / 2)
     assert "systematic share" in (out / "learnability.md").read_text()
     first = s["distillation"]["rounds"][0]
     assert first["learning_rate"] in (1e-3, 1e-4, 1e-5) and len(first["by_learning_rate"]) == 3

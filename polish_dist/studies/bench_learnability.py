@@ -642,11 +642,19 @@ def _distill(pool, settings: dict, out: Path, n_episodes, rounds, dagger_episode
             more = _weighted(more, _label_spreads(pool, more, weighting["candidates"], display),
                              spread_scale, weighting["clip"])
         train = Labelled.join([train, *more])
-    # the last student's gain over the mean action (on the evaluation resets) as a share of the
-    # expert's (on its own resets); undefined where the expert is no better
-    span = expert_return - base
-    gain = out_rows["rounds"][-1]["student_return"] - start
-    out_rows["share_of_gap"] = float(gain / span) if span > 0 else float("nan")
+    # how far the last student goes from the mean action to the expert on the evaluation resets.
+    # The expert is not run there (each of its steps costs K x h): its return on its own resets
+    # stands for its level. A ratio of two gains, each over the mean action on its own resets,
+    # would carry the luck of the expert's few resets into the share (walking Ant: the mean
+    # action made 4690 on the expert's 10 and 3669 on the 200 evaluation ones, 66% against 50%).
+    # Undefined where the expert is no better than the start.
+    last = out_rows["rounds"][-1]
+    span = expert_return - start
+    out_rows["share_of_gap"] = (float((last["student_return"] - start) / span) if span > 0
+                                else float("nan"))
+    halfway = (start_returns + expert_return) / 2  # per reset: the bar the issue sets
+    out_rows["against_halfway"], out_rows["against_halfway_ci"] = interval(
+        np.asarray(last["student_returns"]) - halfway)
     return out_rows
 
 
@@ -743,9 +751,13 @@ def format_learnability(s: dict) -> str:
                   f"{g['control_only']} | {g['p']:.3g} |"]
     if "distillation" in s:
         g = s["distillation"]
-        gap = (f"the last round's student gains {100 * g['share_of_gap']:.0f}% of the "
-               "expert's gain" if np.isfinite(g["share_of_gap"]) else
+        gap = (f"the last round's student goes {100 * g['share_of_gap']:.0f}% of the way from "
+               "the mean action to the expert on the evaluation resets (the expert's return "
+               "from its own resets as its level)" if np.isfinite(g["share_of_gap"]) else
                "the expert is no better than the mean action there")
+        if np.isfinite(g["share_of_gap"]) and "against_halfway" in g:  # (reports before it)
+            gap += (f", {g['against_halfway']:+.1f} ± {g['against_halfway_ci']:.1f} against "
+                    "the halfway point on the same resets")
         if g.get("residuals"):
             gap += (f" (the student: {g['residuals']} residual networks of "
                     f"{g['student_width']} units beside the frozen policy, averaged)")
