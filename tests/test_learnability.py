@@ -334,6 +334,8 @@ def test_bench_expert_learnability_writes_its_measurements(tmp_path, capsys):
     if g["expert_return"] > g["start_return"]:
         assert g["share_of_gap"] == pytest.approx((last["student_return"] - g["start_return"])
                                                   / (g["expert_return"] - g["start_return"]))
+    else:  # an expert no better than the start has no way to go
+        assert np.isnan(g["share_of_gap"])
     assert g["against_halfway"] == pytest.approx(
         last["student_return"] - (g["start_return"] + g["expert_return"]) / 2)
     assert "systematic share" in (out / "learnability.md").read_text()

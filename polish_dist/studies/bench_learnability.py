@@ -751,13 +751,15 @@ def format_learnability(s: dict) -> str:
                   f"{g['control_only']} | {g['p']:.3g} |"]
     if "distillation" in s:
         g = s["distillation"]
-        gap = (f"the last round's student goes {100 * g['share_of_gap']:.0f}% of the way from "
-               "the mean action to the expert on the evaluation resets (the expert's return "
-               "from its own resets as its level)" if np.isfinite(g["share_of_gap"]) else
-               "the expert is no better than the mean action there")
-        if np.isfinite(g["share_of_gap"]) and "against_halfway" in g:  # (reports before it)
-            gap += (f", {g['against_halfway']:+.1f} ± {g['against_halfway_ci']:.1f} against "
-                    "the halfway point on the same resets")
+        if np.isfinite(g["share_of_gap"]):
+            gap = (f"the last round's student goes {100 * g['share_of_gap']:.0f}% of the way "
+                   "from the mean action to the expert on the evaluation resets (the expert's "
+                   "return from its own resets as its level)")
+            if "against_halfway" in g:  # (reports written before it have no such figure)
+                gap += (f", {g['against_halfway']:+.1f} ± {g['against_halfway_ci']:.1f} "
+                        "against the halfway point on the same resets")
+        else:
+            gap = "the expert is no better than the mean action there"
         if g.get("residuals"):
             gap += (f" (the student: {g['residuals']} residual networks of "
                     f"{g['student_width']} units beside the frozen policy, averaged)")
