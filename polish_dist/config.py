@@ -62,12 +62,19 @@ class AlgoConfig:
     segment_length: int = 32  # t: 1 with aggregate is DAgger, t = T is behavioural cloning
     rollouts: int = 1  # trajectories sampled from the policy per iteration (n)
     aggregate: bool = False  # train on the datasets of earlier iterations too
+    # whose states the rollouts and their searches visit: "incumbent", the policy in use (the
+    # paper's), or "candidate", the last trained weights even where validation undid them (the
+    # online form of DAgger's rounds on the student's own states; the run still hands back,
+    # evaluates and validates against the incumbent). Residual learner only (``Config``).
+    rollout_policy: str = "incumbent"
 
     def __post_init__(self):
         need(self.iterations >= 1, "algo.iterations", self.iterations, "must be >= 1")
         need(self.segment_length >= 1, "algo.segment_length", self.segment_length,
              "must be >= 1")
         need(self.rollouts >= 1, "algo.rollouts", self.rollouts, "must be >= 1")
+        need(self.rollout_policy in ("incumbent", "candidate"), "algo.rollout_policy",
+             self.rollout_policy, "must be 'incumbent' or 'candidate'")
 
 
 # reset seeds per run seed in the validation draws: 10 million (a run of 1000 iterations of
@@ -222,6 +229,12 @@ class Config:
         need(self.search.refinements == 0 or self.train.target_form == "fit",
              "search.refinements", self.search.refinements,
              f"needs train.target_form = fit (got {self.train.target_form!r})")
+        # the policy learner's undo drops the candidate with its data and optimizer state; the
+        # residual learner keeps every row as an absolute target, so rows from a candidate's
+        # states stay valid after its correction is undone
+        need(self.algo.rollout_policy == "incumbent" or self.train.learner == "residual",
+             "algo.rollout_policy", self.algo.rollout_policy,
+             f"needs train.learner = residual (got {self.train.learner!r})")
 
     def to_dict(self) -> dict:
         return asdict(self)

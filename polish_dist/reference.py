@@ -79,8 +79,10 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
         began = time.perf_counter()
-        np_policy = learner.get_weights().numpy_policy()
-        trajectories, segments = iteration_segments(c, env, np_policy, it)
+        np_policy = learner.get_weights().numpy_policy()  # the policy in use
+        searcher = (learner.candidate_weights().numpy_policy()
+                    if c.algo.rollout_policy == "candidate" else np_policy)
+        trajectories, segments = iteration_segments(c, env, searcher, it)
         stats = learner.train(segments, it, trajectories)
         verdict = None
         if c.validation.episodes and not stats.unchanged:

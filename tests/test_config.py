@@ -58,8 +58,10 @@ def test_every_knob_is_set_by_a_shipped_config_an_ablation_a_study_or_a_test():
     # the neighbourhood-scored expert; 77: train.learner, residual_members, residual_epochs,
     # weigh_by and residual_scale, the residual learner that bench step and bench expert's
     # students measured; 76: residual_scale removed, target_scale does its job; 77:
-    # validation.confirm_episodes, measured on the gated PPO's kept falls)
-    assert len(_knobs()) <= 77
+    # validation.confirm_episodes, measured on the gated PPO's kept falls; 78:
+    # algo.rollout_policy, POLISH searching its last candidate's states, the online form of
+    # the offline student's DAgger rounds)
+    assert len(_knobs()) <= 78
 
 
 def test_a_removed_knob_names_what_replaced_it():

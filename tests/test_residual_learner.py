@@ -3,6 +3,7 @@ beside it, refitted each iteration on every kept iteration's rows."""
 
 from __future__ import annotations
 
+import io
 import json
 
 import numpy as np
@@ -326,3 +327,127 @@ def test_bench_refit_refuses_what_it_can_not_refit(tmp_path, ray_local, capsys):
     for kwargs, named in (({"members": 0}, "--members 0"), ({"epochs": 0}, "--epochs 0")):
         with pytest.raises(PolishError, match=named):
             refit_study(run, [1, 2], **kwargs)
+
+
+# ---------------------------------------------------------------------- algo.rollout_policy
+def test_rolling_out_the_candidate_needs_the_residual_learner(tmp_path):
+    with pytest.raises(ConfigError, match="algo.rollout_policy.*train.learner = residual"):
+        _config(tmp_path / "p.zip", learner="policy").replace(
+            **{"algo.rollout_policy": "candidate"})
+    with pytest.raises(ConfigError, match="algo.rollout_policy = 'best'"):
+        _config(tmp_path / "p.zip").replace(**{"algo.rollout_policy": "best"})
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_an_undone_candidate_stays_published_and_in_the_checkpoint(searched,
+                                                                   weak_hopper_policy):
+    """Before any fit the candidate is the policy in use; after a fit that validation undid,
+    the policy in use goes back and the candidate stays the fit, under its own version, and a
+    checkpoint's round trip keeps it."""
+    from polish_dist.algorithm.learning.residual_learner import CANDIDATE_FILE
+
+    env, first, _ = searched
+    config = _config(weak_hopper_policy).replace(**{"algo.rollout_policy": "candidate"})
+    learner = make_learner(config, env)
+    start = learner.get_weights()
+    assert learner.candidate_weights().version == 0
+    assert _same(learner.candidate_weights().state_dict, start.state_dict)
+    learner.train(first, 1)
+    fitted = learner.get_weights().state_dict
+    learner.revert()
+    assert _same(learner.get_weights().state_dict, start.state_dict)
+    candidate = learner.candidate_weights()
+    assert candidate.version == 1 and learner.get_weights().version == 0
+    assert _same(candidate.state_dict, fitted) and not _same(fitted, start.state_dict)
+    files = learner.state_files()
+    assert CANDIDATE_FILE in files
+    again = make_learner(config, env, files)
+    assert _same(again.candidate_weights().state_dict, fitted)
+    assert again.candidate_weights().version == 1
+    assert _same(again.get_weights().state_dict, start.state_dict)
+
+
+def _always_undone(init, rollout_policy: str):
+    """A reference run whose every update validation undoes (a z no paired draw reaches)."""
+    return from_dict({**_config(init).to_dict(), "validation": {"episodes": 2, "z": 1e9},
+                      "eval": {"episodes": 2}}).replace(**{"algo.rollout_policy": rollout_policy})
+
+
+def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
+        weak_hopper_policy):
+    """Every update undone: with ``incumbent`` iteration 2 rolls out the initial policy again;
+    with ``candidate`` it rolls out iteration 1's fit, whose rollout (same seeds) its rows are;
+    both hand back and evaluate the same initial policy."""
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.schedule import rollout_seed
+    from polish_dist.reference import run_reference
+
+    runs = {m: run_reference(_always_undone(weak_hopper_policy, m), iterations=2)
+            for m in ("incumbent", "candidate")}
+    for run in runs.values():
+        assert [r["train/accepted"] for r in run.history[1:]] == [0.0, 0.0]
+    inc, cand = runs["incumbent"], runs["candidate"]
+    assert [r["eval/return_mean"] for r in inc.history] == \
+        [r["eval/return_mean"] for r in cand.history]
+    assert _same(inc.learner.get_weights().state_dict, cand.learner.get_weights().state_dict)
+    np.testing.assert_array_equal(inc.learner.parts[0][1].obs, cand.learner.parts[0][1].obs)
+    assert inc.learner.parts[1][1].obs.shape != cand.learner.parts[1][1].obs.shape or \
+        not np.array_equal(inc.learner.parts[1][1].obs, cand.learner.parts[1][1].obs)
+    # iteration 2's first row is the start of the candidate's first rollout
+    config = cand.config
+    fit_1 = make_learner(config, make_env(config.env))
+    fit_1.train(_iteration_1_segments(config), 1)
+    start = rollout(make_env(config.env), fit_1.get_weights().numpy_policy(),
+                    config.algo.segment_length, rollout_seed(config.run.seed, 2, 0)).starts[0]
+    np.testing.assert_array_equal(cand.learner.parts[1][1].obs[0], start.obs)
+
+
+def _iteration_1_segments(config):
+    from polish_dist.algorithm.envs import make_env
+    from polish_dist.algorithm.learning.learner import run_policy
+    from polish_dist.reference import iteration_segments
+
+    env = make_env(config.env)
+    policy = run_policy(config.policy, env, config.run.seed)
+    return iteration_segments(config, env, policy.numpy(), 1)[1]
+
+
+@pytest.mark.slow
+def test_the_candidate_survives_a_resume_and_a_killed_learner(tmp_path, ray_local):
+    """Through the driver: rolling out the candidate with every update undone, 3 iterations
+    straight, 2 and a resume, and 3 with the learner killed before iteration 3's first call
+    (the candidate's publish) all store the same rows, which are the reference loop's: a
+    restored learner rolls out the candidate from its checkpoint, not the incumbent."""
+    from conftest import tiny_config
+
+    from polish_dist import train
+    from polish_dist.checkpoint import latest_checkpoint, read_checkpoint
+    from polish_dist.reference import run_reference
+    from polish_dist.testing import KillLearner
+
+    over = {"train.learner": "residual", "train.residual_members": 2,
+            "train.residual_epochs": 20, "validation.z": 1e9, "algo.rollout_policy": "candidate"}
+
+    def rows(logdir):
+        files = read_checkpoint(latest_checkpoint(logdir / "checkpoints"))
+        return np.load(io.BytesIO(files[ROWS_FILE]))
+
+    straight = train(tiny_config(tmp_path / "a", **over, **{"algo.iterations": 3}),
+                     display=False)
+    assert [r["train/accepted"] for r in straight.history[1:]] == [0.0] * 3
+    train(tiny_config(tmp_path / "b", **over, **{"algo.iterations": 2}), display=False)
+    train(tiny_config(tmp_path / "b", **over, **{"algo.iterations": 3}), resume=True,
+          display=False)
+    killer = KillLearner(iteration=3, during="between")
+    train(tiny_config(tmp_path / "c", **over, **{"algo.iterations": 3}), display=False,
+          callbacks=[killer])
+    assert killer.fired
+    reference = run_reference(tiny_config(tmp_path / "r", **over, **{"algo.iterations": 3}))
+    expected = np.concatenate([p[1].obs for p in reference.learner.parts])
+    for name in "abc":
+        z = rows(tmp_path / name)
+        got = np.concatenate([z[f"{i}/obs"] for i in range(3)])
+        np.testing.assert_array_equal(got, expected, err_msg=name)

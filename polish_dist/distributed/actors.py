@@ -185,6 +185,11 @@ class LearnerActor:
     def get_weights(self) -> PolicyWeights:
         return self.learner.get_weights()
 
+    @for_this_incarnation
+    def get_candidate_weights(self) -> PolicyWeights:
+        """The last trained weights, kept or undone (``algo.rollout_policy: candidate``)."""
+        return self.learner.candidate_weights()
+
     def prefetch(self, refs: list) -> None:
         """Called as calls finish, with their data objects, so that the data travels to the
         learner while the search goes on rather than all at once after it. An object that

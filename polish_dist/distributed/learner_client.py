@@ -42,10 +42,12 @@ class LearnerClient:
         return self.group.get_stateful(
             getattr(self.actor, method).remote(*args, incarnation=self.incarnation), where)
 
-    def publish(self, where: str):
-        """The weights the learner holds, published for this incarnation: the object itself
-        (the workers read it), once it is known to be this learner's."""
-        ref = self.actor.get_weights.remote(incarnation=self.incarnation)
+    def publish(self, where: str, candidate: bool = False):
+        """The weights the learner holds (``candidate``: its last trained ones, kept or
+        undone), published for this incarnation: the object itself (the workers read it), once
+        it is known to be this learner's."""
+        method = self.actor.get_candidate_weights if candidate else self.actor.get_weights
+        ref = method.remote(incarnation=self.incarnation)
         self.group.get_stateful(ref, where)
         return ref
 

@@ -70,8 +70,10 @@ class KillRolloutWorker(Callback):
 
 class KillLearner(Callback):
     """SIGKILLs the learner in iteration ``iteration``: as its training starts (``during =
-    "train"``), or while the search runs and the learner has nothing to do (``"search"``: Ray
-    restarts it before the training call arrives, which then meets a fresh incarnation)."""
+    "train"``), while the search runs and the learner has nothing to do (``"search"``: Ray
+    restarts it before the training call arrives, which then meets a fresh incarnation), or
+    before anything of it, as the iteration before it ends (``"between"``: the iteration's
+    first learner call, ``algo.rollout_policy: candidate``'s publish, meets the loss)."""
 
     def __init__(self, iteration: int = 2, during: str = "train"):
         self.iteration, self.during, self.fired = iteration, during, False
@@ -97,6 +99,10 @@ class KillLearner(Callback):
     def on_train_start(self, driver, iteration):
         if self.during == "train":
             self._kill(iteration)
+
+    def on_iteration_end(self, driver, iteration, row):
+        if self.during == "between":
+            self._kill(iteration + 1)
 
 
 class RemoveBusyNode(_KnowsWorkers):

@@ -55,6 +55,7 @@ from polish_dist.seeds import derive_seed
 
 BASE_FILE = "base_policy.zip"  # the frozen initial policy, beside the checkpoint's policy.zip
 ROWS_FILE = "residual_rows.npz"
+CANDIDATE_FILE = "candidate.pt"  # the last fit's weights, kept or undone (``candidate_weights``)
 # every HOLD_OUT-th segment's rows pick the epoch (whole segments: the held-out states are not
 # the neighbours of training states along one search trajectory)
 HOLD_OUT = 5
@@ -136,6 +137,7 @@ class ResidualLearner:
         # (iteration, its rows, each row's action spread, its segment's index in the iteration)
         self.parts: list[tuple[int, Dataset, np.ndarray, np.ndarray]] = []
         self.version = 0
+        self.candidate: tuple[dict, int] | None = None  # the last fit's (weights, version)
 
     def _set_base(self, base: Policy) -> None:
         from polish_dist.algorithm.distillation import residual_width
@@ -146,6 +148,16 @@ class ResidualLearner:
 
     def get_weights(self) -> PolicyWeights:
         return self.policy.to_weights(self.version)
+
+    def candidate_weights(self) -> PolicyWeights:
+        """The last fit's weights even where validation undid them (the policy in use's before
+        any fit): what ``algo.rollout_policy: candidate`` rolls out and searches around. Its
+        version is its fit's iteration, apart from every other weights' (workers cache by it)."""
+        if self.candidate is None:
+            return self.get_weights()
+        weights, version = self.candidate
+        p = self.policy
+        return PolicyWeights(weights, p.activation, p.obs_norm, p.reward_scale, version)
 
     def train(self, segments, iteration: int, trajectories=None) -> TrainStats:
         s = self.train_config
@@ -162,6 +174,7 @@ class ResidualLearner:
         before = self.policy.numpy()
         self.policy.set_weights(fit.student.get_weights())
         self.version = iteration
+        self.candidate = (self.policy.get_weights(), iteration)
         # (each fit starts from fresh members, so its weights never equal the kept ones: only
         # its function can be the policy in use's, the initial policy's before anything is kept)
         unchanged = was_base and adds_nothing(self.policy, self.base)
@@ -229,6 +242,10 @@ class ResidualLearner:
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         files[ROWS_FILE] = buf.getvalue()
+        if self.candidate is not None:
+            buf = io.BytesIO()
+            torch.save({"weights": self.candidate[0], "version": self.candidate[1]}, buf)
+            files[CANDIDATE_FILE] = buf.getvalue()
         return files
 
     def restore(self, files: dict[str, bytes]) -> None:
@@ -238,11 +255,15 @@ class ResidualLearner:
             policy = Policy.from_bytes(files[POLICY_FILE],
                                        files.get(vecnormalize_path(Path(POLICY_FILE)).name))
             z = np.load(io.BytesIO(files[ROWS_FILE]))
+            candidate = (torch.load(io.BytesIO(files[CANDIDATE_FILE]), weights_only=False)
+                         if CANDIDATE_FILE in files else None)
         except Exception as exc:
             raise CheckpointError(f"residual learner state is unreadable: {exc}") from None
         self._set_base(base)
         self.policy.set_weights(policy.get_weights())
         self.version = int(z["version"])
+        self.candidate = (None if candidate is None
+                          else (candidate["weights"], int(candidate["version"])))
         self.parts = []
         count = len({k.split("/")[0] for k in z.files if "/" in k})
         for i in range(count):
