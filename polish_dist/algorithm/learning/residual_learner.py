@@ -34,6 +34,10 @@ the driver, the reference loop and the validation gate treat it alike.
   each iteration (a target equal to the policy in use would move it by (scale - 1) times the
   kept correction; the test of this holds it to under a fifth of one).
 - The value network is the initial policy's and is not trained (the search's leaves read it).
+- The last fit's weights stay published after validation undid them (``candidate_weights``,
+  in each checkpoint): ``algo.rollout_policy: candidate`` searches from that policy's states,
+  which rows of the policy in use alone never reach (DAgger's rounds on the student's own
+  states, online). Absolute targets keep such rows valid whichever policy is then in use.
 """
 
 from __future__ import annotations
