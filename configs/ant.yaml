@@ -20,8 +20,8 @@ algo:
   segment_length: 32          # t
   rollouts: 4                 # trajectories of the current policy per iteration
   aggregate: false
-  rollout_policy: incumbent   # whose states are searched; candidate (residual learner):
-                              # the last trained weights, even when validation undid them
+  rollout_policy: incumbent   # whose rollouts give the start states; candidate (residual
+                              # learner): the last trained weights, even if validation undid them
 validation:                   # an iteration's update is kept only if it validates
   mode: paired                # each iteration a fresh draw, run by the new policy and the old
   episodes: 20                # per policy (40 real episodes)

@@ -62,10 +62,11 @@ class AlgoConfig:
     segment_length: int = 32  # t: 1 with aggregate is DAgger, t = T is behavioural cloning
     rollouts: int = 1  # trajectories sampled from the policy per iteration (n)
     aggregate: bool = False  # train on the datasets of earlier iterations too
-    # whose states the rollouts and their searches visit: "incumbent", the policy in use (the
-    # paper's), or "candidate", the last trained weights even where validation undid them (the
-    # online form of DAgger's rounds on the student's own states; the run still hands back,
-    # evaluates and validates against the incumbent). Residual learner only (``Config``).
+    # whose states the rollouts visit (the search from them is always around the policy in
+    # use): "incumbent", the policy in use (the paper's), or "candidate", the last trained
+    # weights even where validation undid them (the online form of DAgger's rounds, the
+    # student's states labelled by an expert around the policy it would replace; the run still
+    # hands back, evaluates and validates against the incumbent). Residual learner only.
     rollout_policy: str = "incumbent"
 
     def __post_init__(self):

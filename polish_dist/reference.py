@@ -40,12 +40,14 @@ class ReferenceRun:
     history: list[dict] = field(default_factory=list)
 
 
-def iteration_segments(config: Config, env: SnapshotEnv, np_policy, it: int):
-    """Iteration ``it``'s rollouts and the search from each of their start states, seeded as
-    the driver seeds them, the segments in key order."""
+def iteration_segments(config: Config, env: SnapshotEnv, np_policy, it: int,
+                       rolling_out=None):
+    """Iteration ``it``'s rollouts (of ``rolling_out``, by default ``np_policy``) and the
+    search around ``np_policy`` from each of their start states, seeded as the driver seeds
+    them, the segments in key order."""
     c = config
     t = c.algo.segment_length
-    trajectories = [rollout(env, np_policy, t, rollout_seed(c.run.seed, it, j))
+    trajectories = [rollout(env, rolling_out or np_policy, t, rollout_seed(c.run.seed, it, j))
                     for j in range(c.algo.rollouts)]
     segments = []
     for j, traj in enumerate(trajectories):
@@ -79,10 +81,10 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
         began = time.perf_counter()
-        np_policy = learner.get_weights().numpy_policy()  # the policy in use
-        searcher = (learner.candidate_weights().numpy_policy()
-                    if c.algo.rollout_policy == "candidate" else np_policy)
-        trajectories, segments = iteration_segments(c, env, searcher, it)
+        np_policy = learner.get_weights().numpy_policy()  # the policy in use: it searches
+        rolling_out = (learner.candidate_weights().numpy_policy()
+                       if c.algo.rollout_policy == "candidate" else np_policy)
+        trajectories, segments = iteration_segments(c, env, np_policy, it, rolling_out)
         stats = learner.train(segments, it, trajectories)
         verdict = None
         if c.validation.episodes and not stats.unchanged:

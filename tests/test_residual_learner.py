@@ -379,8 +379,9 @@ def _always_undone(init, rollout_policy: str):
 def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
         weak_hopper_policy):
     """Every update undone: with ``incumbent`` iteration 2 rolls out the initial policy again;
-    with ``candidate`` it rolls out iteration 1's fit, whose rollout (same seeds) its rows are;
-    both hand back and evaluate the same initial policy."""
+    with ``candidate`` it rolls out iteration 1's fit, and its rows are that rollout's states
+    labelled by the search around the initial policy (the policy in use); both hand back and
+    evaluate the same initial policy."""
     from polish_dist.algorithm.envs import make_env
     from polish_dist.algorithm.schedule import rollout_seed
     from polish_dist.reference import run_reference
@@ -396,13 +397,24 @@ def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
     np.testing.assert_array_equal(inc.learner.parts[0][1].obs, cand.learner.parts[0][1].obs)
     assert inc.learner.parts[1][1].obs.shape != cand.learner.parts[1][1].obs.shape or \
         not np.array_equal(inc.learner.parts[1][1].obs, cand.learner.parts[1][1].obs)
-    # iteration 2's first row is the start of the candidate's first rollout
+    # iteration 2's first rows: the candidate's first start state, the search around the
+    # policy in use from it
+    from polish_dist.algorithm.schedule import segment_seed
+
     config = cand.config
-    fit_1 = make_learner(config, make_env(config.env))
+    env = make_env(config.env)
+    fit_1 = make_learner(config, env)
+    start_policy = fit_1.get_weights().numpy_policy()
     fit_1.train(_iteration_1_segments(config), 1)
-    start = rollout(make_env(config.env), fit_1.get_weights().numpy_policy(),
-                    config.algo.segment_length, rollout_seed(config.run.seed, 2, 0)).starts[0]
-    np.testing.assert_array_equal(cand.learner.parts[1][1].obs[0], start.obs)
+    t = config.algo.segment_length
+    start = rollout(env, fit_1.get_weights().numpy_policy(), t,
+                    rollout_seed(config.run.seed, 2, 0)).starts[0]
+    segment = run_segment(start, start_policy, t, config.search,
+                          segment_seed(config.run.seed, 2, 0, 0), env=env)
+    rows = cand.learner.parts[1][1]
+    np.testing.assert_array_equal(rows.obs[:len(segment.obs)], segment.obs)
+    np.testing.assert_allclose(rows.search_mean[:len(segment.obs)],
+                               start_policy.mean(segment.obs), atol=1e-6)
 
 
 def _iteration_1_segments(config):

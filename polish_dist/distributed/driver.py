@@ -2,8 +2,8 @@
 
     per iteration:  pipeline.collect(weights)    rollouts stream start states; their segments
                                                  are searched on the MCTS workers as they appear
-                                                 (weights: the policy in use, or the last
-                                                 candidate: algo.rollout_policy)
+                                                 (the rollouts: the policy in use's, or the
+                                                 last candidate's: algo.rollout_policy)
                     learner.train(segments)      in key order, never arrival order
                     learner.publish()            once, through the object store
                     validate (keep or undo)      validation.episodes
@@ -256,7 +256,8 @@ class Driver:
         the checkpoint keeps)."""
         c = self.config
         began = time.perf_counter()
-        collected = self.pipeline.collect(self._rollout_weights(it), it, self._on_pipeline)
+        collected = self.pipeline.collect(self.weights_ref, it, self._on_pipeline,
+                                          rollout_ref=self._rollout_weights(it))
 
         # -- training (Line 15), publishing, keeping or undoing, the checkpoint's state --------
         self.display.status(f"iter {it}/{c.algo.iterations}  training on "
@@ -290,9 +291,10 @@ class Driver:
         return row, learned.files
 
     def _rollout_weights(self, it: int):
-        """The weights this iteration's rollouts and searches use: the policy in use, or under
-        ``algo.rollout_policy: candidate`` the learner's last trained ones (read from the
-        learner, so a resumed or restarted run rolls out what the first would have)."""
+        """The weights this iteration's rollouts use (the searches are always around the
+        policy in use): the policy in use, or under ``algo.rollout_policy: candidate`` the
+        learner's last trained ones (read from the learner, so a resumed or restarted run
+        rolls out what the first would have)."""
         if self.config.algo.rollout_policy != "candidate":
             return self.weights_ref
         where = f"publishing the candidate for iteration {it}"

@@ -226,13 +226,15 @@ class SegmentPipeline:
         return self.scheduler
 
     # ------------------------------------------------------------------ a training iteration
-    def collect(self, weights_ref, iteration: int, on_event=None) -> Collected:
-        """Roll out ``algo.rollouts`` trajectories with ``weights_ref`` and search every start
-        state's segment; returns when the last segment is back."""
+    def collect(self, weights_ref, iteration: int, on_event=None, rollout_ref=None
+                ) -> Collected:
+        """Roll out ``algo.rollouts`` trajectories with ``rollout_ref`` (default: the searching
+        policy's ``weights_ref``) and search every start state's segment around
+        ``weights_ref``; returns when the last segment is back."""
         run = _Iteration(self.config, iteration, on_event)
         sched = self._scheduler(weights_ref, self.config.algo.segment_length)
         run.phase("rollouts")
-        streams, first = self._roll_out(weights_ref, iteration)
+        streams, first = self._roll_out(rollout_ref or weights_ref, iteration)
         run.emit(RolloutsSubmitted(iteration))
         run.search_began = time.perf_counter()
         prefetch = _Prefetch(self.learner)

@@ -35,9 +35,10 @@ the driver, the reference loop and the validation gate treat it alike.
   kept correction; the test of this holds it to under a fifth of one).
 - The value network is the initial policy's and is not trained (the search's leaves read it).
 - The last fit's weights stay published after validation undid them (``candidate_weights``,
-  in each checkpoint): ``algo.rollout_policy: candidate`` searches from that policy's states,
-  which rows of the policy in use alone never reach (DAgger's rounds on the student's own
-  states, online). Absolute targets keep such rows valid whichever policy is then in use.
+  in each checkpoint): ``algo.rollout_policy: candidate`` rolls it out, and the search around
+  the policy in use labels its states, which rows of the policy in use's rollouts alone
+  never reach (DAgger's rounds on the student's own states, online). Absolute targets keep
+  such rows valid whichever policy is then in use.
 """
 
 from __future__ import annotations
@@ -155,8 +156,8 @@ class ResidualLearner:
 
     def candidate_weights(self) -> PolicyWeights:
         """The last fit's weights even where validation undid them (the policy in use's before
-        any fit): what ``algo.rollout_policy: candidate`` rolls out and searches around. Its
-        version is its fit's iteration, apart from every other weights' (workers cache by it)."""
+        any fit): what ``algo.rollout_policy: candidate`` rolls out. Its version is its fit's
+        iteration, apart from every other weights' (workers cache by it)."""
         if self.candidate is None:
             return self.get_weights()
         weights, version = self.candidate
