@@ -376,15 +376,15 @@ def _always_undone(init, rollout_policy: str):
                       "eval": {"episodes": 2}}).replace(**{"algo.rollout_policy": rollout_policy})
 
 
-def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
+def test_rollouts_are_the_candidates_while_the_run_hands_back_the_incumbent(
         weak_hopper_policy):
     """Every update undone: with ``incumbent`` iteration 2 rolls out the initial policy again;
     with ``candidate`` it rolls out iteration 1's fit, and its rows are that rollout's states
     labelled by the search around the initial policy (the policy in use); both hand back and
     evaluate the same initial policy."""
     from polish_dist.algorithm.envs import make_env
-    from polish_dist.algorithm.schedule import rollout_seed
-    from polish_dist.reference import run_reference
+    from polish_dist.algorithm.schedule import rollout_seed, segment_seed
+    from polish_dist.reference import iteration_segments, run_reference
 
     runs = {m: run_reference(_always_undone(weak_hopper_policy, m), iterations=2)
             for m in ("incumbent", "candidate")}
@@ -399,13 +399,11 @@ def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
         not np.array_equal(inc.learner.parts[1][1].obs, cand.learner.parts[1][1].obs)
     # iteration 2's first rows: the candidate's first start state, the search around the
     # policy in use from it
-    from polish_dist.algorithm.schedule import segment_seed
-
     config = cand.config
     env = make_env(config.env)
     fit_1 = make_learner(config, env)
     start_policy = fit_1.get_weights().numpy_policy()
-    fit_1.train(_iteration_1_segments(config), 1)
+    fit_1.train(iteration_segments(config, env, start_policy, 1)[1], 1)
     t = config.algo.segment_length
     start = rollout(env, fit_1.get_weights().numpy_policy(), t,
                     rollout_seed(config.run.seed, 2, 0)).starts[0]
@@ -415,16 +413,6 @@ def test_rollouts_search_the_candidate_while_the_run_hands_back_the_incumbent(
     np.testing.assert_array_equal(rows.obs[:len(segment.obs)], segment.obs)
     np.testing.assert_allclose(rows.search_mean[:len(segment.obs)],
                                start_policy.mean(segment.obs), atol=1e-6)
-
-
-def _iteration_1_segments(config):
-    from polish_dist.algorithm.envs import make_env
-    from polish_dist.algorithm.learning.learner import run_policy
-    from polish_dist.reference import iteration_segments
-
-    env = make_env(config.env)
-    policy = run_policy(config.policy, env, config.run.seed)
-    return iteration_segments(config, env, policy.numpy(), 1)[1]
 
 
 @pytest.mark.slow
