@@ -22,6 +22,9 @@ EVAL_RETURN_STD = "eval/return_std"
 
 # rollout/: the iteration's rollouts of the policy (PPO: its last training episodes)
 ROLLOUT_LENGTH_MEAN = "rollout/length_mean"
+# the version of the weights they rolled out (its fit's iteration; 0: the initial policy): the
+# policy in use's, or under ``algo.rollout_policy: candidate`` the last fit's, kept or undone
+ROLLOUT_POLICY_VERSION = "rollout/policy_version"
 ROLLOUT_RETURN_MEAN = "rollout/return_mean"
 
 # search/: the iteration's segments: the search against the policy from the same starts, the guard, the search's calls

@@ -96,9 +96,10 @@ class Display:
 
 # ---------------------------------------------------------------- the numbers every loop reports
 def iteration_metrics(it: int, trajectories, segments, train, ev: tuple[float, float],
-                      verdict, previous: dict) -> dict:
+                      verdict, previous: dict, rollout_version: int) -> dict:
     """The numbers an iteration is judged by, under the same names in the driver's metrics and
-    the reference loop's rows: its rollouts (anything with ``episode_return`` and ``length``),
+    the reference loop's rows: its rollouts (anything with ``episode_return`` and ``length``;
+    ``rollout_version``, the version of the weights that made them),
     its segments' summaries (``SegmentSummary`` or ``SegmentResult``: the same fields), its
     training (``TrainStats``), its evaluation (mean, std) and its validation (a ``Verdict`` or
     None); ``previous``, the run's last row, carries the step totals on."""
@@ -111,6 +112,7 @@ def iteration_metrics(it: int, trajectories, segments, train, ev: tuple[float, f
         mk.EVAL_RETURN_MEAN: ev[0], mk.EVAL_RETURN_STD: ev[1],
         mk.ROLLOUT_RETURN_MEAN: float(np.mean([tr.episode_return for tr in trajectories])),
         mk.ROLLOUT_LENGTH_MEAN: float(np.mean([tr.length for tr in trajectories])),
+        mk.ROLLOUT_POLICY_VERSION: int(rollout_version),
         mk.SEARCH_SEGMENTS: len(segments),
         mk.SEARCH_RETURN_MEAN: float(search.mean()),
         mk.SEARCH_POLICY_RETURN_MEAN: float(sampled.mean()),

@@ -81,10 +81,11 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
         log(run.history[-1])
     for it in range(1, (iterations or c.algo.iterations) + 1):
         began = time.perf_counter()
-        np_policy = learner.get_weights().numpy_policy()  # the policy in use: it searches
-        rolling_out = (learner.candidate_weights().numpy_policy()
-                       if c.algo.rollout_policy == "candidate" else np_policy)
-        trajectories, segments = iteration_segments(c, env, np_policy, it, rolling_out)
+        in_use = learner.get_weights()
+        np_policy = in_use.numpy_policy()  # the policy in use: it searches
+        rolled = learner.candidate_weights() if c.algo.rollout_policy == "candidate" else in_use
+        trajectories, segments = iteration_segments(
+            c, env, np_policy, it, np_policy if rolled is in_use else rolled.numpy_policy())
         stats = learner.train(segments, it, trajectories)
         verdict = None
         if c.validation.episodes and not stats.unchanged:
@@ -101,7 +102,8 @@ def run_reference(config: Config, iterations: int | None = None, log=None,
             ev = episode_returns(env, learner.get_weights().numpy_policy(), c.eval.episodes,
                                  c.eval.seed)
         ev = (float(np.mean(ev)), float(np.std(ev))) if ev else (float("nan"), float("nan"))
-        row = iteration_metrics(it, trajectories, segments, stats, ev, verdict, run.history[-1])
+        row = iteration_metrics(it, trajectories, segments, stats, ev, verdict, run.history[-1],
+                                rolled.version)
         row[mk.TIME_ITERATION_S] = time.perf_counter() - began
         run.history.append(row)
         if log:

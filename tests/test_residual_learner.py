@@ -391,6 +391,9 @@ def test_rollouts_are_the_candidates_while_the_run_hands_back_the_incumbent(
     for run in runs.values():
         assert [r["train/accepted"] for r in run.history[1:]] == [0.0, 0.0]
     inc, cand = runs["incumbent"], runs["candidate"]
+    # the metrics name what rolled out: the start policy twice, or the start then fit 1
+    assert [r["rollout/policy_version"] for r in inc.history[1:]] == [0, 0]
+    assert [r["rollout/policy_version"] for r in cand.history[1:]] == [0, 1]
     assert [r["eval/return_mean"] for r in inc.history] == \
         [r["eval/return_mean"] for r in cand.history]
     assert _same(inc.learner.get_weights().state_dict, cand.learner.get_weights().state_dict)
@@ -435,19 +438,22 @@ def test_the_candidate_survives_a_resume_and_a_killed_learner(tmp_path, ray_loca
         files = read_checkpoint(latest_checkpoint(logdir / "checkpoints"))
         return np.load(io.BytesIO(files[ROWS_FILE]))
 
-    straight = train(tiny_config(tmp_path / "a", **over, **{"algo.iterations": 3}),
-                     display=False)
-    assert [r["train/accepted"] for r in straight.history[1:]] == [0.0] * 3
+    results = {"a": train(tiny_config(tmp_path / "a", **over, **{"algo.iterations": 3}),
+                          display=False)}
+    assert [r["train/accepted"] for r in results["a"].history[1:]] == [0.0] * 3
     train(tiny_config(tmp_path / "b", **over, **{"algo.iterations": 2}), display=False)
-    train(tiny_config(tmp_path / "b", **over, **{"algo.iterations": 3}), resume=True,
-          display=False)
+    results["b"] = train(tiny_config(tmp_path / "b", **over, **{"algo.iterations": 3}),
+                         resume=True, display=False)
     killer = KillLearner(iteration=3, during="between")
-    train(tiny_config(tmp_path / "c", **over, **{"algo.iterations": 3}), display=False,
-          callbacks=[killer])
+    results["c"] = train(tiny_config(tmp_path / "c", **over, **{"algo.iterations": 3}),
+                         display=False, callbacks=[killer])
     assert killer.fired
     reference = run_reference(tiny_config(tmp_path / "r", **over, **{"algo.iterations": 3}))
     expected = np.concatenate([p[1].obs for p in reference.learner.parts])
+    assert [r["rollout/policy_version"] for r in reference.history[1:]] == [0, 1, 2]
     for name in "abc":
         z = rows(tmp_path / name)
         got = np.concatenate([z[f"{i}/obs"] for i in range(3)])
         np.testing.assert_array_equal(got, expected, err_msg=name)
+        assert [r["rollout/policy_version"] for r in results[name].history[1:]] == \
+            [0, 1, 2], name

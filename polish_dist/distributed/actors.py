@@ -129,7 +129,7 @@ class RolloutActor(_EnvActor):
             except StopIteration as stop:
                 if pending:
                     yield StartsReached(tuple(pending))
-                yield RolloutSummary.of(stop.value)
+                yield RolloutSummary.of(stop.value, weights.version)
                 return
             pending.append(StartReached(index, snap))
             now = time.perf_counter()
@@ -140,7 +140,7 @@ class RolloutActor(_EnvActor):
     def rollout(self, weights: PolicyWeights, t: int, seed: int):
         """The whole rollout at once (the non-pipelined driver): (start states, summary)."""
         traj = rollout(self.env, self.policies.get(weights), t, seed)
-        return traj.starts, RolloutSummary.of(traj)
+        return traj.starts, RolloutSummary.of(traj, weights.version)
 
     def episodes(self, weights: PolicyWeights, count: int, seed: int,
                  deterministic: bool) -> list[tuple[float, int]]:

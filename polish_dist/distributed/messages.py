@@ -43,11 +43,13 @@ class RolloutSummary:
     seconds: float
     start_times: list[float] = field(default_factory=list)  # when each start was reached
     data: Trajectory | None = None
+    policy_version: int = 0  # the version of the weights that rolled it out (their fit's iteration)
 
     @classmethod
-    def of(cls, traj: Trajectory) -> "RolloutSummary":
+    def of(cls, traj: Trajectory, policy_version: int) -> "RolloutSummary":
         return cls(traj.episode_return, traj.length, traj.terminated, traj.seconds,
-                   list(traj.start_times), dataclasses.replace(traj, starts=[]))
+                   list(traj.start_times), dataclasses.replace(traj, starts=[]),
+                   policy_version)
 
 
 @dataclass(frozen=True)

@@ -85,8 +85,11 @@ def iteration_row(it: int, collected: Collected, train: TrainStats, ev: tuple[fl
     """(the scalars of iteration ``it``: ``metrics.iteration_metrics``' and the Ray run's
     timing, scheduling and overhead; the per-segment lists for ``metrics.jsonl``)."""
     summaries = [o.summary for o in collected.outcomes]
-    row = iteration_metrics(it, list(collected.trajectories.values()), summaries, train, ev,
-                            verdict, previous)
+    trajectories = list(collected.trajectories.values())
+    versions = {tr.policy_version for tr in trajectories}
+    assert len(versions) == 1, versions  # one iteration's rollouts share their weights
+    row = iteration_metrics(it, trajectories, summaries, train, ev, verdict, previous,
+                            versions.pop())
     seg_seconds = np.array([s.seconds for s in summaries])
     rollout_s = (collected.rollouts_done_at or tm.search_done) - tm.began
     search_s = tm.search_done - collected.search_began
@@ -168,7 +171,7 @@ def summary_line(row: dict, total: int, horizon: int) -> str:
     if row.get(mk.TRAIN_UNCHANGED):
         kept = "  unchanged (the fit kept the policy in use: not validated)"
     return (f"iter {row['iteration']}/{total}  {ev_txt}{kept}  rollout "
-            f"{row[mk.ROLLOUT_RETURN_MEAN]:.1f}  search-policy "
+            f"{row[mk.ROLLOUT_RETURN_MEAN]:.1f} (v{row[mk.ROLLOUT_POLICY_VERSION]})  search-policy "
             f"{row[mk.SEARCH_IMPROVEMENT_MEAN]:+.2f}"
             f"  KL {row[mk.SEARCH_KL_MEAN]:.3f}  segments {row[mk.SEARCH_SEGMENTS]}"
             f"  {row[mk.TIME_ITERATION_S]:.1f}s (rollout {row[mk.TIME_ROLLOUT_S]:.1f}"
