@@ -41,15 +41,14 @@ class RolloutSummary:
     length: int
     terminated: bool
     seconds: float
+    policy_version: int  # the version of the weights that rolled it out (their fit's iteration)
     start_times: list[float] = field(default_factory=list)  # when each start was reached
     data: Trajectory | None = None
-    policy_version: int = 0  # the version of the weights that rolled it out (their fit's iteration)
 
     @classmethod
     def of(cls, traj: Trajectory, policy_version: int) -> "RolloutSummary":
         return cls(traj.episode_return, traj.length, traj.terminated, traj.seconds,
-                   list(traj.start_times), dataclasses.replace(traj, starts=[]),
-                   policy_version)
+                   policy_version, list(traj.start_times), dataclasses.replace(traj, starts=[]))
 
 
 @dataclass(frozen=True)
