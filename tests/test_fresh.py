@@ -79,10 +79,11 @@ def test_the_table_pairs_each_final_with_the_start_and_compares_methods_over_see
 def test_without_polish_the_tables_compare_the_first_method_run_with_the_others():
     """`--methods dagger ppo_gated`: DAgger is set against the gated PPO, in the finals'
     table and the fresh one, not an empty table under POLISH's name."""
-    from polish_dist.studies.figure2 import comparisons_table, subject
+    from polish_dist.studies.figure2 import comparisons_table
+    from polish_dist.studies.stats import subject
 
-    assert subject(["ppo_gated", "dagger"]) == "dagger"
-    assert subject(["ppo_gated", "noise", "polish"]) == "polish"
+    assert subject(["ppo_gated", "dagger"], LABELS) == "dagger"
+    assert subject(["ppo_gated", "noise", "polish"], LABELS) == "polish"
     rows = [{"env": "Ant-v5", "method": m, "seed": s, "iteration": 15, "eval_return_mean": v}
             for m, vals in (("dagger", (5000.0, 5200.0)), ("ppo_gated", (3700.0, 3800.0)))
             for s, v in enumerate(vals)]
@@ -93,7 +94,6 @@ def test_without_polish_the_tables_compare_the_first_method_run_with_the_others(
     start = np.array([100.0, 200.0, 300.0, 400.0])
     finals = {("Ant-v5", "dagger"): {0: _episodes(start + 50), 1: _episodes(start + 70)},
               ("Ant-v5", "ppo_gated"): {0: _episodes(start - 5), 1: _episodes(start + 5)}}
-    fresh = fresh_table(finals, {"Ant-v5": _episodes(start)}, LABELS, FreshSpec(4),
-                        subject(m for _, m in finals))
+    fresh = fresh_table(finals, {"Ant-v5": _episodes(start)}, LABELS, FreshSpec(4))
     assert "| Ant-v5 | 310.0 (2) | PPO + POLISH's validation gate (same real env steps): " \
         "250.0 (2) | +60.0" in fresh

@@ -326,8 +326,7 @@ def fresh_finals(spec: Figure2Spec, rows: list[dict], display: Display) -> str:
                              "nor its final policy: left out")
                 continue
             finals.setdefault((env_id, method), {})[seed] = got
-    return fresh.fresh_table(finals, starts, LABELS, spec.fresh,
-                             subject(m for _, m in finals))
+    return fresh.fresh_table(finals, starts, LABELS, spec.fresh)
 
 
 def real_env_steps(metrics: list[dict]) -> list[int]:
@@ -479,21 +478,14 @@ def _finals(rows: list[dict]) -> dict:
     return out
 
 
-def subject(methods) -> str:
-    """The method the others are compared with: the first of ``methods`` in ``LABELS``' order
-    (POLISH where it ran, else e.g. DAgger in a run of ``--methods dagger ppo_gated``)."""
-    present = set(methods)
-    return next((m for m in LABELS if m in present), "polish")
-
-
 def comparisons_table(rows: list[dict], against: str | None = None) -> str:
-    """``against`` (default: the ``subject`` of the rows' methods) against every other method
+    """``against`` (default: ``stats.subject`` of the rows' methods) against every other method
     of the same env, on the final evaluations over seeds: the difference of the means with
     its 95% interval and Welch's p, and what may be claimed of it (``studies/stats.py``:
     "established" only at p < 0.05)."""
-    from polish_dist.studies.stats import comparison_lines
+    from polish_dist.studies.stats import comparison_lines, subject
 
-    against = against or subject(r["method"] for r in rows)
+    against = against or subject((r["method"] for r in rows), LABELS)
     lines = comparison_lines(_finals(rows), LABELS, against,
                              f"{LABELS[against]} against each other method (final evaluations "
                              "over seeds; Welch's t-test, 95% interval of the difference of "

@@ -160,13 +160,15 @@ def _cut_short(episodes) -> str:
 
 
 def fresh_table(finals: dict, starts: dict, labels: dict, spec: FreshSpec,
-                against: str = "polish") -> str:
+                against: str | None = None) -> str:
     """``finals``: (env, method) -> {seed: ``Episodes``}; ``starts``: env -> ``Episodes`` or
     None. One line per env and method (each seed's mean, how many of its episodes ended
     before T, and against the start paired by episode), then ``against`` beside each other
-    method over seeds (Welch, as figure 2's finals)."""
-    from polish_dist.studies.stats import comparison_lines
+    method over seeds (Welch, as figure 2's finals; ``against`` by default ``stats.subject``
+    of the methods present)."""
+    from polish_dist.studies.stats import comparison_lines, subject
 
+    against = against or subject((m for _, m in finals), labels)
     lines = [f"Every final on the same {spec.episodes} fresh episodes (reset seeds "
              f"{spec.seed} on, mean action), the start's beside it:", "",
              "| env | method | seeds | mean over seeds | per seed | ended before T, per seed "

@@ -68,6 +68,13 @@ def welch(a, b) -> Comparison:
                       diff + half, p)
 
 
+def subject(methods, labels: dict) -> str:
+    """The method a comparison sets against the others: the first of ``methods`` in
+    ``labels``' order (POLISH where it ran, else e.g. DAgger in ``--methods dagger ppo_gated``)."""
+    present = set(methods)
+    return next((m for m in labels if m in present), next(iter(labels)))
+
+
 def comparison_lines(finals: dict, labels: dict, against: str, heading: str) -> list[str]:
     """``against`` beside every other method of the same env (``finals``: (env, method) ->
     {seed: value}; ``labels``' order), as a markdown table under ``heading``: the means,
