@@ -11,6 +11,7 @@ from polish_dist.cli import main
 from polish_dist.config import load_config
 from polish_dist.studies.figure2 import Figure2Spec, method_config, polish_shift, ppo_differences
 from polish_dist.algorithm.policy import Policy
+from polish_dist.errors import PolishError
 
 
 @pytest.fixture(scope="module")
@@ -188,6 +189,32 @@ def test_the_noise_control_asks_for_the_step_polish_took(tmp_path):
         r.pop("train/trained_shift", None)
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert polish_shift(tmp_path) == pytest.approx(0.45)
+
+
+def test_daggers_controls_label_every_state_and_take_daggers_step(tmp_path):
+    """DAgger's noise control is DAgger's loop (t = 1, aggregated, no guard) with no search and
+    noise the size of the same seed's DAgger shift, not POLISH's; its flip negates the step."""
+    spec = Figure2Spec(envs=["Hopper-v5"], inits={"Hopper-v5": "policies/Hopper-v5/ppo.zip"},
+                       out=tmp_path, seeds=[0], configs={"Hopper-v5": None},
+                       overrides=["train.target_scale=4", "search.num_actions=128"])
+    run = tmp_path / "Hopper-v5" / "dagger" / "seed_2"
+    run.mkdir(parents=True)
+    rows = [{"iteration": i, "train/target_shift": 0.1, "train/trained_shift": 0.4 * i}
+            for i in (1, 2)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    dagger = method_config(spec, "Hopper-v5", "dagger", 2)
+    noise = method_config(spec, "Hopper-v5", "dagger_noise", 2)
+    flip = method_config(spec, "Hopper-v5", "dagger_flip", 2)
+    for c in (noise, flip):
+        assert (c.algo.segment_length, c.algo.aggregate, c.search.guard) == \
+            (dagger.algo.segment_length, dagger.algo.aggregate, dagger.search.guard) == \
+            (1, True, "none")
+    assert noise.train.target_noise == pytest.approx(0.6)
+    assert (noise.search.num_actions, noise.search.simulations) == (1, 0)
+    assert flip.search.num_actions == 128 and flip.train.target_scale == -4.0
+    assert flip.run.logdir == str(tmp_path / "Hopper-v5" / "dagger_flip" / "seed_2")
+    with pytest.raises(PolishError, match="dagger"):  # no DAgger run of seed 0 to size it
+        method_config(spec, "Hopper-v5", "dagger_noise", 0)
 
 
 @pytest.mark.slow

@@ -82,10 +82,11 @@ def register(sub) -> None:
                     "under POLISH's validation gate on every update; ppo_small: the same with "
                     "--ppo-small's smaller step; noise: the mean "
                     "action's segments with Gaussian targets the size of POLISH's shift, no "
-                    "search; flip: POLISH with the search's offsets negated; polish_unvalidated: every "
-                    "update kept; hybrid: train.ppo_coef=1)",
-                    choices=["polish", "bc", "dagger", "noise", "flip", "polish_unvalidated",
-                             "hybrid",
+                    "search; flip: POLISH with the search's offsets negated; dagger_noise, dagger_flip: "
+                    "the same two controls of DAgger (t=1), the noise the size of DAgger's "
+                    "shift; polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
+                    choices=["polish", "bc", "dagger", "noise", "flip", "dagger_noise",
+                             "dagger_flip", "polish_unvalidated", "hybrid",
                              "ppo_steps", "ppo_gated", "ppo_small", "ppo"])
     f2.add_argument("--ppo-small", nargs="+", metavar="NAME=VALUE",
                     help="ppo_small's hyperparameters (default: the sweep's choice, "

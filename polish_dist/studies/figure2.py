@@ -33,36 +33,53 @@ def _polish(T: int, **changes) -> dict:
     return {"algo.segment_length": min(32, T), "algo.aggregate": False, **changes}
 
 
+def _dagger(T: int, **changes) -> dict:
+    # at t = 1 the search itself compares its action with the mean action's (h steps + V); the
+    # guard would repeat that to T at 2 (T - s) simulated steps per state, tripling the cost
+    return {"algo.segment_length": 1, "algo.aggregate": True, "search.guard": "none", **changes}
+
+
+# the noise control's search: one candidate, the mean action, nothing simulated
+_NO_SEARCH = {"search.num_actions": 1, "search.simulations": 0, "search.rollout_steps": 0,
+              "search.guard": "none"}
+
 SEARCH_METHODS = {
     "polish": _polish,
     "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
-    # at t = 1 the search itself compares its action with the mean action's (h steps + V); the
-    # guard would repeat that to T at 2 (T - s) simulated steps per state, tripling the cost
-    "dagger": lambda T: {"algo.segment_length": 1, "algo.aggregate": True,
-                         "search.guard": "none"},
+    "dagger": _dagger,
     # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
     # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
     "polish_unvalidated": lambda T: _polish(T, **{"validation.episodes": 0}),
     "hybrid": lambda T: _polish(T, **{"train.ppo_coef": 1.0}),
-    "noise": lambda T: _polish(T, **{"search.num_actions": 1, "search.simulations": 0,
-                                     "search.rollout_steps": 0, "search.guard": "none"}),
+    "noise": lambda T: _polish(T, **_NO_SEARCH),
     # and the search's own per-state offsets negated: a step of the same size and structure
     # in the opposite direction, under the same validation (the config's own target_scale
-    # negated: ``run_search_method``)
+    # negated: ``method_config``)
     "flip": _polish,
+    # the same two controls of DAgger's t = 1 (each state labelled, every iteration's rows
+    # aggregated), the noise as large as the same seed's DAgger step
+    "dagger_noise": lambda T: _dagger(T, **_NO_SEARCH),
+    "dagger_flip": _dagger,
 }
+# each control's subject: the method whose run of the same seed sizes the noise control's
+# targets, and whose step the sign-flip control reverses
+NOISE_OF = {"noise": "polish", "dagger_noise": "dagger"}
+FLIPS = {"flip": "polish", "dagger_flip": "dagger"}
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           "polish_unvalidated": "POLISH t=32, no validation",
           "hybrid": "POLISH + PPO (the authors' hybrid)",
           "noise": "noise control (no search)",
           "flip": "sign-flip control (the search's offsets negated)",
+          "dagger_noise": "DAgger's noise control (t=1, no search)",
+          "dagger_flip": "DAgger's sign-flip control (t=1, offsets negated)",
           "ppo_steps": "PPO (same real env steps)",
           "ppo_gated": "PPO + POLISH's validation gate (same real env steps)",
           "ppo_small": "PPO, small step (same real env steps)",
           "ppo": "PPO (same wall-clock)"}
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
-          "noise": "tab:brown", "flip": "tab:orange", "ppo_gated": "tab:cyan", "ppo_small": "black"}
+          "noise": "tab:brown", "flip": "tab:orange",
+          "dagger_noise": "sandybrown", "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black"}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]
@@ -77,7 +94,7 @@ KEYS = {"iteration": "iteration", mk.TIME_WALL_CLOCK_S: "wall_clock_s",
 
 
 def polish_shift(logdir: Path) -> float:
-    """The mean shift a finished POLISH run trained on (train/trained_shift, in units of the
+    """The mean shift a finished POLISH (or DAgger) run trained on (train/trained_shift, in units of the
     policy's std: the search's own, train/target_shift, times train.target_scale; runs made
     before it was logged trained at scale 1): the noise control's size."""
     rows = read_metrics(logdir)
@@ -121,9 +138,10 @@ def method_config(spec: Figure2Spec, env_id: str, method: str, seed: int) -> Con
     logdir = spec.out / env_id / method / f"seed_{seed}"
     changes = {**SEARCH_METHODS[method](T), "run.seed": seed, "run.logdir": str(logdir),
                "policy.init": spec.inits[env_id]}
-    if method == "noise":  # as large as the same seed's POLISH step, in no direction
-        changes["train.target_noise"] = polish_shift(spec.out / env_id / "polish" / f"seed_{seed}")
-    if method == "flip":  # POLISH's step as configured (target_scale 4 is -4 here), reversed
+    if method in NOISE_OF:  # as large as the same seed's step of its subject, in no direction
+        changes["train.target_noise"] = polish_shift(
+            spec.out / env_id / NOISE_OF[method] / f"seed_{seed}")
+    if method in FLIPS:  # the subject's step as configured (target_scale 4 is -4 here), reversed
         changes["train.target_scale"] = -base.train.target_scale
     return base.replace(**changes)
 
