@@ -61,10 +61,10 @@ SEARCH_METHODS = {
     "dagger_noise": lambda T: _dagger(T, **_NO_SEARCH),
     "dagger_flip": _dagger,
 }
-# each control's subject: the method whose run of the same seed sizes the noise control's
-# targets, and whose step the sign-flip control reverses
+# each noise control's subject: the method whose run of the same seed sizes its targets; the
+# sign-flip controls read no run (they negate the config's own target_scale)
 NOISE_OF = {"noise": "polish", "dagger_noise": "dagger"}
-FLIPS = {"flip": "polish", "dagger_flip": "dagger"}
+FLIPS = frozenset({"flip", "dagger_flip"})
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           "polish_unvalidated": "POLISH t=32, no validation",
           "hybrid": "POLISH + PPO (the authors' hybrid)",
@@ -78,8 +78,8 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
           "ppo": "PPO (same wall-clock)"}
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
-          "noise": "tab:brown", "flip": "tab:orange",
-          "dagger_noise": "sandybrown", "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black"}
+          "noise": "tab:brown", "flip": "tab:orange", "dagger_noise": "sandybrown",
+          "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black"}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]
@@ -141,7 +141,7 @@ def method_config(spec: Figure2Spec, env_id: str, method: str, seed: int) -> Con
     if method in NOISE_OF:  # as large as the same seed's step of its subject, in no direction
         changes["train.target_noise"] = polish_shift(
             spec.out / env_id / NOISE_OF[method] / f"seed_{seed}")
-    if method in FLIPS:  # the subject's step as configured (target_scale 4 is -4 here), reversed
+    if method in FLIPS:  # the step as configured (target_scale 4 is -4 here), reversed
         changes["train.target_scale"] = -base.train.target_scale
     return base.replace(**changes)
 
