@@ -217,6 +217,21 @@ def test_daggers_controls_label_every_state_and_take_daggers_step(tmp_path):
         method_config(spec, "Hopper-v5", "dagger_noise", 0)
 
 
+def test_polish_segment_sweep_changes_only_the_segment_length(tmp_path):
+    spec = Figure2Spec(envs=["Hopper-v5"], inits={"Hopper-v5": "policies/Hopper-v5/ppo.zip"},
+                       out=tmp_path, seeds=[0], configs={"Hopper-v5": None},
+                       overrides=["search.guard=none", "algo.segment_length=2"])
+    polish = method_config(spec, "Hopper-v5", "polish", 1)
+    for t in (4, 8, 16):
+        c = method_config(spec, "Hopper-v5", f"polish_t{t}", 1)
+        assert c.algo.segment_length == t and polish.algo.segment_length == 32
+        assert c.replace(**{"algo.segment_length": 32, "run.logdir": polish.run.logdir}) == polish
+        assert c.search.guard == "none"  # the config's guard, not the method's
+        assert c.run.logdir == str(tmp_path / "Hopper-v5" / f"polish_t{t}" / "seed_1")
+    assert main(["figure", "2", "--env", "Hopper-v5", "--methods", "polish_t8", "--out",
+                 str(tmp_path), "--reuse-only"]) != 0  # a known method with no finished run
+
+
 @pytest.mark.slow
 def test_figure2_runs_all_methods_and_plots(ray_local, pretrained, tmp_path, capsys):
     out = tmp_path / "fig2"

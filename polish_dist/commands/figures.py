@@ -84,8 +84,10 @@ def register(sub) -> None:
                     "action's segments with Gaussian targets the size of POLISH's shift, no "
                     "search; flip: POLISH with the search's offsets negated; dagger_noise, dagger_flip: "
                     "the same two controls of DAgger (t=1), the noise the size of DAgger's "
-                    "shift; polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
-                    choices=["polish", "bc", "dagger", "noise", "flip", "dagger_noise",
+                    "shift; polish_t4, polish_t8, polish_t16: POLISH with segments of that length; "
+                    "polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
+                    choices=["polish", "bc", "dagger", "polish_t4", "polish_t8", "polish_t16",
+                             "noise", "flip", "dagger_noise",
                              "dagger_flip", "polish_unvalidated", "hybrid",
                              "ppo_steps", "ppo_gated", "ppo_small", "ppo"])
     f2.add_argument("--ppo-small", nargs="+", metavar="NAME=VALUE",

@@ -29,8 +29,8 @@ from polish_dist.metrics import Display, read_metrics
 
 # Every method is the same loop from the same policy with the same rollouts, validation and
 # evaluation; each changes what its name says.
-def _polish(T: int, **changes) -> dict:
-    return {"algo.segment_length": min(32, T), "algo.aggregate": False, **changes}
+def _polish(T: int, t: int = 32, **changes) -> dict:
+    return {"algo.segment_length": min(t, T), "algo.aggregate": False, **changes}
 
 
 def _dagger(T: int, **changes) -> dict:
@@ -43,10 +43,15 @@ def _dagger(T: int, **changes) -> dict:
 _NO_SEARCH = {"search.num_actions": 1, "search.simulations": 0, "search.rollout_steps": 0,
               "search.guard": "none"}
 
+SEGMENT_SWEEP = (4, 8, 16)
 SEARCH_METHODS = {
     "polish": _polish,
     "bc": lambda T: {"algo.segment_length": T, "algo.aggregate": False},
     "dagger": _dagger,
+    # POLISH between the paper's t = 32 and DAgger's t = 1, everything else POLISH's (the
+    # guard as configured): the shorter the segment, the nearer the policy's own states the
+    # search's labelled states stay
+    **{f"polish_t{t}": (lambda T, t=t: _polish(T, t)) for t in SEGMENT_SWEEP},
     # the controls: no validation; the authors' PPO + search hybrid; and the policy's mean
     # action followed (no search) with targets of Gaussian noise the size of POLISH's shift
     "polish_unvalidated": lambda T: _polish(T, **{"validation.episodes": 0}),
@@ -66,6 +71,7 @@ SEARCH_METHODS = {
 NOISE_OF = {"noise": "polish", "dagger_noise": "dagger"}
 FLIPS = frozenset({"flip", "dagger_flip"})
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
+          **{f"polish_t{t}": f"POLISH t={t}" for t in SEGMENT_SWEEP},
           "polish_unvalidated": "POLISH t=32, no validation",
           "hybrid": "POLISH + PPO (the authors' hybrid)",
           "noise": "noise control (no search)",
@@ -79,7 +85,8 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
 COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "tab:gray",
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
           "noise": "tab:brown", "flip": "tab:orange", "dagger_noise": "sandybrown",
-          "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black"}
+          "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black",
+          "polish_t4": "darkred", "polish_t8": "indianred", "polish_t16": "lightcoral"}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]
