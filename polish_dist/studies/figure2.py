@@ -86,7 +86,8 @@ COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "
           "ppo_steps": "tab:olive", "polish_unvalidated": "tab:pink", "hybrid": "tab:purple",
           "noise": "tab:brown", "flip": "tab:orange", "dagger_noise": "sandybrown",
           "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black",
-          "polish_t4": "darkred", "polish_t8": "indianred", "polish_t16": "lightcoral"}
+          **{f"polish_t{t}": c for t, c in zip(SEGMENT_SWEEP, ("darkred", "indianred",
+                                                                "lightcoral"), strict=True)}}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]
