@@ -70,14 +70,30 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     return found
 
 
-def load_policy(path: str | os.PathLike) -> Policy:
-    """A policy from an SB3 ``.zip``, a checkpoint directory or a run directory."""
+def load_policy(path: str | os.PathLike, candidate: bool = False) -> Policy:
+    """A policy from an SB3 ``.zip``, a checkpoint directory or a run directory.
+
+    ``candidate``: the checkpoint's last fit instead of its policy in use (the residual
+    learner keeps a fit that validation undid as ``candidate.pt``: what
+    ``algo.rollout_policy: candidate`` rolls out), in the same network."""
+    from polish_dist.algorithm.learning.residual_learner import CANDIDATE_FILE, read_candidate
+
     path = Path(path)
     if path.suffix == ".zip" or path.is_file():
+        if candidate:
+            raise PolishError(f"{path} is a policy file, which holds no candidate; give a "
+                              f"checkpoint or run directory")
         return Policy.load_sb3(path)
     ckpt = resolve_checkpoint(path)
-    read_checkpoint(ckpt)  # verify checksums before trusting the files
-    return Policy.load_sb3(ckpt / "policy.zip")
+    files = read_checkpoint(ckpt)  # verify checksums before trusting the files
+    policy = Policy.load_sb3(ckpt / "policy.zip")
+    if candidate:
+        fit = read_candidate(files)
+        if fit is None:
+            raise PolishError(f"checkpoint {ckpt} holds no {CANDIDATE_FILE} (only a residual "
+                              f"learner's checkpoints after their first fit do)")
+        policy.set_weights(fit[0])
+    return policy
 
 
 def describe_policy_source(path: str | os.PathLike) -> str:
@@ -126,19 +142,22 @@ def evaluation_horizon(path: str | os.PathLike, max_episode_steps: int | None = 
 
 
 def evaluate(path: str | os.PathLike, episodes: int = 10, env_id: str | None = None,
-             seed: int = 0, deterministic: bool = True, max_episode_steps: int | None = None):
+             seed: int = 0, deterministic: bool = True, max_episode_steps: int | None = None,
+             candidate: bool = False):
     """(mean, std, returns) of a policy's episode returns; its mean action by default.
 
     The horizon is ``max_episode_steps``, else the run's own T (for a run or checkpoint), else
-    the env's limit (``evaluation_horizon``)."""
+    the env's limit (``evaluation_horizon``). ``candidate``: the checkpoint's last fit
+    (``load_policy``)."""
     returns = [r for r, _ in evaluate_episodes(path, episodes, env_id, seed, deterministic,
-                                               max_episode_steps)]
+                                               max_episode_steps, candidate)]
     return float(np.mean(returns)), float(np.std(returns)), returns
 
 
 def evaluate_episodes(path: str | os.PathLike, episodes: int = 10, env_id: str | None = None,
                       seed: int = 0, deterministic: bool = True,
-                      max_episode_steps: int | None = None) -> list[tuple[float, int]]:
+                      max_episode_steps: int | None = None,
+                      candidate: bool = False) -> list[tuple[float, int]]:
     """``evaluate``'s episodes as (return, length): an episode shorter than the horizon ended
     on the env's termination (a fall, on Hopper and Walker2d)."""
     from polish_dist.algorithm.envs.snapshot_env import SnapshotEnv
@@ -146,7 +165,7 @@ def evaluate_episodes(path: str | os.PathLike, episodes: int = 10, env_id: str |
 
     if episodes < 1:
         raise PolishError(f"--episodes = {episodes}: must be >= 1")
-    policy = load_policy(path)
+    policy = load_policy(path, candidate)
     env_id = env_id or policy.env_id
     if env_id is None:
         raise PolishError(f"{path} doesn't say which env it was trained on; pass --env")

@@ -457,3 +457,41 @@ def test_the_candidate_survives_a_resume_and_a_killed_learner(tmp_path, ray_loca
         np.testing.assert_array_equal(got, expected, err_msg=name)
         assert [r["rollout/policy_version"] for r in results[name].history[1:]] == \
             [0, 1, 2], name
+
+
+def test_eval_candidate_evaluates_the_undone_fit_and_refuses_where_there_is_none(
+        searched, weak_hopper_policy, tmp_path, capsys):
+    """``polish-dist eval --candidate`` runs a checkpoint's last fit, kept or undone: the same
+    episodes as that fit's weights run directly, other returns than the policy in use's (the
+    start, after the undo); a policy file or a checkpoint without a fit is refused in one line."""
+    from polish_dist.algorithm.rollout import episodes
+    from polish_dist.checkpoint import write_checkpoint
+
+    env, first, _ = searched
+    config = _config(weak_hopper_policy).replace(**{"algo.rollout_policy": "candidate"})
+    learner = make_learner(config, env)
+    unfitted = write_checkpoint(tmp_path / "unfitted", 0, learner.state_files())
+    learner.train(first, 1)
+    fitted = learner.get_weights().state_dict
+    learner.revert()
+    ckpt = write_checkpoint(tmp_path / "ckpts", 1, learner.state_files())
+    policy = learner.policy  # (the residual actor, after the undo the start's function)
+    start = [r for r, _ in episodes(env, policy.numpy(), 3, 7, True)]
+    policy.set_weights(fitted)
+    want = [r for r, _ in episodes(env, policy.numpy(), 3, 7, True)]
+    assert not np.allclose(want, start)
+    got = {}
+    for flag in ("--candidate", None):
+        out = tmp_path / f"{flag}.json"
+        argv = ["eval", str(ckpt), "--episodes", "3", "--seed", "7", "--max-episode-steps",
+                "60", "--returns", str(out)] + ([flag] if flag else [])
+        assert main(argv) == 0
+        got[flag] = json.loads(out.read_text())
+    assert "its last fit (candidate.pt)" in capsys.readouterr().out
+    np.testing.assert_allclose(got["--candidate"]["returns"], want, rtol=1e-6)
+    assert got["--candidate"]["candidate"] is True
+    np.testing.assert_allclose(got[None]["returns"], start, rtol=1e-6)
+    for bad, message in ((weak_hopper_policy, "is a policy file, which holds no candidate"),
+                         (unfitted, "holds no candidate.pt")):
+        assert main(["eval", str(bad), "--candidate", "--episodes", "1"]) != 0
+        assert message in capsys.readouterr().err

@@ -30,17 +30,20 @@ def cmd_eval(args) -> int:
         horizon = evaluation_horizon(args.checkpoint, args.max_episode_steps, args.env)
         runs = evaluate_episodes(args.checkpoint, episodes=args.episodes, env_id=args.env,
                                  seed=args.seed, deterministic=not args.stochastic,
-                                 max_episode_steps=horizon)
+                                 max_episode_steps=horizon, candidate=args.candidate)
     returns = [r for r, _ in runs]
     mean, std = float(np.mean(returns)), float(np.std(returns))
     how = "sampled actions" if args.stochastic else "mean action"
+    if args.candidate:
+        source += ", its last fit (candidate.pt)"
     print(f"{source}: return {mean:.2f} ± {std:.2f} over {args.episodes} episodes "
           f"(T = {horizon} steps, {how}, seeds {args.seed}..{args.seed + args.episodes - 1})")
     if args.returns:
         from polish_dist.studies.fresh import write_returns
 
         write_returns(Path(args.returns), {
-            "policy": str(args.checkpoint), "env": args.env, "T": horizon,
+            "policy": str(args.checkpoint), "candidate": args.candidate, "env": args.env,
+            "T": horizon,
             "actions": how, "seeds_from": args.seed, "episodes": args.episodes,
             "returns": [float(r) for r in returns],
             "lengths": [int(n) for _, n in runs]})  # (shorter than T: the env terminated it)
@@ -51,7 +54,7 @@ def cmd_eval(args) -> int:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
-            policy = load_policy(args.checkpoint)
+            policy = load_policy(args.checkpoint, args.candidate)
         v = record_episode(policy, args.env or policy.env_id, args.video, horizon,
                            seed=args.seed, stride=args.video_stride, size=args.video_size,
                            deterministic=not args.stochastic)
@@ -91,6 +94,10 @@ def register(sub) -> None:
                     help="episode e starts from reset(seed + e)")
     ev.add_argument("--stochastic", action="store_true",
                     help="sample actions instead of taking the mean")
+    ev.add_argument("--candidate", action="store_true",
+                    help="evaluate the checkpoint's last fit (the residual learner's "
+                    "candidate.pt, kept even where validation undid it) instead of its "
+                    "policy in use")
     ev.add_argument("--video", metavar="FILE.mp4|FILE.gif",
                     help="also render the episode of --seed to this file (headless: OSMesa, "
                     "about 30 s for 1000 Hopper steps)")

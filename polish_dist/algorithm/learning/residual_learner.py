@@ -70,6 +70,15 @@ LEARNING_RATE = 1e-3
 WEIGHT_CLIP = 5.0
 
 
+def read_candidate(files: dict[str, bytes]) -> tuple[dict, int] | None:
+    """A checkpoint's last fit as (weights, the iteration it was fitted at), None where it holds
+    none (no fit yet, or another learner's checkpoint)."""
+    if CANDIDATE_FILE not in files:
+        return None
+    saved = torch.load(io.BytesIO(files[CANDIDATE_FILE]), weights_only=False)
+    return saved["weights"], int(saved["version"])
+
+
 def segment_rows(segments) -> tuple[np.ndarray, np.ndarray]:
     """Each row's action spread (the std of its root candidates' Q) and its segment's index
     among ``segments``, in the rows' order."""
@@ -260,15 +269,13 @@ class ResidualLearner:
             policy = Policy.from_bytes(files[POLICY_FILE],
                                        files.get(vecnormalize_path(Path(POLICY_FILE)).name))
             z = np.load(io.BytesIO(files[ROWS_FILE]))
-            candidate = (torch.load(io.BytesIO(files[CANDIDATE_FILE]), weights_only=False)
-                         if CANDIDATE_FILE in files else None)
+            candidate = read_candidate(files)
         except Exception as exc:
             raise CheckpointError(f"residual learner state is unreadable: {exc}") from None
         self._set_base(base)
         self.policy.set_weights(policy.get_weights())
         self.version = int(z["version"])
-        self.candidate = (None if candidate is None
-                          else (candidate["weights"], int(candidate["version"])))
+        self.candidate = candidate
         self.parts = []
         count = len({k.split("/")[0] for k in z.files if "/" in k})
         for i in range(count):
