@@ -217,7 +217,7 @@ def test_daggers_controls_label_every_state_and_take_daggers_step(tmp_path):
         method_config(spec, "Hopper-v5", "dagger_noise", 0)
 
 
-def test_polish_segment_sweep_changes_only_the_segment_length(tmp_path):
+def test_polish_segment_sweep_changes_only_the_segment_length(tmp_path, capsys):
     spec = Figure2Spec(envs=["Hopper-v5"], inits={"Hopper-v5": "policies/Hopper-v5/ppo.zip"},
                        out=tmp_path, seeds=[0], configs={"Hopper-v5": None},
                        overrides=["search.guard=none", "algo.segment_length=2"])
@@ -229,7 +229,41 @@ def test_polish_segment_sweep_changes_only_the_segment_length(tmp_path):
         assert c.search.guard == "none"  # the config's guard, not the method's
         assert c.run.logdir == str(tmp_path / "Hopper-v5" / f"polish_t{t}" / "seed_1")
     assert main(["figure", "2", "--env", "Hopper-v5", "--methods", "polish_t8", "--out",
-                 str(tmp_path), "--reuse-only"]) != 0  # a known method with no finished run
+                 str(tmp_path), "--reuse-only"]) != 0
+    assert "no finished run" in capsys.readouterr().err  # a known method, no finished run
+
+
+def test_each_segment_lengths_controls_take_its_segments_and_its_step(tmp_path, capsys):
+    """polish_t4_noise is POLISH t = 4 with no search and noise the size of the same seed's
+    polish_t4 shift; polish_t4_flip is polish_t4 with the step negated; the figure compares
+    polish_t4 with both."""
+    from polish_dist.studies.figure2 import LABELS, SEGMENT_SWEEP
+    from polish_dist.studies.stats import subject
+
+    spec = Figure2Spec(envs=["Hopper-v5"], inits={"Hopper-v5": "policies/Hopper-v5/ppo.zip"},
+                       out=tmp_path, seeds=[0], configs={"Hopper-v5": None},
+                       overrides=["train.target_scale=4", "search.guard=none"])
+    run = tmp_path / "Hopper-v5" / "polish_t4" / "seed_1"
+    run.mkdir(parents=True)
+    rows = [{"iteration": i, "train/target_shift": 0.1, "train/trained_shift": 0.5 * i}
+            for i in (1, 2)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    t4 = method_config(spec, "Hopper-v5", "polish_t4", 1)
+    noise = method_config(spec, "Hopper-v5", "polish_t4_noise", 1)
+    flip = method_config(spec, "Hopper-v5", "polish_t4_flip", 1)
+    assert noise.algo.segment_length == flip.algo.segment_length == 4
+    assert noise.train.target_noise == pytest.approx(0.75) and t4.train.target_noise == 0
+    assert (noise.search.num_actions, noise.search.simulations) == (1, 0)
+    assert flip.train.target_scale == -4.0 and t4.train.target_scale == 4.0
+    assert flip.replace(**{"train.target_scale": 4.0, "run.logdir": t4.run.logdir}) == t4
+    with pytest.raises(PolishError, match="polish_t8"):  # no polish_t8 run of seed 1 to size it
+        method_config(spec, "Hopper-v5", "polish_t8_noise", 1)
+    for t in SEGMENT_SWEEP:
+        assert subject([f"polish_t{t}_flip", f"polish_t{t}_noise", f"polish_t{t}"],
+                       LABELS) == f"polish_t{t}"
+    assert main(["figure", "2", "--env", "Hopper-v5", "--methods", "polish_t16_flip", "--out",
+                 str(tmp_path / "empty"), "--reuse-only"]) != 0
+    assert "no finished run" in capsys.readouterr().err  # (a name accepted, not refused)
 
 
 @pytest.mark.slow

@@ -84,9 +84,12 @@ def register(sub) -> None:
                     "action's segments with Gaussian targets the size of POLISH's shift, no "
                     "search; flip: POLISH with the search's offsets negated; dagger_noise, dagger_flip: "
                     "the same two controls of DAgger (t=1), the noise the size of DAgger's "
-                    "shift; polish_t4, polish_t8, polish_t16: POLISH with segments of that length; "
+                    "shift; polish_t4, polish_t8, polish_t16: POLISH with segments of that length, "
+                    "and polish_t4_noise, polish_t4_flip, ...: its two controls; "
                     "polish_unvalidated: every update kept; hybrid: train.ppo_coef=1)",
                     choices=["polish", "bc", "dagger", "polish_t4", "polish_t8", "polish_t16",
+                             "polish_t4_noise", "polish_t8_noise", "polish_t16_noise",
+                             "polish_t4_flip", "polish_t8_flip", "polish_t16_flip",
                              "noise", "flip", "dagger_noise",
                              "dagger_flip", "polish_unvalidated", "hybrid",
                              "ppo_steps", "ppo_gated", "ppo_small", "ppo"])

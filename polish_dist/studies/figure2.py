@@ -65,11 +65,15 @@ SEARCH_METHODS = {
     # aggregated), the noise as large as the same seed's DAgger step
     "dagger_noise": lambda T: _dagger(T, **_NO_SEARCH),
     "dagger_flip": _dagger,
+    # and of each shorter segment (its noise at its own step's size)
+    **{f"polish_t{t}_noise": (lambda T, t=t: _polish(T, t, **_NO_SEARCH)) for t in SEGMENT_SWEEP},
+    **{f"polish_t{t}_flip": (lambda T, t=t: _polish(T, t)) for t in SEGMENT_SWEEP},
 }
 # each noise control's subject: the method whose run of the same seed sizes its targets; the
 # sign-flip controls read no run (they negate the config's own target_scale)
-NOISE_OF = {"noise": "polish", "dagger_noise": "dagger"}
-FLIPS = frozenset({"flip", "dagger_flip"})
+NOISE_OF = {"noise": "polish", "dagger_noise": "dagger",
+            **{f"polish_t{t}_noise": f"polish_t{t}" for t in SEGMENT_SWEEP}}
+FLIPS = frozenset({"flip", "dagger_flip", *(f"polish_t{t}_flip" for t in SEGMENT_SWEEP)})
 LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, aggregated)",
           **{f"polish_t{t}": f"POLISH t={t}" for t in SEGMENT_SWEEP},
           "polish_unvalidated": "POLISH t=32, no validation",
@@ -78,6 +82,10 @@ LABELS = {"polish": "POLISH t=32", "bc": "BC (t=T)", "dagger": "DAgger (t=1, agg
           "flip": "sign-flip control (the search's offsets negated)",
           "dagger_noise": "DAgger's noise control (t=1, no search)",
           "dagger_flip": "DAgger's sign-flip control (t=1, offsets negated)",
+          **{f"polish_t{t}_noise": f"POLISH t={t}'s noise control (no search)"
+             for t in SEGMENT_SWEEP},
+          **{f"polish_t{t}_flip": f"POLISH t={t}'s sign-flip control (offsets negated)"
+             for t in SEGMENT_SWEEP},
           "ppo_steps": "PPO (same real env steps)",
           "ppo_gated": "PPO + POLISH's validation gate (same real env steps)",
           "ppo_small": "PPO, small step (same real env steps)",
@@ -87,7 +95,13 @@ COLORS = {"polish": "tab:red", "bc": "tab:blue", "dagger": "tab:green", "ppo": "
           "noise": "tab:brown", "flip": "tab:orange", "dagger_noise": "sandybrown",
           "dagger_flip": "gold", "ppo_gated": "tab:cyan", "ppo_small": "black",
           **{f"polish_t{t}": c for t, c in zip(SEGMENT_SWEEP, ("darkred", "indianred",
-                                                                "lightcoral"), strict=True)}}
+                                                                "lightcoral"), strict=True)},
+          **{f"polish_t{t}_noise": c for t, c in zip(SEGMENT_SWEEP, ("saddlebrown", "peru",
+                                                                      "burlywood"), strict=True)},
+          **{f"polish_t{t}_flip": c for t, c in zip(SEGMENT_SWEEP, ("darkgoldenrod",
+                                                                     "goldenrod",
+                                                                     "palegoldenrod"),
+                                                     strict=True)}}
 # PPO continued from a converged policy with a smaller step (``--ppo-small``; chosen by the sweep
 # in docs/results.md, "The strongest PPO")
 PPO_SMALL = ["learning_rate=1e-4"]
