@@ -181,7 +181,10 @@ def _search_steps(tree, policy: NumpyPolicy, t: int) -> tuple[dict, list, bool, 
         rows["taken"].append(step.actions[step.chosen])
         rows["taken_index"].append(step.chosen)
         rows["rewards"].append(step.reward)
-        kls.append(float(gaussian_kl(policy_mean, policy.std, mean_t, std_t)))
+        # (one candidate has no spread: its target's std is the floor, and a KL to it only
+        # measures the floor)
+        kls.append(float(gaussian_kl(policy_mean, policy.std, mean_t, std_t))
+                   if len(step.actions) > 1 else float("nan"))
         child = tree.advance(step.chosen)
         if child.terminated:
             terminated, last_value = True, 0.0

@@ -170,10 +170,12 @@ def summary_line(row: dict, total: int, horizon: int) -> str:
         ("  kept" if row[mk.TRAIN_ACCEPTED] else "  undone (validation)")
     if row.get(mk.TRAIN_UNCHANGED):
         kept = "  unchanged (the fit kept the policy in use: not validated)"
+    kl = row[mk.SEARCH_KL_MEAN]
+    kl_txt = "-" if math.isnan(kl) else f"{kl:.3f}"  # (one candidate: no target spread)
     return (f"iter {row['iteration']}/{total}  {ev_txt}{kept}  rollout "
             f"{row[mk.ROLLOUT_RETURN_MEAN]:.1f} (v{row[mk.ROLLOUT_POLICY_VERSION]})  search-policy "
             f"{row[mk.SEARCH_IMPROVEMENT_MEAN]:+.2f}"
-            f"  KL {row[mk.SEARCH_KL_MEAN]:.3f}  segments {row[mk.SEARCH_SEGMENTS]}"
+            f"  KL {kl_txt}  segments {row[mk.SEARCH_SEGMENTS]}"
             f"  {row[mk.TIME_ITERATION_S]:.1f}s (rollout {row[mk.TIME_ROLLOUT_S]:.1f}"
             f" search {row[mk.TIME_SEARCH_S]:.1f} train {row[mk.TIME_TRAIN_S]:.1f}"
             f" broadcast {row[mk.TIME_BROADCAST_S]:.2f} eval {row[mk.TIME_EVAL_S]:.1f})")
