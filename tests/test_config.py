@@ -168,3 +168,17 @@ def test_a_confirmation_is_the_paired_checks_and_not_negative():
         load_config(None, ["validation.confirm_episodes=-1"])
     with pytest.raises(ConfigError, match=r"validation.confirm_episodes = 20: .*'ratchet'"):
         load_config(None, ["validation.mode=ratchet", "validation.confirm_episodes=20"])
+
+
+def test_the_walking_ant_recipe_config_is_the_measured_dagger_run():
+    # configs/ant_zoo_dagger.yaml states docs/results.md's best Ant result as a run a user can
+    # start; it must be that run's config but for where it runs, its seed and its draws.
+    shipped = load_config("configs/ant_zoo_dagger.yaml").to_dict()
+    run_dir = Path("docs/results/figure2_k128_residual_candidate_dagger_zoo/Ant-v5/dagger/seed_0")
+    measured = load_config(run_dir / "config.yaml").to_dict()
+    free = {"run.logdir", "run.seed", "run.workers", "run.num_cpus", "run.rollout_workers",
+            "validation.seed"}
+    differ = [f"{s}.{k}" for s in shipped for k in shipped[s]
+              if f"{s}.{k}" not in free and shipped[s][k] != measured[s][k]]
+    assert differ == []
+    assert measured["algo"]["segment_length"] == 1 and measured["train"]["learner"] == "residual"
