@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from polish_dist.config import (MOVED_KEYS, REMOVED_KEYS, SECTIONS, Config, from_dict,
-                                load_config)
+from polish_dist.config import (MOVED_KEYS, REMOVED_KEYS, SECTIONS, Config, config_differences,
+                                from_dict, load_config)
 from polish_dist.errors import ConfigError
 
 
@@ -173,12 +173,13 @@ def test_a_confirmation_is_the_paired_checks_and_not_negative():
 def test_the_walking_ant_recipe_config_is_the_measured_dagger_run():
     # configs/ant_zoo_dagger.yaml states docs/results.md's best Ant result as a run a user can
     # start; it must be that run's config but for where it runs, its seed and its draws.
-    shipped = load_config("configs/ant_zoo_dagger.yaml").to_dict()
+    shipped = load_config("configs/ant_zoo_dagger.yaml")
     run_dir = Path("docs/results/figure2_k128_residual_candidate_dagger_zoo/Ant-v5/dagger/seed_0")
-    measured = load_config(run_dir / "config.yaml").to_dict()
-    free = {"run.logdir", "run.seed", "run.workers", "run.num_cpus", "run.rollout_workers",
-            "validation.seed"}
-    differ = [f"{s}.{k}" for s in shipped for k in shipped[s]
-              if f"{s}.{k}" not in free and shipped[s][k] != measured[s][k]]
+    measured = load_config(run_dir / "config.yaml")
+    # config_differences leaves out what a resume may change (where and how wide it runs, and
+    # its length, checked apart); a new run also draws its own seed and validation episodes
+    differ = [key for key, _, _ in config_differences(measured, shipped)
+              if key not in ("run.seed", "validation.seed")]
     assert differ == []
-    assert measured["algo"]["segment_length"] == 1 and measured["train"]["learner"] == "residual"
+    assert shipped.algo.iterations == measured.algo.iterations
+    assert measured.algo.segment_length == 1 and measured.train.learner == "residual"
